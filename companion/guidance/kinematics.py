@@ -1,0 +1,111 @@
+"""Relative polar kinematics of the pursuer-target engagement, paper [engdyn].
+
+Conventions (guidance frame, see :mod:`companion.guidance.angles`):
+
+=================  =======================================================
+symbol             meaning
+=================  =======================================================
+``gamma_i``        heading of vehicle i, rad, counter-clockwise from +x
+``theta``          LOS angle: direction of the vector *from the pursuer to
+                   the target*, rad
+``sigma_P``        look angle ``gamma_P - theta`` wrapped to (-pi, pi]
+``r``              range, m
+``rdot``           range rate [rdot], m/s
+``thetadot``       LOS rate from [thetadot], rad/s
+=================  =======================================================
+
+Check of the convention: with ``sigma_P = 0`` the pursuer flies straight at a
+still target and ``rdot = -v_P``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from companion.guidance.angles import wrap_angle
+
+__all__ = ["PlanarState", "RelativeState", "relative_state", "relative_state_from_polar"]
+
+
+@dataclass(frozen=True, slots=True)
+class PlanarState:
+    """A constant-speed planar vehicle: position (m), speed (m/s), heading (rad, CCW from +x)."""
+
+    x_m: float
+    y_m: float
+    speed_m_s: float
+    heading_rad: float
+
+
+@dataclass(frozen=True, slots=True)
+class RelativeState:
+    """Relative polar state of the engagement, paper [engdyn].
+
+    Attributes
+    ----------
+    range_m : float
+        ``r``, distance pursuer to target.
+    los_angle_rad : float
+        ``theta``, direction from the pursuer to the target.
+    look_angle_rad : float
+        ``sigma_P = gamma_P - theta`` wrapped to (-pi, pi].
+    target_aspect_rad : float
+        ``gamma_T - theta`` wrapped to (-pi, pi]; enters the disturbance term.
+    range_rate_m_s : float
+        ``rdot`` from [rdot].
+    los_rate_rad_s : float
+        ``thetadot`` from [thetadot].
+    pursuer_speed_m_s, target_speed_m_s : float
+        ``v_P`` and ``v_T``.
+    """
+
+    range_m: float
+    los_angle_rad: float
+    look_angle_rad: float
+    target_aspect_rad: float
+    range_rate_m_s: float
+    los_rate_rad_s: float
+    pursuer_speed_m_s: float
+    target_speed_m_s: float
+
+
+def relative_state_from_polar(
+    range_m: float,
+    los_angle_rad: float,
+    pursuer_heading_rad: float,
+    target_heading_rad: float,
+    pursuer_speed_m_s: float,
+    target_speed_m_s: float,
+) -> RelativeState:
+    """Relative state from range, LOS angle and both headings, by [rdot] and [thetadot]."""
+    if not range_m > 0.0:
+        raise ValueError(f"range must be positive, got {range_m!r} m (pursuer on the target)")
+    sigma = wrap_angle(pursuer_heading_rad - los_angle_rad)
+    aspect = wrap_angle(target_heading_rad - los_angle_rad)
+    rdot = target_speed_m_s * math.cos(aspect) - pursuer_speed_m_s * math.cos(sigma)
+    r_thetadot = target_speed_m_s * math.sin(aspect) - pursuer_speed_m_s * math.sin(sigma)
+    return RelativeState(
+        range_m=range_m,
+        los_angle_rad=los_angle_rad,
+        look_angle_rad=sigma,
+        target_aspect_rad=aspect,
+        range_rate_m_s=rdot,
+        los_rate_rad_s=r_thetadot / range_m,
+        pursuer_speed_m_s=pursuer_speed_m_s,
+        target_speed_m_s=target_speed_m_s,
+    )
+
+
+def relative_state(pursuer: PlanarState, target: PlanarState) -> RelativeState:
+    """Relative polar state of ``target`` seen from ``pursuer``, paper [engdyn]."""
+    dx = target.x_m - pursuer.x_m
+    dy = target.y_m - pursuer.y_m
+    return relative_state_from_polar(
+        range_m=math.hypot(dx, dy),
+        los_angle_rad=math.atan2(dy, dx),
+        pursuer_heading_rad=pursuer.heading_rad,
+        target_heading_rad=target.heading_rad,
+        pursuer_speed_m_s=pursuer.speed_m_s,
+        target_speed_m_s=target.speed_m_s,
+    )

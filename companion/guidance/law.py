@@ -1,0 +1,262 @@
+"""The robust near-optimal enclosing law: SDRE nominal input plus super-twisting ISMC.
+
+Paper: Sinha and Nanavati, "Robust Near-Optimal Nonlinear Target Enclosing
+Guidance". The law commands the pursuer's lateral acceleration
+
+    a_P = sat(a_Pn + a_Pd)                                          (thm:guidance)
+    a_Pn = -R^-1 B^T P xt                                  [nominal_controller]
+    a_Pd = (L C B)^-1 (-alpha1 |S|^beta sign(S) + w),   w' = -alpha2 sign(S)
+    S    = L int_0^t [ ydot - C (A - M P) xt ] dtau       [switchingsurface]
+
+on the augmented state ``xt = [rho, rhodot, eta]`` of [augdynamics], with
+``rho = r - r_d`` and ``eta' = -Lambda eta``.
+
+Implementation choices, each one a place where the paper is silent:
+
+* **No differentiation.** ``int ydot = y(t) - y(0)``, so S is accumulated from
+  differences of the measured output over each control interval minus the
+  trapezoidal integral of ``C (A - M P) xt = [rhodot, thetadot^2 rho + c eta +
+  sin(sigma_P) a_Pn]``, where the input part uses the nominal command actually
+  held over the interval (zero-order hold). ``S(0) = 0``: no reaching phase.
+* **Singularity guard.** ``B = 0`` at ``sigma_P in {0, pi}``. The gains and
+  ``(L C B)^-1 = 1 / (l2 sin sigma_P)`` use ``sin(sigma_P)`` clamped to
+  ``min_abs_sin_look`` in magnitude, sign kept (``+`` at exactly zero); the
+  manifold's integrand uses the true ``sin(sigma_P)`` because it models the
+  plant. Saturation bounds the resulting large command.
+* **Anti-windup ("freeze", the default).** Over a control interval whose held
+  command was saturated neither S nor w is integrated: w is frozen and the
+  manifold is re-anchored at its value from before saturation, so the clipped
+  part of the command is not mistaken for a disturbance (guidance notes, fact
+  4). ``"none"`` integrates both as the paper writes them.
+* **Curvature modes** (rmk:gxhx). ``"known"``: ``g = r_d thetadot^2 - r_d''``
+  enters A through ``g / eta``. ``"unknown"``: that column is zero and g is left
+  to the super-twisting term as part of the disturbance.
+* **Solver failure.** If the Riccati backend fails, the last good gain row is
+  held and the command is flagged ``solver_fallback``; a failure before any
+  gain exists raises :class:`GuidanceError`.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, fields
+from typing import Literal
+
+from companion.guidance.kinematics import RelativeState
+from companion.guidance.reference import ReferenceSample
+from companion.guidance.riccati import BACKENDS, RiccatiError
+
+__all__ = ["LawParams", "Command", "EnclosingLaw", "GuidanceError"]
+
+
+class GuidanceError(ValueError):
+    """Input the law cannot act on (non-finite state, bad step) or an unrecoverable solver failure."""
+
+
+@dataclass(frozen=True, slots=True)
+class LawParams:
+    """Parameters of the enclosing law, defaults from the paper's section Simulations.
+
+    Attributes
+    ----------
+    q1, q2 : float
+        Output weight ``Q = diag(q1, q2)`` on ``[rho, rhodot]``.
+    r_weight : float
+        Input weight R.
+    alpha1, alpha2, beta : float
+        Super-twisting gains (thm:guidance).
+    lam : float
+        ``Lambda`` of the auxiliary state (0 < Lambda << 1). Not in the paper.
+    eta0 : float
+        ``eta(0) != 0``. Not in the paper.
+    l1, l2 : float
+        Sliding manifold design row ``L``; ``L C B = l2 sin(sigma_P)`` so ``l2 != 0``.
+    a_max_m_s2 : float
+        Saturation ``|a_P| <= a_max``.
+    min_abs_sin_look : float
+        Floor on ``|sin(sigma_P)|`` for the gains and ``(L C B)^-1``.
+    curvature : {"known", "unknown"}
+        Whether ``g`` is in A or in the unknown disturbance (rmk:gxhx).
+    riccati : {"closed_form", "scipy"}
+        Riccati backend.
+    anti_windup : {"freeze", "none"}
+        See the module docstring.
+    """
+
+    q1: float = 1e8
+    q2: float = 1e8
+    r_weight: float = 4e4
+    alpha1: float = 10.0
+    alpha2: float = 10.0
+    beta: float = 0.5
+    lam: float = 0.01
+    eta0: float = 1.0
+    l1: float = 0.0
+    l2: float = 1.0
+    a_max_m_s2: float = 10.0 * 9.81
+    min_abs_sin_look: float = 0.02
+    curvature: Literal["known", "unknown"] = "known"
+    riccati: Literal["closed_form", "scipy"] = "closed_form"
+    anti_windup: Literal["freeze", "none"] = "freeze"
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            value = getattr(self, f.name)
+            if isinstance(value, float | int) and not math.isfinite(value):
+                raise ValueError(f"law parameter {f.name} must be finite, got {value!r}")
+        checks = [
+            (self.q1 > 0, "q1 must be > 0"),
+            (self.q2 >= 0, "q2 must be >= 0"),
+            (self.r_weight > 0, "r_weight (R) must be > 0"),
+            (self.alpha1 > 0 and self.alpha2 > 0, "alpha1 and alpha2 must be > 0"),
+            (0 < self.beta < 1, "beta must be in (0, 1); the super-twisting algorithm uses 1/2"),
+            (self.lam > 0, "lam (Lambda) must be > 0"),
+            (self.eta0 != 0, "eta0 must be non-zero"),
+            (self.l2 != 0, "l2 must be non-zero so that L C B is invertible"),
+            (self.a_max_m_s2 > 0, "a_max_m_s2 must be > 0"),
+            (0 < self.min_abs_sin_look < 1, "min_abs_sin_look must be in (0, 1)"),
+            (self.curvature in ("known", "unknown"), "curvature must be 'known' or 'unknown'"),
+            (self.riccati in BACKENDS, f"riccati must be one of {sorted(BACKENDS)}"),
+            (self.anti_windup in ("freeze", "none"), "anti_windup must be 'freeze' or 'none'"),
+        ]
+        for ok, message in checks:
+            if not ok:
+                raise ValueError(f"invalid law parameters: {message}")
+
+
+@dataclass(frozen=True, slots=True)
+class Command:
+    """One output of :meth:`EnclosingLaw.step`.
+
+    ====================  ==========  ===========================================
+    attribute             unit        paper symbol
+    ====================  ==========  ===========================================
+    lateral_accel         m/s^2       a_P, saturated, positive turns CCW
+    nominal_accel         m/s^2       a_P,n  [nominal_controller]
+    robust_accel          m/s^2       a_P,d  (thm:guidance)
+    sliding_surface       m/s         S  [switchingsurface]
+    twisting_integral     m/s^2       w
+    range_error           m           rho = r - r_d
+    range_error_rate      m/s         rhodot = rdot - r_d'
+    aux_state             -           eta
+    saturated             bool        |a_Pn + a_Pd| exceeded a_max
+    singular              bool        |sin(sigma_P)| was clamped
+    solver_fallback       bool        Riccati solver failed; last gains held
+    ====================  ==========  ===========================================
+    """
+
+    lateral_accel: float
+    nominal_accel: float
+    robust_accel: float
+    sliding_surface: float
+    twisting_integral: float
+    range_error: float
+    range_error_rate: float
+    aux_state: float
+    saturated: bool
+    singular: bool
+    solver_fallback: bool
+
+
+class EnclosingLaw:
+    """The stateful enclosing law: the integrators S, w and eta and one explicit :meth:`step`.
+
+    The object holds no clock: the caller passes the time elapsed since the
+    previous step. The simulator, the live companion and replay all use this
+    class unchanged.
+    """
+
+    __slots__ = ("params", "_solve", "_started", "_eta", "_s_surface", "_w", "_prev", "_gains")
+
+    def __init__(self, params: LawParams | None = None) -> None:
+        self.params = params if params is not None else LawParams()
+        self._solve = BACKENDS[self.params.riccati]
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget all history: the next step anchors the manifold anew (S = 0, w = 0)."""
+        self._started = False
+        self._eta = self.params.eta0
+        self._s_surface = 0.0
+        self._w = 0.0
+        # rho, rhodot, drift term, true sin(sigma), held a_Pn, held command saturated
+        self._prev = (0.0, 0.0, 0.0, 0.0, 0.0, False)
+        self._gains: tuple[float, float, float] | None = None
+
+    def step(self, dt_s: float, rel: RelativeState, ref: ReferenceSample) -> Command:
+        """Advance the law by ``dt_s`` seconds and return the command for the new state.
+
+        Parameters
+        ----------
+        dt_s : float
+            Time since the previous step (s), > 0. Ignored on the first step
+            after construction or :meth:`reset`, which anchors the manifold.
+        rel : RelativeState
+            Measured relative state at the new instant.
+        ref : ReferenceSample
+            ``r_d`` and its derivatives at the new instant.
+        """
+        p = self.params
+        r, rdot, thetadot = rel.range_m, rel.range_rate_m_s, rel.los_rate_rad_s
+        sigma = rel.look_angle_rad
+        if not (
+            math.isfinite(r) and math.isfinite(rdot) and math.isfinite(thetadot)
+            and math.isfinite(sigma) and math.isfinite(ref.r_d_m)
+            and math.isfinite(ref.r_d_dot_m_s) and math.isfinite(ref.r_d_ddot_m_s2)
+        ):
+            raise GuidanceError(f"non-finite input to the law: {rel!r}, {ref!r}")
+
+        rho = r - ref.r_d_m
+        rhodot = rdot - ref.r_d_dot_m_s
+        a = thetadot * thetadot
+        s_true = math.sin(sigma)
+        singular = abs(s_true) < p.min_abs_sin_look
+        s = math.copysign(p.min_abs_sin_look, s_true) if singular else s_true
+
+        if self._started:
+            if not (dt_s > 0.0 and math.isfinite(dt_s)):
+                raise GuidanceError(f"the step dt must be positive and finite, got {dt_s!r} s")
+            self._eta *= math.exp(-p.lam * dt_s)
+        eta = self._eta
+        c = (ref.r_d_m * a - ref.r_d_ddot_m_s2) / eta if p.curvature == "known" else 0.0
+        drift = a * rho + c * eta
+
+        if self._started:
+            rho0, rhodot0, drift0, s0, a_pn0, saturated0 = self._prev
+            if not (saturated0 and p.anti_windup == "freeze"):
+                integral_rhodot = 0.5 * dt_s * (rhodot0 + rhodot)
+                integral_second = dt_s * (0.5 * (drift0 + drift) + 0.5 * (s0 + s_true) * a_pn0)
+                s_prev = self._s_surface
+                self._w -= p.alpha2 * dt_s * (1.0 if s_prev > 0 else -1.0 if s_prev < 0 else 0.0)
+                self._s_surface = s_prev + (
+                    p.l1 * ((rho - rho0) - integral_rhodot)
+                    + p.l2 * ((rhodot - rhodot0) - integral_second)
+                )
+        self._started = True
+
+        solver_fallback = False
+        try:
+            sol = self._solve(a, s, c, p.lam, p.q1, p.q2, p.r_weight)
+            gains = (sol.k_rho, sol.k_rhodot, sol.k_eta)
+            self._gains = gains
+        except RiccatiError as exc:
+            if self._gains is None:
+                raise GuidanceError(f"no Riccati solution at the first step: {exc}") from exc
+            gains = self._gains
+            solver_fallback = True
+
+        a_pn = -(gains[0] * rho + gains[1] * rhodot + gains[2] * eta)
+        surface = self._s_surface
+        switching = p.alpha1 * abs(surface) ** p.beta
+        if surface < 0:
+            switching = -switching
+        a_pd = (self._w - switching) / (p.l2 * s)
+        total = a_pn + a_pd
+        limit = p.a_max_m_s2
+        saturated = abs(total) > limit
+        a_p = math.copysign(limit, total) if saturated else total
+
+        self._prev = (rho, rhodot, drift, s_true, a_pn, saturated)
+        return Command(
+            a_p, a_pn, a_pd, surface, self._w, rho, rhodot, eta, saturated, singular, solver_fallback
+        )

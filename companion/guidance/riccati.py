@@ -1,0 +1,159 @@
+"""The state-dependent Riccati equation of the enclosing law, paper [ARE].
+
+For the augmented pseudo-linear model [augdynamics] with
+
+    A = [[0, 1, 0], [a, 0, c], [0, 0, -lam]],  B = [0, s, 0]^T,  C = [I2 0],
+    a = thetadot^2,  s = sin(sigma_P),  c = g / eta,  Q = diag(q1, q2),
+
+the algebraic Riccati equation ``A^T P + P A - P B R^-1 B^T P + C^T Q C = 0``
+has a closed-form stabilising solution. With ``k = s^2 / R``:
+
+    root = sqrt(a^2 + k q1)
+    p12  = (a + root) / k
+    p22  = sqrt((2 p12 + q2) / k)
+    p11  = p22 root
+    p23  = c (p12 + lam p22) / (root + lam^2 + lam k p22)
+    p13  = -c p22 + (lam + k p22) p23
+    p33  = (2 c p23 - k p23^2) / (2 lam)
+
+Entries (1,1) and (2,2) of the ARE give the 2x2 block (positive roots give the
+stabilising solution); entries (1,3) and (2,3) are linear in p13 and p23; entry
+(3,3) gives p33. Only the gain row ``K = R^-1 B^T P = (s/R)[p12, p22, p23]``
+enters the law [nominal_controller].
+
+:func:`solve_closed_form` is the fast path (a few microseconds, no allocation of
+arrays); :func:`solve_scipy` wraps :func:`scipy.linalg.solve_continuous_are` and
+serves as the oracle in the tests and as a selectable backend.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Callable
+
+import numpy as np
+
+__all__ = [
+    "RiccatiError",
+    "RiccatiSolution",
+    "solve_closed_form",
+    "solve_scipy",
+    "system_matrices",
+    "residual",
+    "BACKENDS",
+]
+
+
+class RiccatiError(ArithmeticError):
+    """The Riccati equation has no stabilising solution at this state, or the solver failed."""
+
+
+@dataclass(frozen=True, slots=True)
+class RiccatiSolution:
+    """The entries of the symmetric 3x3 solution P and the gain row K = R^-1 B^T P."""
+
+    p11: float
+    p12: float
+    p13: float
+    p22: float
+    p23: float
+    p33: float
+    k_rho: float
+    k_rhodot: float
+    k_eta: float
+
+    def matrix(self) -> np.ndarray:
+        return np.array(
+            [
+                [self.p11, self.p12, self.p13],
+                [self.p12, self.p22, self.p23],
+                [self.p13, self.p23, self.p33],
+            ]
+        )
+
+
+def _check_inputs(a: float, s: float, c: float, lam: float, q1: float, q2: float, r: float) -> None:
+    if not (math.isfinite(a) and math.isfinite(s) and math.isfinite(c)):
+        raise RiccatiError(f"non-finite state in the Riccati equation: a={a!r}, s={s!r}, c={c!r}")
+    if s == 0.0:
+        raise RiccatiError("B = 0 (sin(sigma_P) = 0): input singularity, no stabilising gain exists")
+    if not (a >= 0.0 and lam > 0.0 and q1 > 0.0 and q2 >= 0.0 and r > 0.0):
+        raise RiccatiError(
+            f"need thetadot^2 >= 0, Lambda > 0, q1 > 0, q2 >= 0, R > 0; got a={a}, "
+            f"Lambda={lam}, q1={q1}, q2={q2}, R={r}"
+        )
+
+
+def solve_closed_form(
+    a: float, s: float, c: float, lam: float, q1: float, q2: float, r: float
+) -> RiccatiSolution:
+    """Closed-form stabilising solution of [ARE] for the enclosing law's structure.
+
+    Parameters
+    ----------
+    a : float
+        ``thetadot^2`` (rad^2/s^2).
+    s : float
+        ``sin(sigma_P)``; must be non-zero.
+    c : float
+        ``g / eta`` (the curvature column of A), zero in the unknown-curvature mode.
+    lam : float
+        ``Lambda > 0``, decay rate of the auxiliary state.
+    q1, q2 : float
+        Diagonal of the output weight Q.
+    r : float
+        Input weight R.
+    """
+    _check_inputs(a, s, c, lam, q1, q2, r)
+    k = s * s / r
+    root = math.sqrt(a * a + k * q1)
+    p12 = (a + root) / k
+    p22 = math.sqrt((2.0 * p12 + q2) / k)
+    p11 = p22 * root
+    p23 = c * (p12 + lam * p22) / (root + lam * lam + lam * k * p22)
+    p13 = -c * p22 + (lam + k * p22) * p23
+    p33 = (2.0 * c * p23 - k * p23 * p23) / (2.0 * lam)
+    g = s / r
+    return RiccatiSolution(p11, p12, p13, p22, p23, p33, g * p12, g * p22, g * p23)
+
+
+def system_matrices(a: float, s: float, c: float, lam: float) -> tuple[np.ndarray, np.ndarray]:
+    """The SDC matrices A and B of [augdynamics] at one state."""
+    a_mat = np.array([[0.0, 1.0, 0.0], [a, 0.0, c], [0.0, 0.0, -lam]])
+    b_mat = np.array([[0.0], [s], [0.0]])
+    return a_mat, b_mat
+
+
+def solve_scipy(
+    a: float, s: float, c: float, lam: float, q1: float, q2: float, r: float
+) -> RiccatiSolution:
+    """Stabilising solution of [ARE] by :func:`scipy.linalg.solve_continuous_are`."""
+    from scipy.linalg import solve_continuous_are
+
+    _check_inputs(a, s, c, lam, q1, q2, r)
+    a_mat, b_mat = system_matrices(a, s, c, lam)
+    try:
+        p = solve_continuous_are(a_mat, b_mat, np.diag([q1, q2, 0.0]), np.array([[r]]))
+    except (np.linalg.LinAlgError, ValueError) as exc:
+        raise RiccatiError(f"scipy's Riccati solver failed: {exc}") from exc
+    if not np.all(np.isfinite(p)):
+        raise RiccatiError("scipy's Riccati solver returned a non-finite solution")
+    g = s / r
+    return RiccatiSolution(
+        float(p[0, 0]), float(p[0, 1]), float(p[0, 2]), float(p[1, 1]), float(p[1, 2]),
+        float(p[2, 2]), g * float(p[0, 1]), g * float(p[1, 1]), g * float(p[1, 2]),
+    )
+
+
+def residual(solution: RiccatiSolution, a: float, s: float, c: float, lam: float,
+             q1: float, q2: float, r: float) -> np.ndarray:
+    """The left-hand side of [ARE] evaluated at ``solution`` (zero for an exact solution)."""
+    a_mat, b_mat = system_matrices(a, s, c, lam)
+    p = solution.matrix()
+    return a_mat.T @ p + p @ a_mat - (p @ b_mat) @ (b_mat.T @ p) / r + np.diag([q1, q2, 0.0])
+
+
+Solver = Callable[[float, float, float, float, float, float, float], RiccatiSolution]
+
+BACKENDS: dict[str, Solver] = {"closed_form": solve_closed_form, "scipy": solve_scipy}

@@ -1,0 +1,1 @@
+"""The world that stands in for reality: engagement simulator, target maneuvers, fake autopilot."""
