@@ -1,0 +1,56 @@
+"""The ``enclose`` command line. Each subcommand lives in :mod:`companion.commands`.
+
+A subcommand module exposes ``register(subparsers)``, which adds its parser and
+sets ``func`` to a callable taking the parsed arguments and returning an exit
+code. User mistakes (bad config, bad arguments) end with a one-line message
+and exit code 2, never a traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+from companion import __version__
+from companion.config import ConfigError
+
+__all__ = ["main", "SUBCOMMANDS"]
+
+SUBCOMMANDS = (
+    "companion.commands.sim",
+    "companion.commands.bench",
+)
+
+
+class UserError(Exception):
+    """A mistake in what the user asked for; printed as one line."""
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="enclose",
+        description="Robust near-optimal target enclosing guidance (Sinha and Nanavati).",
+    )
+    parser.add_argument("--version", action="version", version=f"enclose {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+    for name in SUBCOMMANDS:
+        importlib.import_module(name).register(sub)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except (ConfigError, UserError) as exc:
+        print(f"enclose {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"enclose {args.command}: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

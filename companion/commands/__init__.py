@@ -1,0 +1,1 @@
+"""Subcommands of ``enclose``; see :mod:`companion.cli`."""

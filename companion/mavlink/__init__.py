@@ -1,0 +1,1 @@
+"""The MAVLink edge: units, geodesy, links, autopilot profiles, target sources."""
