@@ -13,18 +13,15 @@ import importlib
 import sys
 
 from companion import __version__
+from companion.commands import UserError
 from companion.config import ConfigError
 
-__all__ = ["main", "SUBCOMMANDS"]
+__all__ = ["main", "SUBCOMMANDS", "UserError"]
 
 SUBCOMMANDS = (
     "companion.commands.sim",
     "companion.commands.bench",
 )
-
-
-class UserError(Exception):
-    """A mistake in what the user asked for; printed as one line."""
 
 
 def build_parser() -> argparse.ArgumentParser:

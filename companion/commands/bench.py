@@ -4,6 +4,11 @@ Records a case-3 trajectory once, then drives two fresh law objects (one per
 backend) along the same recorded relative states, timing every step with
 ``perf_counter_ns``. Reports the median step time of each, their ratio, and
 the largest relative difference in ``a_P`` between the two.
+
+The relative difference is ``|a_closed - a_scipy| / max(|a_scipy|, 0.01 a_max)``:
+where the command crosses zero a pure ratio measures nothing but the solvers'
+absolute rounding (about 1e-7 m/s^2 here), so it is taken relative to 1 % of
+the saturation limit there.
 """
 
 from __future__ import annotations
@@ -29,11 +34,9 @@ def register(sub) -> None:
     p.set_defaults(func=run)
 
 
-def relative_diff(a: float, b: float) -> float:
-    """|a - b| / |b|, or 0 when both are exactly zero."""
-    if a == b:
-        return 0.0
-    return abs(a - b) / abs(b) if b != 0.0 else float("inf")
+def relative_diff(a: float, b: float, floor: float) -> float:
+    """``|a - b| / max(|b|, floor)`` with ``floor > 0``."""
+    return abs(a - b) / max(abs(b), floor)
 
 
 def record_inputs(case, steps: int):
@@ -68,7 +71,7 @@ def time_backend(params, period, inputs):
 
 
 def run(args) -> int:
-    from companion.cli import UserError
+    from companion.commands import UserError
 
     if args.steps < 10_000:
         raise UserError(f"--steps must be at least 10000, got {args.steps}")
@@ -78,7 +81,8 @@ def run(args) -> int:
     scipy_params = dataclasses.replace(case.law, riccati="scipy")
     us_closed, a_closed = time_backend(closed, period, inputs)
     us_scipy, a_scipy = time_backend(scipy_params, period, inputs)
-    max_rel = max(relative_diff(a, b) for a, b in zip(a_closed, a_scipy))
+    floor = 0.01 * case.law.a_max_m_s2
+    max_rel = max(relative_diff(a, b, floor) for a, b in zip(a_closed, a_scipy))
     out = {
         "step_us_closed": us_closed,
         "step_us_scipy": us_scipy,
@@ -92,5 +96,5 @@ def run(args) -> int:
         print(f"  closed-form backend  {us_closed:10.2f} us")
         print(f"  scipy backend        {us_scipy:10.2f} us")
         print(f"  ratio scipy/closed   {out['ratio']:10.1f}")
-        print(f"  max rel diff in a_P  {max_rel:10.3g}")
+        print(f"  max rel diff in a_P  {max_rel:10.3g}  (relative to max(|a_P|, {floor:g} m/s^2))")
     return 0

@@ -46,7 +46,7 @@ def metrics_with_wall_time(metrics: Metrics, wall_time_s: float) -> dict[str, fl
 
 
 def run(args) -> int:
-    from companion.cli import UserError
+    from companion.commands import UserError
     from sim.engagement import simulate
 
     case = load_case(args.config)

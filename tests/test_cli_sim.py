@@ -1,0 +1,79 @@
+"""The command line: `enclose sim` and `enclose bench` as a user runs them."""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import json
+import subprocess
+import sys
+
+import pytest
+
+from companion.commands import bench
+from companion.config import load_case
+
+METRIC_KEYS = {
+    "settle_time_s", "rho_rms_m", "rho_max_m", "final_aP_mps2", "final_sigma_rad",
+    "mean_aP_last10_mps2", "mean_sigma_last10_rad", "energy_m2ps3", "saturated_fraction",
+    "min_range_m", "wall_time_s",
+}
+
+
+def enclose(*args, timeout=120):
+    return subprocess.run([sys.executable, "-m", "companion.cli", *args], capture_output=True,
+                          text=True, timeout=timeout)
+
+
+def test_that_sim_json_prints_exactly_the_documented_keys(case_path):
+    out = enclose("sim", str(case_path(4)), "--json", "--duration", "25")
+    assert out.returncode == 0, out.stderr
+    metrics = json.loads(out.stdout)
+    assert set(metrics) == METRIC_KEYS
+    assert metrics["settle_time_s"] <= 5.0 and metrics["rho_rms_m"] <= 0.05
+    assert metrics["wall_time_s"] > 0
+
+
+def test_that_sim_writes_the_series_and_three_figures(case_path, tmp_path):
+    csv_path, plot_dir = tmp_path / "case3.csv", tmp_path / "figs"
+    out = enclose("sim", str(case_path(3)), "--duration", "2", "--dt", "0.002",
+                  "--csv", str(csv_path), "--plot", str(plot_dir))
+    assert out.returncode == 0, out.stderr
+    assert "settle_time_s" in out.stdout and "dt 0.002 s" in out.stdout
+    with csv_path.open() as fh:
+        rows = list(csv.DictReader(fh))
+    assert len(rows) == 1001 and float(rows[1]["t"]) == pytest.approx(0.002)
+    assert {"rho", "a_P", "sigma", "S", "w"} <= set(rows[0])
+    pngs = sorted(p.name for p in plot_dir.glob("*.png"))
+    assert pngs == ["case3_rho_aP.png", "case3_sigma_S.png", "case3_trajectory.png"]
+    assert all((plot_dir / p).stat().st_size > 10_000 for p in pngs)
+
+
+def test_that_a_bad_config_is_one_line_and_exit_code_2(tmp_path):
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[engagement]\npursuer_speed_m_s = 40\n")
+    out = enclose("sim", str(bad))
+    assert out.returncode == 2
+    assert "Traceback" not in out.stderr
+    assert out.stderr.strip().count("\n") == 0
+    assert "missing required key" in out.stderr
+
+
+def test_that_a_bad_override_is_refused(case_path):
+    out = enclose("sim", str(case_path(1)), "--dt", "-1")
+    assert out.returncode == 2 and "--dt must be positive" in out.stderr
+
+
+def test_that_bench_refuses_too_few_steps():
+    out = enclose("bench", "--steps", "100")
+    assert out.returncode == 2 and "at least 10000" in out.stderr
+
+
+def test_that_both_backends_agree_along_the_benchmark_trajectory(case_path):
+    case = load_case(case_path(3))
+    period, inputs = bench.record_inputs(case, 400)
+    _, closed = bench.time_backend(dataclasses.replace(case.law, riccati="closed_form"), period, inputs)
+    _, scipy = bench.time_backend(dataclasses.replace(case.law, riccati="scipy"), period, inputs)
+    assert len(closed) == 400
+    floor = 0.01 * case.law.a_max_m_s2
+    assert max(bench.relative_diff(a, b, floor) for a, b in zip(closed, scipy)) < 1e-6
