@@ -62,12 +62,17 @@ def plot_engagement(series: Mapping[str, np.ndarray], out_dir: str | Path, name:
     fig.savefig(paths[-1], dpi=130)
     plt.close(fig)
 
-    fig, (ax1, ax2) = plt.subplots(2, 1, figsize=(7, 5.5), sharex=True)
+    fig, (ax1, ax_log, ax2) = plt.subplots(
+        3, 1, figsize=(7, 7), sharex=True, gridspec_kw={"height_ratios": [2, 1.2, 2]})
     ax1.plot(t, series["rho"], lw=1.0)
     ax1.axhline(0.0, color="k", lw=0.6)
     ax1.set_ylabel(r"$\rho = r - r_d$ [m]")
     ax1.set_title(f"{title}: range error and lateral acceleration")
     ax1.grid(True, alpha=0.3)
+    # Convergence "to near zero" is invisible on a linear axis once rho is below a centimetre.
+    ax_log.semilogy(t, np.maximum(np.abs(series["rho"]), 1e-6), lw=0.8, color="C0")
+    ax_log.set_ylabel(r"$|\rho|$ [m]")
+    ax_log.grid(True, which="both", alpha=0.3)
     ax2.plot(t, series["a_P"], lw=1.0, color="C3")
     ax2.set_ylabel(r"$a_P$ [m/s$^2$]")
     ax2.set_xlabel("t [s]")
@@ -88,7 +93,7 @@ def plot_engagement(series: Mapping[str, np.ndarray], out_dir: str | Path, name:
     axes[0].grid(True, alpha=0.3)
     if has_s:
         axes[1].plot(t, series["S"], lw=1.0, color="C4")
-        axes[1].set_ylabel(r"$\mathscr{S}$ [m/s]" if False else "S [m/s]")
+        axes[1].set_ylabel("S [m/s]")
         axes[1].grid(True, alpha=0.3)
     axes[-1].set_xlabel("t [s]")
     paths.append(out / f"{name}_sigma_S.png")
