@@ -40,7 +40,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, fields
-from typing import Literal
+from typing import Literal, NamedTuple
 
 from companion.guidance.kinematics import RelativeState
 from companion.guidance.reference import ReferenceSample
@@ -124,9 +124,11 @@ class LawParams:
                 raise ValueError(f"invalid law parameters: {message}")
 
 
-@dataclass(frozen=True, slots=True)
-class Command:
-    """One output of :meth:`EnclosingLaw.step`.
+class Command(NamedTuple):
+    """One output of :meth:`EnclosingLaw.step`: an immutable record.
+
+    A NamedTuple rather than a frozen dataclass because one is built at every
+    control step and costs a third as much to construct.
 
     ====================  ==========  ===========================================
     attribute             unit        paper symbol

@@ -29,8 +29,7 @@ serves as the oracle in the tests and as a selectable backend.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
-from typing import Callable
+from typing import Callable, NamedTuple
 
 import numpy as np
 
@@ -49,9 +48,12 @@ class RiccatiError(ArithmeticError):
     """The Riccati equation has no stabilising solution at this state, or the solver failed."""
 
 
-@dataclass(frozen=True, slots=True)
-class RiccatiSolution:
-    """The entries of the symmetric 3x3 solution P and the gain row K = R^-1 B^T P."""
+class RiccatiSolution(NamedTuple):
+    """The entries of the symmetric 3x3 solution P and the gain row K = R^-1 B^T P.
+
+    An immutable record; a NamedTuple rather than a frozen dataclass because one
+    is built at every control step and costs a third as much to construct.
+    """
 
     p11: float
     p12: float
