@@ -21,6 +21,8 @@ __all__ = ["main", "SUBCOMMANDS", "UserError"]
 SUBCOMMANDS = (
     "companion.commands.sim",
     "companion.commands.bench",
+    "companion.commands.fake_autopilot",
+    "companion.commands.target",
 )
 
 

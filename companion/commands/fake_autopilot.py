@@ -1,0 +1,106 @@
+"""``enclose fake-autopilot``: a fake ArduCopter / ArduPlane / PX4 speaking MAVLink 2, for tests and demos."""
+
+from __future__ import annotations
+
+import json
+import sys
+
+
+def register(sub) -> None:
+    p = sub.add_parser(
+        "fake-autopilot",
+        help="run a fake autopilot (ArduCopter, ArduPlane or PX4) over MAVLink",
+        description="Simulate a vehicle and the scenario's target behind a MAVLink 2 endpoint that "
+        "behaves like the chosen firmware. Simulated time runs at --speedup x wall time "
+        "and starts when the first client connects.",
+    )
+    p.add_argument("--profile", required=True, choices=("arducopter", "arduplane", "px4"),
+                   help="firmware to behave like; px4 with a plane scenario is a PX4 fixed wing")
+    p.add_argument(
+        "--listen",
+        action="append",
+        required=True,
+        metavar="URL",
+        help="tcpin:127.0.0.1:PORT or udpin:127.0.0.1:PORT; repeat for more links",
+    )
+    p.add_argument(
+        "--scenario", required=True, metavar="CONFIG", help="scenario file (configs/scenarios/*.toml)"
+    )
+    p.add_argument(
+        "--speedup", type=float, default=1.0, metavar="N", help="simulated seconds per wall second"
+    )
+    p.add_argument(
+        "--duration", type=float, metavar="S", help="simulated seconds to run (default: the scenario's)"
+    )
+    p.add_argument(
+        "--report", metavar="FILE", help="write the ground-truth metrics as JSON when the run ends"
+    )
+    p.add_argument(
+        "--target",
+        choices=("internal", "external", "none"),
+        default="internal",
+        help="publish the scenario's target as system 2 (internal), or leave it to "
+        "'enclose target' (external; still used as ground truth), or none",
+    )
+    p.add_argument(
+        "--target-as",
+        choices=("global_position_int", "follow_target", "adsb"),
+        default="global_position_int",
+        help="message form of the internal target besides GLOBAL_POSITION_INT",
+    )
+    p.add_argument(
+        "--no-wait",
+        action="store_true",
+        help="start the simulated clock at once instead of at the first client connection",
+    )
+    p.add_argument("-v", "--verbose", action="store_true", help="log events and a status line to stderr")
+    p.add_argument(
+        "--status-every",
+        type=float,
+        default=5.0,
+        metavar="S",
+        help="with -v: one status line per S simulated seconds (default 5)",
+    )
+    p.set_defaults(func=run)
+
+
+def run(args) -> int:
+    from companion.commands import UserError
+    from sim.fake_autopilot import FakeAutopilot, install_signal_handlers, write_report
+    from sim.scenario import load_scenario
+
+    if not args.status_every > 0:
+        raise UserError(f"--status-every must be positive, got {args.status_every}")
+    scenario = load_scenario(args.scenario)
+    ap = FakeAutopilot(
+        args.profile,
+        scenario,
+        args.listen,
+        speedup=args.speedup,
+        duration_s=args.duration,
+        target=args.target,
+        target_as=args.target_as,
+        verbose=args.verbose,
+        status_every_s=args.status_every,
+        wait_for_client=not args.no_wait,
+    )
+    install_signal_handlers(ap)
+    print(
+        f"enclose fake-autopilot: {args.profile} on {', '.join(args.listen)}, scenario {scenario.name}, "
+        f"{ap.duration_s:g} s at x{args.speedup:g}",
+        file=sys.stderr,
+        flush=True,
+    )
+    try:
+        metrics = ap.run()
+    finally:
+        ap.close()
+    if args.report:
+        write_report(args.report, metrics)
+    if metrics is None:
+        print(
+            "enclose fake-autopilot: run ended before two ground-truth samples; no metrics", file=sys.stderr
+        )
+    elif args.verbose:
+        print(json.dumps(metrics), file=sys.stderr)
+    return 0

@@ -1,0 +1,53 @@
+"""``enclose target``: publish a scenario's simulated target over MAVLink (:mod:`sim.target_emitter`)."""
+
+from __future__ import annotations
+
+
+def register(sub) -> None:
+    p = sub.add_parser(
+        "target",
+        help="publish a scenario's simulated target over MAVLink",
+        description="Publish the scenario's target as another MAVLink system, following the "
+        "autopilot's simulated clock (time_boot_ms of system 1) when one is heard.",
+    )
+    p.add_argument("--scenario", required=True, metavar="CONFIG")
+    p.add_argument(
+        "--connect", required=True, metavar="URL", help="tcp:HOST:PORT, udpout:HOST:PORT or udpin:HOST:PORT"
+    )
+    p.add_argument(
+        "--origin",
+        required=True,
+        metavar="LAT,LON,ALT",
+        help="origin of the scenario's local frame (the autopilot's home); "
+        "write --origin=LAT,LON,ALT when LAT is negative",
+    )
+    p.add_argument("--sysid", type=int, default=2, metavar="N", help="system id of the target (default 2)")
+    p.add_argument(
+        "--as",
+        dest="form",
+        choices=("global_position_int", "follow_target", "adsb"),
+        default="global_position_int",
+        help="message form besides GLOBAL_POSITION_INT (default: GLOBAL_POSITION_INT only)",
+    )
+    p.add_argument(
+        "--rate",
+        type=float,
+        metavar="HZ",
+        help="publish rate in Hz of simulated time (default: the scenario's target rate)",
+    )
+    p.add_argument(
+        "--speedup",
+        type=float,
+        default=1.0,
+        metavar="N",
+        help="clock speed when no autopilot is heard (default 1)",
+    )
+    p.add_argument("--duration", type=float, metavar="S", help="stop after S simulated seconds")
+    p.add_argument("-v", "--verbose", action="store_true")
+    p.set_defaults(func=run)
+
+
+def run(args) -> int:
+    from sim.target_emitter import main_from_args
+
+    return main_from_args(args)

@@ -1,0 +1,310 @@
+"""Stand-alone target emitter: publishes a scenario's simulated target over MAVLink.
+
+For running beside an autopilot that has no target of its own (real SITL, or
+the fake autopilot with ``--target external``). The target is the scenario's
+:class:`~sim.scenario.TargetTrajectory`, published as system ``sysid``
+(default 2), component 1, as GLOBAL_POSITION_INT plus, if asked, FOLLOW_TARGET
+or ADSB_VEHICLE (the same encoding as the fake autopilot's internal target).
+
+Clock: the emitter follows the autopilot's simulated time. Every message from
+system 1 that carries ``time_boot_ms`` re-anchors the clock; between them the
+clock advances by wall time x ``speedup``. Until an autopilot is heard, the
+emitter runs its own clock from 0 at ``speedup``. The scenario's
+``[faults] target_dropout_s`` window is honoured as well.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import select
+import signal
+import socket
+import sys
+import time
+from dataclasses import dataclass
+
+os.environ.setdefault("MAVLINK20", "1")
+
+from pymavlink.dialects.v20 import ardupilotmega as mavlink  # noqa: E402
+
+from companion.config import ConfigError  # noqa: E402
+from companion.mavlink.geodesy import GeodeticPoint, LocalFrame  # noqa: E402
+from sim.fake_autopilot import encode_target_messages  # noqa: E402
+from sim.scenario import Scenario, TargetTrajectory, load_scenario  # noqa: E402
+
+__all__ = ["EmitterParams", "TargetEmitter", "AutopilotClock", "ClientLink", "parse_origin", "main_from_args"]
+
+AUTOPILOT_SYSID = 1
+# Messages of the autopilot that carry time_boot_ms (ms since boot, MAVLink common.xml)
+_TIMED = ("GLOBAL_POSITION_INT", "ATTITUDE", "LOCAL_POSITION_NED", "POSITION_TARGET_LOCAL_NED")
+
+
+def parse_origin(text: str) -> GeodeticPoint:
+    """``LAT,LON,ALT`` in degrees, degrees, metres."""
+    parts = text.split(",")
+    try:
+        if len(parts) != 3:
+            raise ValueError
+        lat, lon, alt = (float(p) for p in parts)
+    except ValueError:
+        raise ConfigError(
+            f"--origin {text!r}: expected LAT,LON,ALT, e.g. -35.363261,149.165230,584"
+        ) from None
+    if not (-90.0 < lat < 90.0 and -180.0 <= lon <= 180.0 and math.isfinite(alt)):
+        raise ConfigError(f"--origin {text!r}: out of range")
+    return GeodeticPoint(lat, lon, alt)
+
+
+@dataclass(frozen=True)
+class EmitterParams:
+    connect: str
+    origin: GeodeticPoint
+    sysid: int = 2
+    form: str = "global_position_int"
+    rate_hz: float = 10.0
+    speedup: float = 1.0
+    duration_s: float | None = None
+
+    def __post_init__(self) -> None:
+        if not 1 <= self.sysid <= 255:
+            raise ConfigError(f"--sysid must be in 1..255, got {self.sysid}")
+        if self.sysid == AUTOPILOT_SYSID:
+            raise ConfigError("--sysid 1 is the autopilot's; the target needs a system id of its own")
+        if self.form not in ("global_position_int", "follow_target", "adsb"):
+            raise ConfigError(f"--as must be global_position_int, follow_target or adsb, got {self.form!r}")
+        if not (self.rate_hz > 0 and math.isfinite(self.rate_hz)) or self.rate_hz > 100:
+            raise ConfigError(f"--rate must be in (0, 100] Hz, got {self.rate_hz}")
+        if not (self.speedup > 0 and math.isfinite(self.speedup)):
+            raise ConfigError(f"--speedup must be positive, got {self.speedup}")
+        if self.duration_s is not None and not self.duration_s > 0:
+            raise ConfigError(f"--duration must be positive, got {self.duration_s}")
+
+
+class AutopilotClock:
+    """Simulated time: anchored on the autopilot's ``time_boot_ms``, extrapolated by wall time x speedup."""
+
+    def __init__(self, speedup: float, wall_now: float) -> None:
+        self.speedup = speedup
+        self._anchor_sim = 0.0
+        self._anchor_wall = wall_now
+        self.following = False
+
+    def now(self, wall_now: float) -> float:
+        return self._anchor_sim + (wall_now - self._anchor_wall) * self.speedup
+
+    def anchor(self, sim_s: float, wall_now: float) -> None:
+        self._anchor_sim = sim_s
+        self._anchor_wall = wall_now
+        self.following = True
+
+
+class ClientLink:
+    """A MAVLink 2 client link: ``tcp:HOST:PORT``, ``udpout:HOST:PORT`` or ``udpin:HOST:PORT``.
+
+    TCP reconnects by itself (every second) when the peer goes away, so the emitter
+    survives an autopilot restart; UDP ``udpin`` answers the last sender.
+    """
+
+    RECONNECT_S = 1.0
+
+    def __init__(self, url: str, sysid: int) -> None:
+        parts = url.split(":")
+        if len(parts) != 3 or parts[0] not in ("tcp", "udpout", "udpin", "udp"):
+            raise ConfigError(
+                f"--connect {url!r}: expected tcp:HOST:PORT, udpout:HOST:PORT or udpin:HOST:PORT"
+            )
+        try:
+            self.addr = (parts[1], int(parts[2]))
+        except ValueError:
+            raise ConfigError(f"--connect {url!r}: port must be an integer") from None
+        self.kind = "udpin" if parts[0] == "udp" else parts[0]
+        self.url = url
+        self.sock: socket.socket | None = None
+        self.peer: tuple[str, int] | None = None
+        self._next_try = 0.0
+        self.rx = mavlink.MAVLink(None)
+        self.rx.robust_parsing = True
+        self.mav = mavlink.MAVLink(self, srcSystem=sysid, srcComponent=1)
+        if self.kind == "udpin":
+            self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            self.sock.bind(self.addr)
+        elif self.kind == "udpout":
+            self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            self.peer = self.addr
+        if self.sock is not None:
+            self.sock.setblocking(False)
+
+    @property
+    def connected(self) -> bool:
+        return self.sock is not None and (self.kind != "udpin" or self.peer is not None)
+
+    def ensure(self, now: float) -> None:
+        """(Re)connect a TCP link, at most once per second."""
+        if self.kind != "tcp" or self.sock is not None or now < self._next_try:
+            return
+        self._next_try = now + self.RECONNECT_S
+        s = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+        try:
+            s.settimeout(0.5)
+            s.connect(self.addr)
+        except OSError:
+            s.close()
+            return
+        s.setblocking(False)
+        s.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+        self.sock = s
+        self.rx = mavlink.MAVLink(None)
+        self.rx.robust_parsing = True
+
+    def _lost(self) -> None:
+        if self.sock is not None:
+            self.sock.close()
+        self.sock = None
+
+    def write(self, buf: bytes) -> None:
+        if self.sock is None:
+            return
+        try:
+            if self.kind == "tcp":
+                self.sock.sendall(buf)
+            elif self.peer is not None:
+                self.sock.sendto(buf, self.peer)
+        except (BlockingIOError, InterruptedError):
+            pass  # a full buffer drops the sample, as a radio link would
+        except OSError:
+            if self.kind == "tcp":
+                self._lost()  # peer gone: reconnect later; a UDP send error (no listener yet) is ignored
+
+    def read(self) -> list:
+        if self.sock is None:
+            return []
+        out = []
+        while True:
+            try:
+                if self.kind == "tcp":
+                    data = self.sock.recv(65536)
+                    if not data:
+                        self._lost()
+                        break
+                else:
+                    data, addr = self.sock.recvfrom(65536)
+                    if self.kind == "udpin":
+                        self.peer = addr
+            except (BlockingIOError, InterruptedError):
+                break
+            except OSError:
+                if self.kind == "tcp":
+                    self._lost()
+                break
+            out += [m for m in (self.rx.parse_buffer(data) or []) if m.get_type() != "BAD_DATA"]
+        return out
+
+    def fileno(self) -> int | None:
+        return self.sock.fileno() if self.sock is not None else None
+
+    def close(self) -> None:
+        self._lost()
+
+
+class TargetEmitter:
+    def __init__(self, scenario: Scenario, params: EmitterParams, verbose: bool = False) -> None:
+        self.scenario = scenario
+        self.p = params
+        self.verbose = verbose
+        self.frame = LocalFrame(params.origin)
+        self.trajectory = TargetTrajectory(scenario.target, scenario.run.step_s)
+        self._stop = False
+        self.sent = 0
+        self.conn = None
+
+    def stop(self) -> None:
+        self._stop = True
+
+    def _log(self, text: str) -> None:
+        if self.verbose:
+            print(f"[target] {text}", file=sys.stderr, flush=True)
+
+    def run(self) -> int:
+        self.conn = conn = ClientLink(self.p.connect, self.p.sysid)
+        clock = AutopilotClock(self.p.speedup, time.monotonic())
+        period = 1.0 / self.p.rate_hz
+        next_pub = 0.0
+        dropout = self.scenario.faults.target_dropout_s
+        was_connected = False
+        try:
+            while not self._stop:
+                wall = time.monotonic()
+                conn.ensure(wall)
+                if conn.connected != was_connected:
+                    was_connected = conn.connected
+                    self._log(f"link {self.p.connect} {'up' if was_connected else 'down'}")
+                sim = clock.now(wall)
+                if self.p.duration_s is not None and sim >= self.p.duration_s:
+                    break
+                if sim + 1e-9 >= next_pub:
+                    if conn.connected and (dropout is None or not dropout[0] <= sim < dropout[1]):
+                        sample = self.trajectory.at(sim)
+                        for msg in encode_target_messages(
+                            conn.mav,
+                            self.frame,
+                            sample,
+                            int(round(sim * 1000)),
+                            self.p.form,
+                            self.scenario.target.icao,
+                        ):
+                            conn.mav.send(msg)
+                        self.sent += 1
+                    next_pub += period
+                    if next_pub < sim:
+                        next_pub = sim + period
+                wait = max(0.0, min(0.05, (next_pub - clock.now(time.monotonic())) / self.p.speedup))
+                fd = conn.fileno()
+                if fd is None:
+                    time.sleep(wait)
+                    continue
+                try:
+                    select.select([fd], [], [], wait)
+                except (OSError, ValueError):
+                    continue
+                for msg in conn.read():
+                    if msg.get_srcSystem() == AUTOPILOT_SYSID and msg.get_type() in _TIMED:
+                        first = not clock.following
+                        t_ap = msg.time_boot_ms / 1000.0
+                        clock.anchor(t_ap, time.monotonic())
+                        if first:
+                            self._log(f"following the autopilot's clock at t = {t_ap:.2f} s")
+                            next_pub = t_ap
+                        elif next_pub > t_ap + 2.0 * period:
+                            next_pub = t_ap  # the autopilot restarted or its clock jumped back
+        finally:
+            conn.close()
+        self._log(f"published {self.sent} target samples")
+        return 0
+
+
+def main_from_args(args) -> int:
+    scenario = load_scenario(args.scenario)
+    params = EmitterParams(
+        connect=args.connect,
+        origin=parse_origin(args.origin),
+        sysid=args.sysid,
+        form=args.form,
+        rate_hz=args.rate if args.rate is not None else scenario.target.rate_hz,
+        speedup=args.speedup,
+        duration_s=args.duration,
+    )
+    emitter = TargetEmitter(scenario, params, verbose=args.verbose)
+
+    def handler(_signum, _frame):
+        emitter.stop()
+
+    signal.signal(signal.SIGINT, handler)
+    signal.signal(signal.SIGTERM, handler)
+    print(
+        f"enclose target: scenario {scenario.name} as system {params.sysid} ({params.form}) on "
+        f"{params.connect} at {params.rate_hz:g} Hz",
+        file=sys.stderr,
+        flush=True,
+    )
+    return emitter.run()

@@ -1,0 +1,543 @@
+"""Vehicle response models for the fake autopilot: what a real airframe does with a setpoint.
+
+Both models integrate with a fixed step (``step(dt)``), hold no clock and use
+no randomness, so a run is reproducible. Frames: local east/north/up about the
+origin (the guidance frame's x = East, y = North); headings are NED (clockwise
+from north, radians) because that is what the autopilot works in; the
+``lateral_accel`` they report is in the guidance convention (positive turns
+counter-clockwise, to the left), as the metrics want it.
+
+Plane (ArduPlane-like, constant airspeed, no wind)
+    bank ``phi`` follows its demand with a first-order lag ``bank_lag_s`` (the
+    stock SITL plane shows roughly 0.6 s), the demand limited to
+    ``roll_limit_deg`` (ArduPlane ROLL_LIMIT_DEG); coordinated turn
+    ``psi_dot = g tan(phi) / v``, so the lateral acceleration is ``g tan(phi)``
+    (to the right for positive bank). The demand comes from
+
+    * a bank command (SET_ATTITUDE_TARGET);
+    * the GUIDED heading loop of MAV_CMD_GUIDED_CHANGE_HEADING:
+      ``phi_d = GUIDED_P x (course error)``, ``GUIDED_P`` = 5000 cdeg/rad =
+      0.873 rad/rad (ArduPlane parameter default), limited to ``atan(p3 / g)``
+      and to ROLL_LIMIT_DEG (ArduPlane ``mode_guided.cpp``);
+    * LOITER: a clockwise circle of ``loiter_radius_m`` (WP_LOITER_RAD, default
+      60 m, positive = clockwise) flown at the bank of a steady turn;
+    * CRUISE: hold the course it had when the mode was entered.
+
+Copter (ArduCopter / PX4 multicopter-like)
+    horizontal acceleration ``a = a_ff + (v_sp - v) / velocity_lag_s``, its norm
+    limited to ``accel_limit_m_s2`` (the lean-angle limit: ArduCopter ANGLE_MAX
+    30 deg gives g tan 30 = 5.7 m/s^2; PX4 MPC_ACC_HOR 3 m/s^2), optionally
+    rate-limited by ``jerk_limit_m_s3`` (ArduCopter PSC_JERK_NE, 5 m/s^3 by
+    default: a commanded acceleration arrives as a ramp). Hold (LOITER, BRAKE,
+    PX4 HOLD, or a timed-out GUIDED setpoint) is a position loop
+    ``v_sp = pos_p (p_hold - p)`` (PSC_POSXY_P = 1 /s) onto the stopping point.
+    Yaw follows a yaw-rate demand with a first-order lag, or a yaw demand by a
+    proportional loop, both limited to ``yaw_rate_limit_deg_s``. Altitude is
+    held unless the setpoint gives a climb rate.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from companion.config import ConfigError, Table
+from companion.guidance.angles import wrap_angle
+
+__all__ = [
+    "GRAVITY_M_S2",
+    "CopterParams",
+    "PlaneParams",
+    "CopterModel",
+    "PlaneModel",
+    "parse_copter_params",
+    "parse_plane_params",
+]
+
+GRAVITY_M_S2 = 9.80665  # standard gravity; ArduPilot GRAVITY_MSS
+
+
+def _require(ok: bool, field: str, message: str, value) -> None:
+    if not ok:
+        raise ConfigError(f"{field}: {message}, got {value!r}")
+
+
+def _check_positive(obj, names: tuple[str, ...]) -> None:
+    for name in names:
+        value = getattr(obj, name)
+        _require(
+            isinstance(value, int | float) and math.isfinite(value) and value > 0, name, "must be > 0", value
+        )
+
+
+@dataclass(frozen=True)
+class CopterParams:
+    """Velocity-tracking multicopter.
+
+    Attributes
+    ----------
+    velocity_lag_s : float
+        Time constant of the velocity loop (ArduCopter PSC_VELXY_P = 2 gives about 0.5 s).
+    accel_limit_m_s2 : float
+        Horizontal acceleration limit (lean-angle limit), m/s^2.
+    jerk_limit_m_s3 : float
+        Jerk limit (PSC_JERK_NE); 0 = none.
+    max_speed_m_s : float
+        Horizontal velocity setpoints are clipped to this.
+    pos_p_per_s : float
+        Position-hold gain (PSC_POSXY_P).
+    hold_speed_m_s : float
+        Speed limit while holding (LOIT_SPEED, 12.5 m/s default).
+    yaw_lag_s, yaw_rate_limit_deg_s, yaw_p_per_s : float
+        Yaw-rate lag, rate limit and the yaw loop gain.
+    climb_lag_s, climb_rate_limit_m_s : float
+        Vertical velocity lag and limit (PILOT_SPEED_UP 2.5 m/s).
+    """
+
+    velocity_lag_s: float = 0.5
+    accel_limit_m_s2: float = 5.0
+    jerk_limit_m_s3: float = 0.0
+    max_speed_m_s: float = 20.0
+    pos_p_per_s: float = 1.0
+    hold_speed_m_s: float = 12.5
+    yaw_lag_s: float = 0.2
+    yaw_rate_limit_deg_s: float = 90.0
+    yaw_p_per_s: float = 2.0
+    climb_lag_s: float = 0.5
+    climb_rate_limit_m_s: float = 2.5
+
+    def __post_init__(self) -> None:
+        _check_positive(
+            self,
+            (
+                "velocity_lag_s",
+                "accel_limit_m_s2",
+                "max_speed_m_s",
+                "pos_p_per_s",
+                "hold_speed_m_s",
+                "yaw_lag_s",
+                "yaw_rate_limit_deg_s",
+                "yaw_p_per_s",
+                "climb_lag_s",
+                "climb_rate_limit_m_s",
+            ),
+        )
+        _require(
+            math.isfinite(self.jerk_limit_m_s3) and self.jerk_limit_m_s3 >= 0.0,
+            "jerk_limit_m_s3",
+            "must be >= 0 (0 = no jerk limit)",
+            self.jerk_limit_m_s3,
+        )
+        _require(
+            self.accel_limit_m_s2 <= 3.0 * GRAVITY_M_S2,
+            "accel_limit_m_s2",
+            "is beyond any multicopter (at most 3 g)",
+            self.accel_limit_m_s2,
+        )
+
+
+@dataclass(frozen=True)
+class PlaneParams:
+    """Constant-airspeed fixed wing with a lagged, limited bank.
+
+    Attributes
+    ----------
+    airspeed_m_s : float
+        Cruise airspeed (AIRSPEED_CRUISE); equals ground speed (no wind).
+    min_airspeed_m_s, max_airspeed_m_s : float
+        Envelope for DO_CHANGE_SPEED (AIRSPEED_MIN, AIRSPEED_MAX).
+    bank_lag_s : float
+        First-order bank lag.
+    roll_limit_deg : float
+        ROLL_LIMIT_DEG.
+    guided_p : float
+        GUIDED_P in rad of bank per rad of course error.
+    loiter_radius_m : float
+        WP_LOITER_RAD; positive circles clockwise as ArduPlane does.
+    speed_lag_s : float
+        Airspeed lag after a speed change.
+    climb_rate_limit_m_s : float
+        Vertical speed used to reach a new altitude.
+    """
+
+    airspeed_m_s: float = 22.0
+    min_airspeed_m_s: float = 9.0
+    max_airspeed_m_s: float = 30.0
+    bank_lag_s: float = 0.6
+    roll_limit_deg: float = 45.0
+    guided_p: float = 0.873
+    loiter_radius_m: float = 60.0
+    speed_lag_s: float = 2.0
+    climb_rate_limit_m_s: float = 3.0
+
+    def __post_init__(self) -> None:
+        _check_positive(
+            self,
+            (
+                "airspeed_m_s",
+                "min_airspeed_m_s",
+                "max_airspeed_m_s",
+                "bank_lag_s",
+                "roll_limit_deg",
+                "guided_p",
+                "speed_lag_s",
+                "climb_rate_limit_m_s",
+            ),
+        )
+        _require(self.roll_limit_deg < 85.0, "roll_limit_deg", "must be below 85 deg", self.roll_limit_deg)
+        _require(
+            self.min_airspeed_m_s <= self.airspeed_m_s <= self.max_airspeed_m_s,
+            "airspeed_m_s",
+            "must lie in [min_airspeed_m_s, max_airspeed_m_s]",
+            self.airspeed_m_s,
+        )
+        _require(
+            math.isfinite(self.loiter_radius_m) and abs(self.loiter_radius_m) >= 1.0,
+            "loiter_radius_m",
+            "|radius| must be at least 1 m",
+            self.loiter_radius_m,
+        )
+
+
+def parse_copter_params(table: Table) -> CopterParams:
+    """The copter keys of a scenario's ``[vehicle]`` table (defaults from :class:`CopterParams`)."""
+    d = CopterParams()
+    return _build(
+        table,
+        CopterParams,
+        velocity_lag_s=table.number("velocity_lag_s", d.velocity_lag_s, positive=True),
+        accel_limit_m_s2=table.number("accel_limit_m_s2", d.accel_limit_m_s2, positive=True),
+        jerk_limit_m_s3=table.number("jerk_limit_m_s3", d.jerk_limit_m_s3, minimum=0.0),
+        max_speed_m_s=table.number("max_speed_m_s", d.max_speed_m_s, positive=True),
+        pos_p_per_s=table.number("pos_p_per_s", d.pos_p_per_s, positive=True),
+        hold_speed_m_s=table.number("hold_speed_m_s", d.hold_speed_m_s, positive=True),
+        yaw_lag_s=table.number("yaw_lag_s", d.yaw_lag_s, positive=True),
+        yaw_rate_limit_deg_s=table.number("yaw_rate_limit_deg_s", d.yaw_rate_limit_deg_s, positive=True),
+        yaw_p_per_s=table.number("yaw_p_per_s", d.yaw_p_per_s, positive=True),
+        climb_lag_s=table.number("climb_lag_s", d.climb_lag_s, positive=True),
+        climb_rate_limit_m_s=table.number("climb_rate_limit_m_s", d.climb_rate_limit_m_s, positive=True),
+    )
+
+
+def parse_plane_params(table: Table) -> PlaneParams:
+    """The plane keys of a scenario's ``[vehicle]`` table (defaults from :class:`PlaneParams`)."""
+    d = PlaneParams()
+    return _build(
+        table,
+        PlaneParams,
+        airspeed_m_s=table.number("airspeed_m_s", d.airspeed_m_s, positive=True),
+        min_airspeed_m_s=table.number("min_airspeed_m_s", d.min_airspeed_m_s, positive=True),
+        max_airspeed_m_s=table.number("max_airspeed_m_s", d.max_airspeed_m_s, positive=True),
+        bank_lag_s=table.number("bank_lag_s", d.bank_lag_s, positive=True),
+        roll_limit_deg=table.number("roll_limit_deg", d.roll_limit_deg, positive=True),
+        guided_p=table.number("guided_p", d.guided_p, positive=True),
+        loiter_radius_m=table.number("loiter_radius_m", d.loiter_radius_m),
+        speed_lag_s=table.number("speed_lag_s", d.speed_lag_s, positive=True),
+        climb_rate_limit_m_s=table.number("climb_rate_limit_m_s", d.climb_rate_limit_m_s, positive=True),
+    )
+
+
+def _build(table: Table, cls, **kwargs):
+    try:
+        return cls(**kwargs)
+    except ConfigError as exc:
+        raise ConfigError(f"{table.where}.{exc}") from None
+
+
+def _clip(x: float, limit: float) -> float:
+    return -limit if x < -limit else (limit if x > limit else x)
+
+
+class CopterModel:
+    """Multicopter tracking a velocity setpoint (see the module docstring).
+
+    State: position ``north, east, up`` (m), velocity ``vn, ve, vu`` (m/s),
+    horizontal acceleration ``an, ae`` (m/s^2), ``yaw`` (NED, rad) and
+    ``yaw_rate`` (rad/s).
+    """
+
+    def __init__(
+        self, params: CopterParams, north: float, east: float, up: float, heading_rad: float, speed_m_s: float
+    ) -> None:
+        self.p = params
+        self.north, self.east, self.up = north, east, up
+        self.vn, self.ve, self.vu = speed_m_s * math.cos(heading_rad), speed_m_s * math.sin(heading_rad), 0.0
+        self.an = self.ae = 0.0
+        self.yaw = wrap_angle(heading_rad)
+        self.yaw_rate = 0.0
+        self.saturated = False
+        # demand
+        self.mode = "hold"  # "hold" | "velocity"
+        self.hold_n, self.hold_e = north, east
+        self.hold_up = up
+        self.v_sp = (0.0, 0.0)
+        self.a_ff = (0.0, 0.0)
+        self.vu_sp: float | None = None
+        self.yaw_mode = "hold"  # "hold" | "rate" | "angle"
+        self.yaw_sp = self.yaw
+        self.yaw_rate_sp = 0.0
+
+    # ----- demands ---------------------------------------------------------------------
+    def command_velocity(
+        self, vn: float, ve: float, vd: float | None = None, an: float = 0.0, ae: float = 0.0
+    ) -> None:
+        """Track a NED velocity (m/s) with an acceleration feed-forward (m/s^2)."""
+        speed = math.hypot(vn, ve)
+        if speed > self.p.max_speed_m_s:
+            scale = self.p.max_speed_m_s / speed
+            vn, ve = vn * scale, ve * scale
+        self.mode = "velocity"
+        self.v_sp = (vn, ve)
+        self.a_ff = (an, ae)
+        if vd is None:
+            if self.vu_sp is not None:
+                self.hold_up = self.up
+            self.vu_sp = None
+        else:
+            self.vu_sp = _clip(-vd, self.p.climb_rate_limit_m_s)
+
+    def command_hold(self, at_stopping_point: bool = True) -> None:
+        """Hold position: at the stopping point of the current motion, as ArduCopter's LOITER/BRAKE do."""
+        self.mode = "hold"
+        if at_stopping_point:
+            speed = math.hypot(self.vn, self.ve)
+            stop = speed * self.p.velocity_lag_s + (speed * speed / (2.0 * self.p.accel_limit_m_s2))
+            if speed > 1e-6:
+                self.hold_n = self.north + self.vn / speed * stop
+                self.hold_e = self.east + self.ve / speed * stop
+            else:
+                self.hold_n, self.hold_e = self.north, self.east
+        if self.vu_sp is not None:
+            self.hold_up = self.up
+        self.vu_sp = None
+        self.a_ff = (0.0, 0.0)
+
+    def command_position(self, north: float, east: float, up: float | None = None) -> None:
+        self.mode = "hold"
+        self.hold_n, self.hold_e = north, east
+        if up is not None:
+            self.hold_up = up
+        self.vu_sp = None
+        self.a_ff = (0.0, 0.0)
+
+    def command_yaw_rate(self, rate_rad_s: float) -> None:
+        self.yaw_mode = "rate"
+        self.yaw_rate_sp = rate_rad_s
+
+    def command_yaw(self, yaw_rad: float) -> None:
+        self.yaw_mode = "angle"
+        self.yaw_sp = wrap_angle(yaw_rad)
+
+    def command_yaw_hold(self) -> None:
+        self.yaw_mode = "angle"
+        self.yaw_sp = self.yaw
+
+    # ----- dynamics --------------------------------------------------------------------
+    def step(self, dt: float) -> None:
+        p = self.p
+        if self.mode == "velocity":
+            vsn, vse = self.v_sp
+            ffn, ffe = self.a_ff
+        else:
+            vsn = p.pos_p_per_s * (self.hold_n - self.north)
+            vse = p.pos_p_per_s * (self.hold_e - self.east)
+            s = math.hypot(vsn, vse)
+            if s > p.hold_speed_m_s:
+                vsn, vse = vsn * p.hold_speed_m_s / s, vse * p.hold_speed_m_s / s
+            ffn = ffe = 0.0
+        dn = ffn + (vsn - self.vn) / p.velocity_lag_s
+        de = ffe + (vse - self.ve) / p.velocity_lag_s
+        mag = math.hypot(dn, de)
+        self.saturated = mag > p.accel_limit_m_s2
+        if self.saturated:
+            dn, de = dn * p.accel_limit_m_s2 / mag, de * p.accel_limit_m_s2 / mag
+        if p.jerk_limit_m_s3 > 0.0:
+            jn, je = dn - self.an, de - self.ae
+            jm = math.hypot(jn, je)
+            max_step = p.jerk_limit_m_s3 * dt
+            if jm > max_step:
+                jn, je = jn * max_step / jm, je * max_step / jm
+            self.an, self.ae = self.an + jn, self.ae + je
+        else:
+            self.an, self.ae = dn, de
+        vn0, ve0 = self.vn, self.ve
+        self.vn += self.an * dt
+        self.ve += self.ae * dt
+        self.north += 0.5 * (vn0 + self.vn) * dt
+        self.east += 0.5 * (ve0 + self.ve) * dt
+        # vertical: climb-rate demand or altitude hold
+        vu_sp = (
+            self.vu_sp
+            if self.vu_sp is not None
+            else _clip(p.pos_p_per_s * (self.hold_up - self.up), p.climb_rate_limit_m_s)
+        )
+        vu0 = self.vu
+        self.vu += (vu_sp - self.vu) * (1.0 - math.exp(-dt / p.climb_lag_s))
+        self.up += 0.5 * (vu0 + self.vu) * dt
+        # yaw
+        limit = math.radians(p.yaw_rate_limit_deg_s)
+        if self.yaw_mode == "rate":
+            rate_sp = _clip(self.yaw_rate_sp, limit)
+        else:
+            rate_sp = _clip(p.yaw_p_per_s * wrap_angle(self.yaw_sp - self.yaw), limit)
+        self.yaw_rate += (rate_sp - self.yaw_rate) * (1.0 - math.exp(-dt / p.yaw_lag_s))
+        self.yaw = wrap_angle(self.yaw + self.yaw_rate * dt)
+
+    # ----- outputs ---------------------------------------------------------------------
+    @property
+    def ground_speed_m_s(self) -> float:
+        return math.hypot(self.vn, self.ve)
+
+    @property
+    def course_ned_rad(self) -> float:
+        """Course over ground (NED); the yaw when (almost) hovering."""
+        if self.ground_speed_m_s < 0.05:
+            return self.yaw
+        return math.atan2(self.ve, self.vn)
+
+    @property
+    def lateral_accel(self) -> float:
+        """Acceleration normal to the velocity, positive to the left (CCW), m/s^2."""
+        speed = self.ground_speed_m_s
+        if speed < 0.05:
+            return 0.0
+        # ENU cross product v x a (x = east, y = north): positive = turning CCW
+        return (self.ve * self.an - self.vn * self.ae) / speed
+
+    @property
+    def attitude(self) -> tuple[float, float]:
+        """Roll and pitch (rad) that produce the horizontal acceleration at the current yaw."""
+        c, s = math.cos(self.yaw), math.sin(self.yaw)
+        a_fwd = self.an * c + self.ae * s
+        a_right = -self.an * s + self.ae * c
+        return math.atan2(a_right, GRAVITY_M_S2), -math.atan2(a_fwd, GRAVITY_M_S2)
+
+
+class PlaneModel:
+    """Constant-airspeed plane with a lagged, limited bank (see the module docstring).
+
+    State: ``north, east, up`` (m), ``heading`` (NED course, rad), ``bank`` (rad, positive
+    right wing down), ``airspeed`` (m/s).
+    """
+
+    def __init__(
+        self,
+        params: PlaneParams,
+        north: float,
+        east: float,
+        up: float,
+        heading_rad: float,
+        airspeed_m_s: float,
+    ) -> None:
+        self.p = params
+        self.north, self.east, self.up = north, east, up
+        self.heading = wrap_angle(heading_rad)
+        self.bank = 0.0
+        self.bank_rate = 0.0
+        self.airspeed = airspeed_m_s
+        self.airspeed_sp = airspeed_m_s
+        self.up_sp = up
+        self.vu = 0.0
+        self.saturated = False
+        self.bank_demand = 0.0
+        self.mode = "loiter"  # "loiter" | "course" | "bank" | "heading"
+        self.course_sp = self.heading
+        self.course_accel_limit = math.inf
+        self.bank_sp = 0.0
+        # 1 for a coordinated turn; below 1 when the rudder opposes the bank (crossed controls)
+        self.turn_efficiency = 1.0
+
+    @property
+    def roll_limit_rad(self) -> float:
+        return math.radians(self.p.roll_limit_deg)
+
+    # ----- demands ---------------------------------------------------------------------
+    def command_bank(self, bank_rad: float) -> None:
+        self.mode = "bank"
+        self.bank_sp = bank_rad
+
+    def command_course(self, course_ned_rad: float, max_lateral_accel_m_s2: float = math.inf) -> None:
+        """GUIDED heading loop onto a course over ground, bank limited to atan(a_max / g)."""
+        self.mode = "course"
+        self.course_sp = wrap_angle(course_ned_rad)
+        self.course_accel_limit = max_lateral_accel_m_s2 if max_lateral_accel_m_s2 > 0 else math.inf
+
+    def command_hold_course(self) -> None:
+        """CRUISE: hold the present course."""
+        self.command_course(self.heading)
+
+    def command_loiter(self) -> None:
+        self.mode = "loiter"
+
+    def command_airspeed(self, airspeed_m_s: float) -> None:
+        self.airspeed_sp = min(max(airspeed_m_s, self.p.min_airspeed_m_s), self.p.max_airspeed_m_s)
+
+    def command_altitude(self, up_m: float) -> None:
+        self.up_sp = up_m
+
+    # ----- dynamics --------------------------------------------------------------------
+    def _demand(self) -> tuple[float, float]:
+        """Bank demand and the limit that applies to it."""
+        limit = self.roll_limit_rad
+        if self.mode == "bank":
+            return self.bank_sp, limit
+        if self.mode == "course":
+            err = wrap_angle(self.course_sp - self.heading)
+            cap = min(limit, math.atan(self.course_accel_limit / GRAVITY_M_S2))
+            return _clip(self.p.guided_p * err, cap), limit
+        # loiter: the bank of a steady turn at WP_LOITER_RAD, positive radius clockwise
+        r = self.p.loiter_radius_m
+        return math.copysign(math.atan(self.airspeed**2 / (GRAVITY_M_S2 * abs(r))), r), limit
+
+    def step(self, dt: float) -> None:
+        demand, limit = self._demand()
+        self.saturated = abs(demand) >= limit
+        demand = _clip(demand, limit)
+        self.bank_demand = demand
+        bank0 = self.bank
+        self.bank += (demand - self.bank) * (1.0 - math.exp(-dt / self.p.bank_lag_s))
+        self.bank_rate = (self.bank - bank0) / dt
+        self.airspeed += (self.airspeed_sp - self.airspeed) * (1.0 - math.exp(-dt / self.p.speed_lag_s))
+        # coordinated turn: psi_dot = g tan(phi) / v, positive bank turns right (clockwise)
+        bank_mid = 0.5 * (bank0 + self.bank)
+        psi_dot = self.turn_efficiency * GRAVITY_M_S2 * math.tan(bank_mid) / self.airspeed
+        psi_mid = self.heading + 0.5 * psi_dot * dt
+        self.north += self.airspeed * math.cos(psi_mid) * dt
+        self.east += self.airspeed * math.sin(psi_mid) * dt
+        self.heading = wrap_angle(self.heading + psi_dot * dt)
+        self.vu = _clip(self.up_sp - self.up, self.p.climb_rate_limit_m_s)
+        self.up += self.vu * dt
+
+    # ----- outputs ---------------------------------------------------------------------
+    @property
+    def ground_speed_m_s(self) -> float:
+        return self.airspeed
+
+    @property
+    def course_ned_rad(self) -> float:
+        return self.heading
+
+    @property
+    def vn(self) -> float:
+        return self.airspeed * math.cos(self.heading)
+
+    @property
+    def ve(self) -> float:
+        return self.airspeed * math.sin(self.heading)
+
+    @property
+    def yaw(self) -> float:
+        return self.heading
+
+    @property
+    def yaw_rate(self) -> float:
+        return self.turn_efficiency * GRAVITY_M_S2 * math.tan(self.bank) / self.airspeed
+
+    @property
+    def lateral_accel(self) -> float:
+        """g tan(bank), positive to the left (CCW): a right bank gives a negative value."""
+        return -self.turn_efficiency * GRAVITY_M_S2 * math.tan(self.bank)
+
+    @property
+    def attitude(self) -> tuple[float, float]:
+        return self.bank, 0.0

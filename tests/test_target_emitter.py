@@ -1,0 +1,253 @@
+"""The scenario target (trajectory) and the stand-alone emitter ``enclose target``."""
+
+from __future__ import annotations
+
+import math
+import os
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import pytest
+
+os.environ.setdefault("MAVLINK20", "1")
+from pymavlink.dialects.v20 import ardupilotmega as mavlink  # noqa: E402
+
+from companion.config import ConfigError  # noqa: E402
+from companion.mavlink.geodesy import LocalFrame  # noqa: E402
+from companion.mavlink.units import deg_e7_to_deg  # noqa: E402
+from sim.fake_autopilot import FakeAutopilot  # noqa: E402
+from sim.scenario import TargetTrajectory, load_scenario  # noqa: E402
+from sim.target_emitter import AutopilotClock, parse_origin  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+SCENARIO = ROOT / "configs/scenarios/arducopter-maneuvering.toml"
+ENCLOSE = [sys.executable, "-m", "companion.cli"]
+
+
+def free_port(kind=socket.SOCK_STREAM) -> int:
+    s = socket.socket(socket.AF_INET, kind)
+    s.bind(("127.0.0.1", 0))
+    port = s.getsockname()[1]
+    s.close()
+    return port
+
+
+def test_trajectory_is_deterministic_and_accurate():
+    cfg = load_scenario(SCENARIO).target
+    a = TargetTrajectory(cfg, 0.01)
+    late = a.at(37.123)
+    early = a.at(5.0)  # backward query restarts from 0
+    b = TargetTrajectory(cfg, 0.01)
+    assert b.at(5.0) == early and b.at(37.123) == late
+    # heading: exact integral of a_T / v_T; position: compare with a fine explicit integration
+    h = 1e-3
+    x, y, g = cfg.east_m, cfg.north_m, math.pi / 2 - math.radians(cfg.heading_deg)
+    for k in range(int(37.123 / h)):
+        t = k * h
+        g_mid = g + 0.5 * h * cfg.maneuver.value(t) / cfg.speed_m_s
+        x += cfg.speed_m_s * math.cos(g_mid) * h
+        y += cfg.speed_m_s * math.sin(g_mid) * h
+        g += h * cfg.maneuver.value(t + 0.5 * h) / cfg.speed_m_s
+    t_end = int(37.123 / h) * h
+    ref = a.at(t_end)
+    assert math.remainder(ref.heading_rad - g, 2 * math.pi) == pytest.approx(0.0, abs=1e-4)
+    assert math.hypot(ref.east_m - x, ref.north_m - y) < 0.01
+
+
+def test_autopilot_clock_extrapolates_between_anchors():
+    clock = AutopilotClock(speedup=20.0, wall_now=100.0)
+    assert clock.now(100.5) == pytest.approx(10.0)
+    clock.anchor(3.0, 101.0)
+    assert clock.following and clock.now(101.1) == pytest.approx(5.0)
+
+
+def test_origin_parsing():
+    assert parse_origin("-35.363261,149.165230,584").lat_deg == pytest.approx(-35.363261)
+    with pytest.raises(ConfigError):
+        parse_origin("1,2")
+
+
+def _receive(sock: socket.socket, seconds: float) -> list:
+    parser = mavlink.MAVLink(None)
+    parser.robust_parsing = True
+    out = []
+    end = time.monotonic() + seconds
+    sock.settimeout(0.05)
+    while time.monotonic() < end:
+        try:
+            data, _ = sock.recvfrom(65536)
+        except TimeoutError:
+            continue
+        out += [m for m in (parser.parse_buffer(data) or []) if m.get_type() != "BAD_DATA"]
+    return out
+
+
+def test_emitter_runs_its_own_clock_without_an_autopilot():
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sock.bind(("127.0.0.1", 0))
+    port = sock.getsockname()[1]
+    proc = subprocess.Popen(
+        ENCLOSE
+        + [
+            "target",
+            "--scenario",
+            str(SCENARIO),
+            "--connect",
+            f"udpout:127.0.0.1:{port}",
+            "--origin=-35.363261,149.165230,584",
+            "--as",
+            "adsb",
+            "--speedup",
+            "10",
+            "--sysid",
+            "7",
+        ],
+        cwd=ROOT,
+        start_new_session=True,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+    )
+    try:
+        msgs = _receive(sock, 2.5)
+        gpi = [m for m in msgs if m.get_type() == "GLOBAL_POSITION_INT"]
+        adsb = [m for m in msgs if m.get_type() == "ADSB_VEHICLE"]
+        assert len(gpi) > 20 and adsb
+        assert {m.get_srcSystem() for m in msgs} == {7}
+        assert adsb[0].ICAO_address == 0xE2E001 and adsb[0].flags & 1
+        span_s = (gpi[-1].time_boot_ms - gpi[0].time_boot_ms) / 1000.0
+        assert (len(gpi) - 1) / span_s == pytest.approx(10.0, rel=0.2)  # 10 Hz of simulated time
+        # position agrees with the scenario trajectory at the stamped time
+        traj = TargetTrajectory(load_scenario(SCENARIO).target, 0.01)
+        frame = LocalFrame(load_scenario(SCENARIO).origin)
+        last = gpi[-1]
+        e, n, _ = frame.to_local(deg_e7_to_deg(last.lat), deg_e7_to_deg(last.lon), last.alt / 1000.0)
+        s = traj.at(last.time_boot_ms / 1000.0)
+        assert math.hypot(e - s.east_m, n - s.north_m) < 0.05
+    finally:
+        sock.close()
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGTERM)
+        try:
+            assert proc.wait(timeout=10) == 0
+        finally:
+            if proc.poll() is None:
+                os.killpg(proc.pid, signal.SIGKILL)
+
+
+def test_emitter_follows_the_fake_autopilot_clock_and_is_forwarded():
+    from pymavlink import mavutil
+
+    tcp_port, udp_port = free_port(), free_port(socket.SOCK_DGRAM)
+    ap = FakeAutopilot(
+        "arducopter",
+        load_scenario(SCENARIO),
+        [f"tcpin:127.0.0.1:{tcp_port}", f"udpin:127.0.0.1:{udp_port}"],
+        speedup=20.0,
+        duration_s=120.0,
+        target="external",
+        wait_for_client=False,
+    )
+    th = threading.Thread(target=ap.run, daemon=True)
+    th.start()
+    proc = subprocess.Popen(
+        ENCLOSE
+        + [
+            "target",
+            "--scenario",
+            str(SCENARIO),
+            "--connect",
+            f"udpout:127.0.0.1:{udp_port}",
+            "--origin=-35.363261,149.165230,584",
+            "--speedup",
+            "20",
+        ],
+        cwd=ROOT,
+        start_new_session=True,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+    )
+    m = None
+    try:
+        time.sleep(1.0)  # the emitter starts (its own clock at 0) while the fake is already at ~20 s
+        m = mavutil.mavlink_connection(
+            f"tcp:127.0.0.1:{tcp_port}", source_system=1, source_component=191, dialect="ardupilotmega"
+        )
+        vehicle_t = None
+        lags = []
+        end = time.monotonic() + 3.0
+        while time.monotonic() < end and len(lags) < 30:
+            msg = m.recv_match(type="GLOBAL_POSITION_INT", blocking=True, timeout=0.2)
+            if msg is None:
+                continue
+            if msg.get_srcSystem() == 1:
+                vehicle_t = msg.time_boot_ms
+            elif msg.get_srcSystem() == 2 and vehicle_t is not None:
+                lags.append(msg.time_boot_ms - vehicle_t)
+        assert len(lags) >= 10, "the emitter's target was not forwarded to the other link"
+        # following the fake's clock (within a fraction of a simulated second), not its own
+        assert max(abs(x) for x in lags[5:]) < 500
+    finally:
+        if m is not None:
+            m.close()
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGTERM)
+        try:
+            proc.wait(timeout=10)
+        finally:
+            if proc.poll() is None:
+                os.killpg(proc.pid, signal.SIGKILL)
+        ap.request_stop()
+        th.join(5)
+        ap.close()
+
+
+def test_emitter_over_tcp_waits_for_the_autopilot_and_reconnects():
+    """No autopilot yet: no traceback, it keeps trying; once one listens it connects and follows its clock."""
+    from pymavlink import mavutil
+
+    port = free_port()
+    proc = subprocess.Popen(
+        ENCLOSE + ["target", "--scenario", str(SCENARIO), "--connect", f"tcp:127.0.0.1:{port}",
+                   "--origin=-35.363261,149.165230,584", "--speedup", "20", "-v"],
+        cwd=ROOT, start_new_session=True, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )
+    ap = th = m = None
+    try:
+        time.sleep(1.5)
+        assert proc.poll() is None
+        ap = FakeAutopilot("arducopter", load_scenario(SCENARIO), [f"tcpin:127.0.0.1:{port}",
+                           f"tcpin:127.0.0.1:{(client_port := free_port())}"],
+                           speedup=20.0, duration_s=120.0, target="external")
+        th = threading.Thread(target=ap.run, daemon=True)
+        th.start()
+        m = mavutil.mavlink_connection(f"tcp:127.0.0.1:{client_port}", source_system=1, source_component=191,
+                                       dialect="ardupilotmega")
+        seen = m.recv_match(type="GLOBAL_POSITION_INT", blocking=True, timeout=4.0,
+                            condition="GLOBAL_POSITION_INT.time_boot_ms > 0")
+        got = None
+        end = time.monotonic() + 4.0
+        while time.monotonic() < end and got is None:
+            msg = m.recv_match(type="GLOBAL_POSITION_INT", blocking=True, timeout=0.5)
+            if msg is not None and msg.get_srcSystem() == 2:
+                got = msg
+        assert seen is not None and got is not None, "the emitter did not connect once the autopilot listened"
+    finally:
+        if m is not None:
+            m.close()
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGTERM)
+        try:
+            out, err = proc.communicate(timeout=10)
+        finally:
+            if proc.poll() is None:
+                os.killpg(proc.pid, signal.SIGKILL)
+        if ap is not None:
+            ap.request_stop()
+            th.join(5)
+            ap.close()
+    assert proc.returncode == 0 and "Traceback" not in err
