@@ -23,6 +23,7 @@ SUBCOMMANDS = (
     "companion.commands.bench",
     "companion.commands.fake_autopilot",
     "companion.commands.target",
+    "companion.commands.sweep",
 )
 
 

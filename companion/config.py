@@ -10,19 +10,22 @@ A case file (``configs/cases/*.toml``) has the tables
 ``[reference]``   desired range ``r_d(t)``,
 ``[maneuver]``    target lateral acceleration ``a_T(t)``,
 ``[law]``         :class:`~companion.guidance.law.LawParams`,
-``[sim]``         integration step, control period and duration.
+``[sim]``         integration step, control period and duration,
+``[sensing]``     optional: noise, telemetry rate, delay, drops and response
+                  lag (:class:`~sim.sensing.SensingConfig`); ideal without it.
 """
 
 from __future__ import annotations
 
 import math
 import tomllib
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
 from companion.guidance.law import LawParams
 from companion.guidance.reference import Reference, ReferenceError, SinusoidTerm, SumOfSinusoids
+from sim.sensing import SensingConfig
 
 __all__ = [
     "ConfigError",
@@ -36,6 +39,7 @@ __all__ = [
     "parse_law",
     "parse_reference",
     "parse_maneuver",
+    "parse_sensing",
 ]
 
 
@@ -185,6 +189,7 @@ class CaseConfig:
     maneuver: SumOfSinusoids
     law: LawParams
     sim: SimConfig
+    sensing: SensingConfig = field(default_factory=SensingConfig)
 
 
 def _terms(table: Table, sin_key: str, cos_key: str) -> tuple[SinusoidTerm, ...]:
@@ -250,6 +255,23 @@ def parse_law(table: Table) -> LawParams:
         raise ConfigError(f"{table.where}: {exc}") from None
 
 
+def parse_sensing(table: Table) -> SensingConfig:
+    """``[sensing]``: the keys of :class:`~sim.sensing.SensingConfig`; every key defaults to ideal."""
+    defaults = SensingConfig()
+    kwargs: dict[str, Any] = {}
+    for f in fields(SensingConfig):
+        default = getattr(defaults, f.name)
+        if f.name == "seed":
+            kwargs[f.name] = table.integer(f.name, default, minimum=0)
+        else:
+            kwargs[f.name] = table.number(f.name, default, minimum=0.0)
+    table.done()
+    try:
+        return SensingConfig(**kwargs)
+    except ValueError as exc:
+        raise ConfigError(f"{table.where}: {exc}") from None
+
+
 def parse_engagement(table: Table) -> EngagementConfig:
     cfg = EngagementConfig(
         pursuer_speed_m_s=table.number("pursuer_speed_m_s", positive=True),
@@ -289,6 +311,7 @@ def parse_case(root: Table, name: str) -> CaseConfig:
     maneuver = parse_maneuver(root.table("maneuver", required=False))
     law = parse_law(root.table("law", required=False))
     sim = parse_sim(root.table("sim"))
+    sensing = parse_sensing(root.table("sensing", required=False))
     root.raw("description", "")
     root.done()
     if engagement.target_speed_m_s == 0.0 and (maneuver.constant != 0.0 or maneuver.terms):
@@ -300,7 +323,7 @@ def parse_case(root: Table, name: str) -> CaseConfig:
             f"{root.where}: the paper assumes v_P > v_T; got v_P = {engagement.pursuer_speed_m_s} m/s, "
             f"v_T = {engagement.target_speed_m_s} m/s"
         )
-    return CaseConfig(name, engagement, reference, maneuver, law, sim)
+    return CaseConfig(name, engagement, reference, maneuver, law, sim, sensing)
 
 
 def load_case(path: str | Path) -> CaseConfig:

@@ -13,23 +13,30 @@ x_T, y_T       m       v_T (cos gamma_T, sin gamma_T)
 gamma_T        rad     a_T(t) / v_T  (zero for a still target)
 =============  ======  ==============================================
 
-Fixed-step classical RK4; the law is evaluated every ``control_period_s`` on
-the exact state and its command is held (zero-order hold) until the next one.
+Fixed-step classical RK4; the law is evaluated every ``control_period_s`` and
+its command is held (zero-order hold) until the next one. With the case's
+``[sensing]`` ideal (the default) the law sees the exact state and the command
+is applied at once; otherwise the law sees the reports of
+:class:`sim.sensing.Sensor` and the applied acceleration lags the command
+(:class:`sim.sensing.FirstOrderLag`). The recorded series and the metrics
+always describe the true state.
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Callable
 
 import numpy as np
 
 from companion.config import CaseConfig
 from companion.guidance.kinematics import PlanarState, relative_state
 from companion.guidance.law import EnclosingLaw
+from companion.guidance.protocol import GuidanceLaw
 from companion.guidance.reference import SumOfSinusoids
 from companion.metrics import Metrics, compute_metrics
+from sim.sensing import FirstOrderLag, Sensor
 
 __all__ = ["EngagementResult", "simulate", "initial_states", "SERIES"]
 
@@ -95,17 +102,19 @@ def _derivative(state: list[float], t: float, a_p: float, v_p: float, v_t: float
 
 
 def _rk4(state: list[float], t: float, h: float, a_p: float, v_p: float, v_t: float,
-         maneuver: SumOfSinusoids) -> list[float]:
-    k1 = _derivative(state, t, a_p, v_p, v_t, maneuver)
-    k2 = _derivative([s + 0.5 * h * k for s, k in zip(state, k1)], t + 0.5 * h, a_p, v_p, v_t, maneuver)
-    k3 = _derivative([s + 0.5 * h * k for s, k in zip(state, k2)], t + 0.5 * h, a_p, v_p, v_t, maneuver)
-    k4 = _derivative([s + h * k for s, k in zip(state, k3)], t + h, a_p, v_p, v_t, maneuver)
+         maneuver: SumOfSinusoids, a_stages: tuple[float, float, float] | None = None) -> list[float]:
+    # a_stages: the applied a_P at t, t + h/2 and t + h when it lags the command.
+    a0, a_mid, a_end = (a_p, a_p, a_p) if a_stages is None else a_stages
+    k1 = _derivative(state, t, a0, v_p, v_t, maneuver)
+    k2 = _derivative([s + 0.5 * h * k for s, k in zip(state, k1)], t + 0.5 * h, a_mid, v_p, v_t, maneuver)
+    k3 = _derivative([s + 0.5 * h * k for s, k in zip(state, k2)], t + 0.5 * h, a_mid, v_p, v_t, maneuver)
+    k4 = _derivative([s + h * k for s, k in zip(state, k3)], t + h, a_end, v_p, v_t, maneuver)
     return [s + h / 6.0 * (a + 2.0 * b + 2.0 * c + d) for s, a, b, c, d in zip(state, k1, k2, k3, k4)]
 
 
 def simulate(
     case: CaseConfig,
-    law: EnclosingLaw | None = None,
+    law: GuidanceLaw | None = None,
     *,
     duration_s: float | None = None,
     progress: Callable[[float], None] | None = None,
@@ -116,8 +125,9 @@ def simulate(
     ----------
     case : CaseConfig
         Geometry, reference, maneuver, law parameters and step sizes.
-    law : EnclosingLaw, optional
-        The law object to drive; a fresh one from ``case.law`` by default.
+    law : GuidanceLaw, optional
+        The law object to drive (the enclosing law or a baseline); a fresh
+        :class:`EnclosingLaw` from ``case.law`` by default.
     duration_s : float, optional
         Overrides ``case.sim.duration_s``.
     progress : callable, optional
@@ -132,6 +142,9 @@ def simulate(
     duration = case.sim.duration_s if duration_s is None else duration_s
     n_control = int(math.floor(duration / period + 1e-9))
     reference, maneuver = case.reference, case.maneuver
+    sensing = case.sensing
+    sensor = None if sensing.ideal_measurement else Sensor(sensing, period)
+    lag = FirstOrderLag(sensing.response_lag_s, h) if sensing.response_lag_s > 0.0 else None
 
     state = [pursuer.x_m, pursuer.y_m, pursuer.heading_rad, target.x_m, target.y_m, target.heading_rad]
     rows: list[tuple] = []
@@ -143,10 +156,12 @@ def simulate(
         t_state = PlanarState(state[3], state[4], v_t, state[5])
         rel = relative_state(p_state, t_state)
         ref = reference.at(t)
-        cmd = law.step(period, rel, ref)
+        measured = rel if sensor is None else relative_state(*sensor.observe(k, p_state, t_state))
+        cmd = law.step(period, measured, ref)
         rows.append((
             t, state[0], state[1], state[2], state[3], state[4], state[5],
-            rel.range_m, ref.r_d_m, cmd.range_error, cmd.range_error_rate, rel.look_angle_rad,
+            rel.range_m, ref.r_d_m, rel.range_m - ref.r_d_m, rel.range_rate_m_s - ref.r_d_dot_m_s,
+            rel.look_angle_rad,
             rel.los_rate_rad_s, maneuver.value(t),
             cmd.lateral_accel, cmd.nominal_accel, cmd.robust_accel, cmd.sliding_surface,
             cmd.twisting_integral, cmd.saturated, cmd.singular,
@@ -154,7 +169,8 @@ def simulate(
         if k == n_control:
             break
         for _ in range(per_control):
-            state = _rk4(state, step_index * h, h, cmd.lateral_accel, v_p, v_t, maneuver)
+            stages = None if lag is None else lag.stages(cmd.lateral_accel)
+            state = _rk4(state, step_index * h, h, cmd.lateral_accel, v_p, v_t, maneuver, stages)
             step_index += 1
         if progress is not None and k % report_every == 0:
             progress(k / n_control)

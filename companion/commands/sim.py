@@ -27,6 +27,9 @@ def register(sub) -> None:
     p.add_argument("--plot", metavar="DIR", help="write the paper-style PNG figures here")
     p.add_argument("--json", action="store_true", help="print one JSON object of metrics")
     p.add_argument("--csv", metavar="FILE", help="write the time series as CSV")
+    p.add_argument("--law", default="sdre-ismc", metavar="NAME",
+                   help="guidance law: sdre-ismc (default), lyapunov-vf or fblin-pd; the baselines fly "
+                        "under the case's a_max_m_s2")
     p.set_defaults(func=run)
 
 
@@ -59,8 +62,13 @@ def run(args) -> int:
         if not duration > 0:
             raise UserError(f"--duration must be positive, got {duration}")
         case = dataclasses.replace(case, sim=make_sim_config(dt, period, duration, "command line"))
+    from companion.guidance.registry import LAW_NAMES, make_law
+
+    if args.law not in LAW_NAMES:
+        raise UserError(f"--law must be one of {', '.join(LAW_NAMES)}, got {args.law!r}")
+    law = make_law(args.law, case.law)
     start = time.perf_counter()
-    result = simulate(case, progress=ProgressBar(f"sim {case.name}"))
+    result = simulate(case, law=law, progress=ProgressBar(f"sim {case.name}"))
     wall = time.perf_counter() - start
     metrics = metrics_with_wall_time(result.metrics(), wall)
     if args.csv:

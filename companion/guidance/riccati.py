@@ -24,6 +24,10 @@ enters the law [nominal_controller].
 :func:`solve_closed_form` is the fast path (a few microseconds, no allocation of
 arrays); :func:`solve_scipy` wraps :func:`scipy.linalg.solve_continuous_are` and
 serves as the oracle in the tests and as a selectable backend.
+:func:`closed_form_gains_batch` evaluates the same closed form on arrays of
+states (the batch simulator's path); both call one formula for the entries
+the gain row needs, :func:`_closed_form_gain_entries`, so there is a single
+copy to maintain.
 """
 
 from __future__ import annotations
@@ -38,6 +42,7 @@ __all__ = [
     "RiccatiSolution",
     "solve_closed_form",
     "solve_scipy",
+    "closed_form_gains_batch",
     "system_matrices",
     "residual",
     "BACKENDS",
@@ -108,16 +113,51 @@ def solve_closed_form(
         Input weight R.
     """
     _check_inputs(a, s, c, lam, q1, q2, r)
-    k = s * s / r
-    root = math.sqrt(a * a + k * q1)
-    p12 = (a + root) / k
-    p22 = math.sqrt((2.0 * p12 + q2) / k)
+    k, root, p12, p22, p23 = _closed_form_gain_entries(math.sqrt, a, s, c, lam, q1, q2, r)
     p11 = p22 * root
-    p23 = c * (p12 + lam * p22) / (root + lam * lam + lam * k * p22)
     p13 = -c * p22 + (lam + k * p22) * p23
     p33 = (2.0 * c * p23 - k * p23 * p23) / (2.0 * lam)
     g = s / r
     return RiccatiSolution(p11, p12, p13, p22, p23, p33, g * p12, g * p22, g * p23)
+
+
+def _closed_form_gain_entries(sqrt: Callable, a, s, c, lam, q1, q2, r) -> tuple:
+    """``k, root, p12, p22, p23``: the entries the gain row needs, for floats or arrays alike."""
+    k = s * s / r
+    root = sqrt(a * a + k * q1)
+    p12 = (a + root) / k
+    p22 = sqrt((2.0 * p12 + q2) / k)
+    p23 = c * (p12 + lam * p22) / (root + lam * lam + lam * k * p22)
+    return k, root, p12, p22, p23
+
+
+def closed_form_gains_batch(
+    a: np.ndarray, s: np.ndarray, c: np.ndarray, lam: float, q1: float, q2: float, r: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Gain rows ``K = R^-1 B^T P`` of [ARE] for arrays of states, by the closed form.
+
+    Element by element the same arithmetic as :func:`solve_closed_form`
+    (``a``, ``s``, ``c`` are arrays of one shape; the weights are shared).
+    Returns ``(k_rho, k_rhodot, k_eta)``.
+
+    Raises
+    ------
+    RiccatiError
+        If any element has no stabilising solution (non-finite state, ``s = 0``
+        or ``a < 0``), naming the first such element.
+    """
+    a = np.asarray(a, dtype=float)
+    s = np.asarray(s, dtype=float)
+    c = np.asarray(c, dtype=float)
+    # One pass for the common case: the sum is finite only if every term is.
+    if not (np.isfinite(np.sum(a) + np.sum(s) + np.sum(c)) and np.all(s != 0.0) and np.all(a >= 0.0)):
+        bad = ~(np.isfinite(a) & np.isfinite(s) & np.isfinite(c) & (s != 0.0) & (a >= 0.0))
+        i = int(np.flatnonzero(bad.ravel())[0]) if np.any(bad) else 0
+        _check_inputs(float(a.ravel()[i]), float(s.ravel()[i]), float(c.ravel()[i]), lam, q1, q2, r)
+    _check_inputs(0.0, 1.0, 0.0, lam, q1, q2, r)  # the shared weights
+    _, _, p12, p22, p23 = _closed_form_gain_entries(np.sqrt, a, s, c, lam, q1, q2, r)
+    g = s / r
+    return g * p12, g * p22, g * p23
 
 
 def system_matrices(a: float, s: float, c: float, lam: float) -> tuple[np.ndarray, np.ndarray]:

@@ -1,0 +1,290 @@
+"""Vectorised guidance laws: N engagements advanced by one step in numpy.
+
+Each class here is the array counterpart of a scalar law and takes the same
+parameters: :class:`BatchEnclosingLaw` of
+:class:`~companion.guidance.law.EnclosingLaw` (SDRE nominal input [ARE],
+[nominal_controller], plus super-twisting on the integral manifold
+[switchingsurface]), :class:`BatchVectorFieldLaw` and
+:class:`BatchFeedbackLinearisingLaw` of the baselines. The baselines evaluate
+the very formulas of :mod:`companion.guidance.baselines`; the enclosing law
+repeats :meth:`EnclosingLaw.step` operation by operation, in the same order,
+so that both paths round alike (the batch simulator's tests hold them to
+1e-9).
+
+The relative state is given by the sines and cosines of the angles rather
+than the angles: the batch simulator forms them from Cartesian components
+(``cos theta = dx / r``) and never calls ``atan2`` in the loop.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from companion.guidance.baselines import (
+    ARRAY_OPS,
+    FeedbackLinearisingParams,
+    FeedbackLinearisingRangeLaw,
+    LyapunovVectorFieldLaw,
+    VectorFieldParams,
+    feedback_linearising_accel,
+    initial_circulation,
+    vector_field_accel,
+)
+from companion.guidance.law import EnclosingLaw, GuidanceError, LawParams
+from companion.guidance.protocol import GuidanceLaw
+from companion.guidance.riccati import RiccatiError, closed_form_gains_batch
+
+__all__ = [
+    "BatchRelativeState",
+    "BatchReference",
+    "BatchCommand",
+    "BatchEnclosingLaw",
+    "BatchVectorFieldLaw",
+    "BatchFeedbackLinearisingLaw",
+    "make_batch_law",
+]
+
+
+@dataclass(frozen=True, slots=True)
+class BatchRelativeState:
+    """Relative state [engdyn] of N engagements; every attribute is an array of shape (N,).
+
+    Angles are represented by their cosine and sine: ``theta`` (LOS, pursuer to
+    target), ``sigma`` (look angle ``gamma_P - theta``) and ``aspect``
+    (``gamma_T - theta``).
+    """
+
+    range_m: np.ndarray
+    cos_theta: np.ndarray
+    sin_theta: np.ndarray
+    cos_sigma: np.ndarray
+    sin_sigma: np.ndarray
+    cos_aspect: np.ndarray
+    sin_aspect: np.ndarray
+    range_rate_m_s: np.ndarray
+    los_rate_rad_s: np.ndarray
+    pursuer_speed_m_s: np.ndarray
+    target_speed_m_s: np.ndarray
+
+    @classmethod
+    def from_cartesian(cls, px: np.ndarray, py: np.ndarray, cos_gp: np.ndarray, sin_gp: np.ndarray,
+                       v_p: np.ndarray, tx: np.ndarray, ty: np.ndarray, cos_gt: np.ndarray,
+                       sin_gt: np.ndarray, v_t: np.ndarray) -> BatchRelativeState:
+        """From both vehicles' positions, heading cosines/sines and speeds, by [rdot] and [thetadot]."""
+        dx = tx - px
+        dy = ty - py
+        r = np.sqrt(dx * dx + dy * dy)
+        if not np.all(r > 0.0):
+            i = int(np.flatnonzero(~(r > 0.0))[0])
+            raise GuidanceError(f"engagement {i}: range must be positive, got {r[i]!r} m")
+        ct = dx / r
+        st = dy / r
+        # sin(a - b) = sin a cos b - cos a sin b, and so on: no angle is formed.
+        cs = cos_gp * ct + sin_gp * st
+        ss = sin_gp * ct - cos_gp * st
+        ca = cos_gt * ct + sin_gt * st
+        sa = sin_gt * ct - cos_gt * st
+        rdot = v_t * ca - v_p * cs
+        thetadot = (v_t * sa - v_p * ss) / r
+        return cls(r, ct, st, cs, ss, ca, sa, rdot, thetadot, v_p, v_t)
+
+
+@dataclass(frozen=True, slots=True)
+class BatchReference:
+    """``r_d`` (m), ``r_d'`` (m/s), ``r_d''`` (m/s^2) of N engagements at one instant (arrays or floats)."""
+
+    r_d_m: np.ndarray
+    r_d_dot_m_s: np.ndarray
+    r_d_ddot_m_s2: np.ndarray
+
+
+@dataclass(frozen=True, slots=True)
+class BatchCommand:
+    """The outputs of one batch step that the simulator and the metrics need.
+
+    ``lateral_accel`` is the saturated ``a_P`` (m/s^2), ``saturated`` and
+    ``singular`` the flags of :class:`~companion.guidance.law.Command`.
+    """
+
+    lateral_accel: np.ndarray
+    saturated: np.ndarray
+    singular: np.ndarray
+
+
+def _check_finite(rel: BatchRelativeState, ref: BatchReference) -> None:
+    # One pass for the common case: the sum is finite only if every term is.
+    total = (np.sum(rel.range_m) + np.sum(rel.range_rate_m_s) + np.sum(rel.los_rate_rad_s)
+             + np.sum(rel.sin_sigma) + np.sum(ref.r_d_m) + np.sum(ref.r_d_dot_m_s)
+             + np.sum(ref.r_d_ddot_m_s2))
+    if np.isfinite(total):
+        return
+    ok = (np.isfinite(rel.range_m) & np.isfinite(rel.range_rate_m_s) & np.isfinite(rel.los_rate_rad_s)
+          & np.isfinite(rel.sin_sigma) & np.isfinite(ref.r_d_m) & np.isfinite(ref.r_d_dot_m_s)
+          & np.isfinite(ref.r_d_ddot_m_s2))
+    if not np.all(ok):
+        i = int(np.flatnonzero(~ok)[0])
+        raise GuidanceError(f"engagement {i}: non-finite input to the law")
+
+
+class BatchEnclosingLaw:
+    """:class:`~companion.guidance.law.EnclosingLaw` for N engagements sharing one :class:`LawParams`.
+
+    The same integrators (eta, S, w), the same anti-windup and curvature modes
+    and the same singularity guard, element by element. Only the closed-form
+    Riccati backend is vectorised; ``riccati = "scipy"`` is refused. All N
+    engagements start together: the first :meth:`step` after :meth:`reset`
+    anchors every manifold.
+    """
+
+    def __init__(self, params: LawParams, n: int) -> None:
+        if params.riccati != "closed_form":
+            raise ValueError(
+                f"the batch enclosing law vectorises only the closed-form Riccati solution; got "
+                f"riccati = {params.riccati!r} (run it through the scalar simulator)"
+            )
+        self.params = params
+        self.n = n
+        self.reset()
+
+    def reset(self) -> None:
+        p, n = self.params, self.n
+        self._started = False
+        self._eta = np.full(n, p.eta0)
+        self._s_surface = np.zeros(n)
+        self._w = np.zeros(n)
+        zeros = np.zeros(n)
+        self._prev = (zeros, zeros, zeros, zeros, zeros, np.zeros(n, dtype=bool))
+        self._decay: tuple[float, float] | None = None
+
+    def step(self, dt_s: float, rel: BatchRelativeState, ref: BatchReference) -> BatchCommand:
+        """Advance all N laws by ``dt_s``; the operations of :meth:`EnclosingLaw.step`, in its order."""
+        p = self.params
+        _check_finite(rel, ref)
+        rho = rel.range_m - ref.r_d_m
+        rhodot = rel.range_rate_m_s - ref.r_d_dot_m_s
+        thetadot = rel.los_rate_rad_s
+        a = thetadot * thetadot
+        s_true = rel.sin_sigma
+        abs_s = np.abs(s_true)
+        singular = abs_s < p.min_abs_sin_look
+        # copysign(max(|s|, floor), s) is s itself above the floor: the scalar law's clamp.
+        s = np.copysign(np.maximum(abs_s, p.min_abs_sin_look), s_true)
+
+        if self._started:
+            if not (dt_s > 0.0 and math.isfinite(dt_s)):
+                raise GuidanceError(f"the step dt must be positive and finite, got {dt_s!r} s")
+            # One scalar factor, computed with the scalar law's math.exp, for bit-equal eta.
+            if self._decay is None or self._decay[0] != dt_s:
+                self._decay = (dt_s, math.exp(-p.lam * dt_s))
+            self._eta = self._eta * self._decay[1]
+        eta = self._eta
+        if p.curvature == "known":
+            c = (ref.r_d_m * a - ref.r_d_ddot_m_s2) / eta
+            drift = a * rho + c * eta
+        else:
+            c = np.zeros(self.n)
+            drift = a * rho + 0.0 * eta
+
+        if self._started:
+            rho0, rhodot0, drift0, s0, a_pn0, saturated0 = self._prev
+            integral_second = dt_s * (0.5 * (drift0 + drift) + 0.5 * (s0 + s_true) * a_pn0)
+            s_prev = self._s_surface
+            w_new = self._w - p.alpha2 * dt_s * np.sign(s_prev)
+            increment = p.l2 * ((rhodot - rhodot0) - integral_second)
+            if p.l1 != 0.0:
+                integral_rhodot = 0.5 * dt_s * (rhodot0 + rhodot)
+                increment = p.l1 * ((rho - rho0) - integral_rhodot) + increment
+            s_new = s_prev + increment
+            if p.anti_windup == "freeze":
+                self._w = np.where(saturated0, self._w, w_new)
+                self._s_surface = np.where(saturated0, s_prev, s_new)
+            else:
+                self._w, self._s_surface = w_new, s_new
+        self._started = True
+
+        try:
+            k_rho, k_rhodot, k_eta = closed_form_gains_batch(a, s, c, p.lam, p.q1, p.q2, p.r_weight)
+        except RiccatiError as exc:
+            raise GuidanceError(f"no Riccati solution in the batch: {exc}") from exc
+        a_pn = -(k_rho * rho + k_rhodot * rhodot + k_eta * eta)
+        surface = self._s_surface
+        switching = np.copysign(p.alpha1 * np.abs(surface) ** p.beta, surface)
+        a_pd = (self._w - switching) / (p.l2 * s)
+        total = a_pn + a_pd
+        limit = p.a_max_m_s2
+        saturated = np.abs(total) > limit
+        a_p = np.minimum(np.maximum(total, -limit), limit)
+        self._prev = (rho, rhodot, drift, s_true, a_pn, saturated)
+        return BatchCommand(a_p, saturated, singular)
+
+
+class BatchVectorFieldLaw:
+    """:class:`~companion.guidance.baselines.LyapunovVectorFieldLaw` for N engagements."""
+
+    def __init__(self, params: VectorFieldParams, n: int) -> None:
+        self.params = params
+        self.n = n
+        self.reset()
+
+    def reset(self) -> None:
+        self._circulation: np.ndarray | None = None
+
+    def step(self, dt_s: float, rel: BatchRelativeState, ref: BatchReference) -> BatchCommand:
+        p = self.params
+        _check_finite(rel, ref)
+        if self._circulation is None:
+            self._circulation = initial_circulation(p.circulation, rel.los_rate_rad_s, ARRAY_OPS)
+        a_unsat = vector_field_accel(
+            ARRAY_OPS, rel.range_m, rel.cos_theta, rel.sin_theta, rel.cos_sigma, rel.sin_sigma,
+            rel.cos_aspect, rel.sin_aspect, rel.range_rate_m_s, rel.los_rate_rad_s,
+            rel.pursuer_speed_m_s, rel.target_speed_m_s, ref.r_d_m, ref.r_d_dot_m_s,
+            self._circulation, p.heading_gain_rad_s,
+        )
+        a_p, saturated = ARRAY_OPS.saturate(a_unsat, p.a_max_m_s2)
+        return BatchCommand(a_p, saturated, np.zeros(self.n, dtype=bool))
+
+
+class BatchFeedbackLinearisingLaw:
+    """:class:`~companion.guidance.baselines.FeedbackLinearisingRangeLaw` for N engagements."""
+
+    def __init__(self, params: FeedbackLinearisingParams, n: int) -> None:
+        self.params = params
+        self.n = n
+
+    def reset(self) -> None:
+        """Nothing to forget: the law has no state."""
+
+    def step(self, dt_s: float, rel: BatchRelativeState, ref: BatchReference) -> BatchCommand:
+        p = self.params
+        _check_finite(rel, ref)
+        a_unsat, singular = feedback_linearising_accel(
+            ARRAY_OPS, rel.range_m, rel.range_rate_m_s, rel.los_rate_rad_s, rel.sin_sigma,
+            ref.r_d_m, ref.r_d_dot_m_s, ref.r_d_ddot_m_s2, p.kp, p.kd, p.min_abs_sin_look,
+        )
+        a_p, saturated = ARRAY_OPS.saturate(a_unsat, p.a_max_m_s2)
+        return BatchCommand(a_p, saturated, singular)
+
+
+BatchLaw = BatchEnclosingLaw | BatchVectorFieldLaw | BatchFeedbackLinearisingLaw
+
+
+def make_batch_law(law: GuidanceLaw, n: int) -> BatchLaw:
+    """The vectorised counterpart of the scalar law object ``law``, for ``n`` engagements.
+
+    Raises
+    ------
+    TypeError
+        If ``law`` has no vectorised version (run it through the scalar simulator).
+    ValueError
+        If its parameters select a path that is not vectorised (the scipy Riccati backend).
+    """
+    if isinstance(law, EnclosingLaw):
+        return BatchEnclosingLaw(law.params, n)
+    if isinstance(law, LyapunovVectorFieldLaw):
+        return BatchVectorFieldLaw(law.params, n)
+    if isinstance(law, FeedbackLinearisingRangeLaw):
+        return BatchFeedbackLinearisingLaw(law.params, n)
+    raise TypeError(f"no vectorised version of {type(law).__name__}; use sim.engagement.simulate")

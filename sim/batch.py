@@ -1,0 +1,455 @@
+"""Vectorised batch simulator: N planar engagements advanced together in numpy.
+
+The same model as :func:`sim.engagement.simulate` -- two constant-speed
+unicycles in Cartesian coordinates, classical RK4 with a fixed step, the law
+evaluated every control period with its command held, optional sensing and
+response lag (:mod:`sim.sensing`) -- written on arrays of one value per
+engagement. The engagements may differ in geometry, speeds, reference
+``r_d(t)``, maneuver ``a_T(t)`` and sensing; they share the step sizes, the
+duration and the law (one parameter set), which is one of the laws with a
+vectorised version in :mod:`companion.guidance.batch` (the enclosing law and
+both baselines).
+
+Two things differ from the scalar path, both at the level of rounding:
+
+* angles enter only through their cosine and sine. The relative state is
+  formed from Cartesian components (``cos theta = dx / r``), and the RK4 stage
+  headings ``gamma + delta`` are rotations of ``(cos gamma, sin gamma)`` by
+  Taylor polynomials of ``delta``, exact to double precision for ``|delta| <=
+  0.02`` (a 10 ms step at 10 g and 40 m/s gives 0.012); an engagement whose
+  turn-rate bound exceeds that gets ``cos`` and ``sin`` directly. The
+  heading's own cosine and sine are carried to the next step by the stage-4
+  rotation, corrected by the step's small remainder, and recomputed with
+  ``cos``/``sin`` every ``RESYNC_STEPS`` steps, so their error stays at a few
+  units in the last place. Transcendental calls would otherwise dominate the
+  cost;
+* metrics are streamed by :class:`~companion.metrics.MetricsAccumulator`
+  instead of computed from stored series.
+
+The test suite holds batch and scalar results to 1e-9 on the paper cases and
+on engagements with sensing, lag and the baselines.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from collections.abc import Callable, Sequence
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass
+from multiprocessing import get_context
+
+import numpy as np
+
+from companion.config import CaseConfig
+from companion.guidance.batch import BatchReference, BatchRelativeState, make_batch_law
+from companion.guidance.law import EnclosingLaw
+from companion.guidance.protocol import GuidanceLaw
+from companion.guidance.reference import SumOfSinusoids
+from companion.metrics import Metrics, MetricsAccumulator
+from sim.engagement import initial_states
+from sim.sensing import BatchSensor
+
+__all__ = ["BatchResult", "simulate_batch", "RECORDED"]
+
+#: Series kept with ``record=True``, each of shape (samples, N).
+RECORDED = ("t", "pursuer_x", "pursuer_y", "pursuer_heading", "target_x", "target_y", "target_heading",
+            "range", "rho", "a_P", "saturated")
+
+# Steps between exact recomputations of the headings' cosines and sines.
+RESYNC_STEPS = 16
+
+# Largest |delta| (rad) for which the degree-7/8 Taylor polynomials of sin and
+# cos are exact to double precision: the first omitted terms, d^9/9! and
+# d^10/10!, are below 2e-21, far under the last bit of sin d and cos d.
+_SMALL_ANGLE = 0.02
+
+# Engagements per numpy pass: larger arrays spill the caches and make every
+# temporary an allocation that the C library returns to the system.
+CHUNK = 5000
+
+
+@dataclass
+class BatchResult:
+    """Per-engagement metrics in input order, and the recorded series if asked for."""
+
+    metrics: list[Metrics]
+    series: dict[str, np.ndarray] | None = None
+
+
+class _SinusoidBank:
+    """N sums of sinusoids ``c0 + sum s sin(w t) + c cos(w t)`` evaluated at one shared time.
+
+    Terms are padded with zeros to a common count, which adds exact zeros.
+    A term whose frequency is the same in every engagement is evaluated with
+    one scalar ``math.sin``/``math.cos``, as the scalar simulator does.
+    """
+
+    def __init__(self, signals: Sequence[SumOfSinusoids]) -> None:
+        n = len(signals)
+        k = max((len(s.terms) for s in signals), default=0)
+        self.constant = np.array([s.constant for s in signals], dtype=float)
+        self.omega = np.zeros((k, n))
+        self.sin = np.zeros((k, n))
+        self.cos = np.zeros((k, n))
+        for j, s in enumerate(signals):
+            for i, term in enumerate(s.terms):
+                self.omega[i, j] = term.omega_rad_s
+                self.sin[i, j], self.cos[i, j] = term.sin_coeff, term.cos_coeff
+        # A zero term (padding, or a still target's maneuver) adds exactly zero at any
+        # frequency: give it its column's frequency so the column stays uniform.
+        self.uniform = []
+        for i in range(k):
+            live = (self.sin[i] != 0.0) | (self.cos[i] != 0.0)
+            freqs = np.unique(self.omega[i][live])
+            if freqs.size <= 1:
+                self.omega[i][~live] = freqs[0] if freqs.size else 0.0
+            self.uniform.append(freqs.size <= 1)
+        self.bound = np.abs(self.constant) + np.sum(np.hypot(self.sin, self.cos), axis=0)
+
+    def _trig(self, i: int, t: float) -> tuple:
+        if self.uniform[i]:
+            wt = float(self.omega[i, 0]) * t
+            return math.sin(wt), math.cos(wt)
+        wt = self.omega[i] * t
+        return np.sin(wt), np.cos(wt)
+
+    def value(self, t: float) -> np.ndarray:
+        out = self.constant
+        for i in range(self.omega.shape[0]):
+            sn, cs = self._trig(i, t)
+            out = out + (self.sin[i] * sn + self.cos[i] * cs)
+        return out
+
+    def derivatives(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        v, d1, d2 = self.constant, np.zeros_like(self.constant), np.zeros_like(self.constant)
+        for i in range(self.omega.shape[0]):
+            w = self.omega[i]
+            sn, cs = self._trig(i, t)
+            a, b = self.sin[i], self.cos[i]
+            v = v + (a * sn + b * cs)
+            d1 = d1 + w * (a * cs - b * sn)
+            d2 = d2 - w * w * (a * sn + b * cs)
+        return v, d1, d2
+
+
+def _sincos_small(d: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``sin d`` and ``cos d`` for ``|d| <= 0.02`` by Taylor polynomials (Horner in ``d^2``)."""
+    d2 = d * d
+    s = d + d * (d2 * (-1.0 / 6.0 + d2 * (1.0 / 120.0 + d2 * (-1.0 / 5040.0))))
+    c = 1.0 + d2 * (-0.5 + d2 * (1.0 / 24.0 + d2 * (-1.0 / 720.0 + d2 * (1.0 / 40320.0))))
+    return s, c
+
+
+def _rotate_tiny(cg: np.ndarray, sg: np.ndarray, e: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Rotation by ``|e| <= 1e-4``: ``sin e = e - e^3/6``, ``cos e = 1 - e^2/2`` (next terms < 1e-20)."""
+    e2 = e * e
+    s = e - e * e2 * (1.0 / 6.0)
+    c = 1.0 - 0.5 * e2
+    return cg * c - sg * s, sg * c + cg * s
+
+
+class _Rotator:
+    """``cos`` and ``sin`` of ``gamma + delta`` from those of ``gamma``, per engagement.
+
+    Engagements whose half-step angle can exceed the polynomial's range (a
+    slow target with a strong maneuver turns fast) get ``cos``/``sin`` directly;
+    only those few are recomputed, by index.
+    """
+
+    def __init__(self, bound_half_delta: np.ndarray) -> None:
+        self.direct = np.flatnonzero(bound_half_delta > _SMALL_ANGLE)
+
+    def _fix(self, out_c: np.ndarray, out_s: np.ndarray, g: np.ndarray, angle_offset: np.ndarray):
+        if self.direct.size:
+            i = self.direct
+            angle = g[i] + angle_offset[i]
+            out_c[i] = np.cos(angle)
+            out_s[i] = np.sin(angle)
+        return out_c, out_s
+
+    def half(self, g: np.ndarray, cg: np.ndarray, sg: np.ndarray, d: np.ndarray):
+        s, c = _sincos_small(d)
+        out_c, out_s = self._fix(cg * c - sg * s, sg * c + cg * s, g, d)
+        return out_c, out_s, s, c
+
+    def double(self, g: np.ndarray, cg: np.ndarray, sg: np.ndarray, d: np.ndarray, s: np.ndarray,
+               c: np.ndarray):
+        """Rotation by ``2 d`` given ``sin d``, ``cos d`` (``h w = 2 (h/2) w`` exactly in floating point)."""
+        s2 = 2.0 * s * c
+        c2 = 1.0 - 2.0 * s * s
+        return self._fix(cg * c2 - sg * s2, sg * c2 + cg * s2, g, 2.0 * d)
+
+
+def _check_common(cases: Sequence[CaseConfig]) -> None:
+    if not cases:
+        raise ValueError("simulate_batch needs at least one case")
+    first = cases[0].sim
+    for i, case in enumerate(cases):
+        if case.sim != first:
+            raise ValueError(
+                f"all engagements of a batch share dt, control period and duration; case {i} "
+                f"({case.name}) has {case.sim}, case 0 has {first}"
+            )
+
+
+def simulate_batch(
+    cases: Sequence[CaseConfig],
+    law: GuidanceLaw | None = None,
+    *,
+    duration_s: float | None = None,
+    record: bool = False,
+    workers: int = 1,
+    progress: Callable[[float], None] | None = None,
+) -> BatchResult:
+    """Run ``len(cases)`` engagements at once and return their metrics.
+
+    Parameters
+    ----------
+    cases : sequence of CaseConfig
+        One per engagement; they must share ``[sim]``.
+    law : GuidanceLaw, optional
+        A scalar law object whose parameters every engagement uses (its
+        vectorised counterpart is built by
+        :func:`~companion.guidance.batch.make_batch_law`). Default: the
+        enclosing law of ``cases[0].law``, which then must be the same in every
+        case.
+    duration_s : float, optional
+        Overrides the shared duration.
+    record : bool
+        Also return the series of :data:`RECORDED` (memory grows as samples x N).
+    workers : int
+        Processes to split the engagements over (results do not depend on it;
+        each engagement's arithmetic is element-wise).
+    progress : callable, optional
+        Called with the fraction done, from the first chunk of engagements.
+    """
+    cases = list(cases)
+    _check_common(cases)
+    if law is None:
+        for i, case in enumerate(cases):
+            if case.law != cases[0].law:
+                raise ValueError(f"case {i} ({case.name}) has other [law] parameters than case 0; "
+                                 "pass one law object explicitly")
+        law = EnclosingLaw(cases[0].law)
+    make_batch_law(law, 1)  # refuse a law without a vectorised version before any work
+    if workers < 1:
+        raise ValueError(f"workers must be >= 1, got {workers}")
+    workers = min(workers, len(cases))
+    # Contiguous chunks of at most CHUNK engagements, dealt to the workers in turn.
+    n_chunks = max(workers, -(-len(cases) // CHUNK))
+    bounds = np.linspace(0, len(cases), n_chunks + 1).astype(int)
+    chunks = [cases[a:b] for a, b in zip(bounds[:-1], bounds[1:], strict=True)]
+    mine = chunks[::workers]
+    if workers == 1:
+        results = [_run(chunk, law, duration_s, record, _sub_progress(progress, i, len(mine)))
+                   for i, chunk in enumerate(mine)]
+    else:
+        ctx = get_context("fork") if "fork" in _start_methods() else None
+        with ProcessPoolExecutor(max_workers=workers - 1, mp_context=ctx) as pool:
+            futures = {i: pool.submit(_run_many, chunks[i::workers], law, duration_s, record)
+                       for i in range(1, workers)}
+            own = [_run(chunk, law, duration_s, record, _sub_progress(progress, i, len(mine)))
+                   for i, chunk in enumerate(mine)]
+            others = {i: f.result() for i, f in futures.items()}
+        # Back to input order: chunk j was run by worker j % workers as its (j // workers)-th.
+        per_worker = {0: own, **others}
+        results = [per_worker[j % workers][j // workers] for j in range(len(chunks))]
+    metrics = [m for r in results for m in r.metrics]
+    series = None
+    if record:
+        series = {k: np.concatenate([r.series[k] for r in results], axis=1) for k in RECORDED}
+    return BatchResult(metrics, series)
+
+
+def _run_many(chunks, law, duration_s, record) -> list[BatchResult]:
+    return [_run(chunk, law, duration_s, record, None) for chunk in chunks]
+
+
+def _sub_progress(progress, index: int, count: int):
+    if progress is None:
+        return None
+    return lambda fraction: progress((index + fraction) / count)
+
+
+def _start_methods() -> list[str]:
+    import multiprocessing
+
+    return multiprocessing.get_all_start_methods() if os.name == "posix" else []
+
+
+def _run(cases: list[CaseConfig], law_proto: GuidanceLaw, duration_s: float | None, record: bool,
+         progress: Callable[[float], None] | None) -> BatchResult:
+    n = len(cases)
+    sim = cases[0].sim
+    h = sim.dt_s
+    per_control = sim.steps_per_control
+    period = per_control * h
+    duration = sim.duration_s if duration_s is None else duration_s
+    n_control = int(math.floor(duration / period + 1e-9))
+    hh = 0.5 * h
+    h6 = h / 6.0
+
+    starts = [initial_states(c) for c in cases]
+    xp = np.array([p.x_m for p, _ in starts])
+    yp = np.array([p.y_m for p, _ in starts])
+    gp = np.array([p.heading_rad for p, _ in starts])
+    xt = np.array([q.x_m for _, q in starts])
+    yt = np.array([q.y_m for _, q in starts])
+    gt = np.array([q.heading_rad for _, q in starts])
+    vp = np.array([p.speed_m_s for p, _ in starts])
+    vt = np.array([q.speed_m_s for _, q in starts])
+    moving = vt > 0.0
+    vt_safe = np.where(moving, vt, 1.0)
+    any_moving = bool(np.any(moving))
+
+    reference = _SinusoidBank([c.reference.signal for c in cases])
+    maneuver = _SinusoidBank([c.maneuver for c in cases])
+
+    law = make_batch_law(law_proto, n)
+    law.reset()
+    a_max = law.params.a_max_m_s2
+    pursuer_rot = _Rotator(hh * a_max / vp)
+    target_rot = _Rotator(np.where(moving, hh * maneuver.bound / vt_safe, 0.0))
+
+    sensings = [c.sensing for c in cases]
+    sensor = BatchSensor(sensings, period) if any(not s.ideal_measurement for s in sensings) else None
+    lag_tau = np.array([s.response_lag_s for s in sensings])
+    lagged = lag_tau > 0.0
+    any_lag = bool(np.any(lagged))
+    # The scalar simulator's math.exp, per engagement, for identical decay factors.
+    decay_half = np.array([math.exp(-0.5 * h / tau) if tau > 0.0 else 0.0 for tau in lag_tau])
+    decay_full = np.array([math.exp(-h / tau) if tau > 0.0 else 0.0 for tau in lag_tau])
+    applied = np.zeros(n)
+
+    t_last = (n_control * per_control) * h
+    acc = MetricsAccumulator(n, 0.0, t_last)
+    rows: dict[str, list[np.ndarray]] = {k: [] for k in RECORDED} if record else {}
+    report_every = max(1, n_control // 100)
+
+    all_moving = bool(np.all(moving))
+
+    def turn_rate(t: float) -> np.ndarray:
+        if all_moving:
+            return maneuver.value(t) / vt
+        return np.where(moving, maneuver.value(t) / vt_safe, 0.0)
+
+    t3_time, t3_prev = None, None
+    step_index = 0
+    cgp, sgp = np.cos(gp), np.sin(gp)
+    cgt, sgt = np.cos(gt), np.sin(gt)
+    for k in range(n_control + 1):
+        t = step_index * h
+        rel = BatchRelativeState.from_cartesian(xp, yp, cgp, sgp, vp, xt, yt, cgt, sgt, vt)
+        r_d, r_d1, r_d2 = reference.derivatives(t)
+        measured = rel if sensor is None else _measured(sensor, k, rel, xp, yp, cgp, sgp, vp, xt, yt,
+                                                        cgt, sgt, vt)
+        cmd = law.step(period, measured, BatchReference(r_d, r_d1, r_d2))
+        rho = rel.range_m - r_d
+        acc.add(t, rho, cmd.lateral_accel, rel.sin_sigma, rel.cos_sigma, cmd.saturated, rel.range_m)
+        if record:
+            values = (np.full(n, t), xp, yp, gp, xt, yt, gt, rel.range_m, rho, cmd.lateral_accel,
+                      cmd.saturated)
+            for key, value in zip(RECORDED, values, strict=True):
+                rows[key].append(np.array(value))
+        if k == n_control:
+            break
+        u = cmd.lateral_accel
+        for _ in range(per_control):
+            ts = step_index * h
+            if any_lag:
+                a0 = np.where(lagged, applied, u)
+                a_mid = np.where(lagged, u + (a0 - u) * decay_half, u)
+                a_end = np.where(lagged, u + (a0 - u) * decay_full, u)
+                applied = a_end
+            else:
+                a0 = a_mid = a_end = u
+            # Pursuer: heading rates w1 (t), w2 (t + h/2, twice), w4 (t + h).
+            w1 = a0 / vp
+            if any_lag:
+                w2 = a_mid / vp
+                w4 = a_end / vp
+            else:
+                w2 = w4 = w1
+            d2 = hh * w1
+            c2, s2, sin_d, cos_d = pursuer_rot.half(gp, cgp, sgp, d2)
+            if any_lag:
+                d3 = hh * w2
+                c3, s3, sin_d, cos_d = pursuer_rot.half(gp, cgp, sgp, d3)
+            else:
+                d3, c3, s3 = d2, c2, s2
+            c4, s4 = pursuer_rot.double(gp, cgp, sgp, d3, sin_d, cos_d)
+            xp = xp + h6 * (vp * cgp + 2.0 * (vp * c2) + 2.0 * (vp * c3) + vp * c4)
+            yp = yp + h6 * (vp * sgp + 2.0 * (vp * s2) + 2.0 * (vp * s3) + vp * s4)
+            gp_new = gp + h6 * (w1 + 2.0 * w2 + 2.0 * w2 + w4)
+            if any_lag:
+                # The step turns by the stage-4 angle h w2 plus a small remainder.
+                cgp, sgp = _carry(gp_new, c4, s4, (gp_new - gp) - 2.0 * d3)
+            else:
+                # Without lag the step turns by h w, the stage-4 rotation, to rounding.
+                cgp, sgp = c4, s4
+            gp = gp_new
+            if any_moving:
+                # Target: turn rates T1 (t), T2 (t + h/2, twice), T3 (t + h).
+                # T3 of one step is T1 of the next when the two instants are the same float.
+                t1 = t3_prev if t3_time == ts else turn_rate(ts)
+                t2 = turn_rate(ts + 0.5 * h)
+                t3_time = ts + h
+                t3 = turn_rate(t3_time)
+                t3_prev = t3
+                da = hh * t1
+                db = hh * t2
+                ca, sa, _, _ = target_rot.half(gt, cgt, sgt, da)
+                cb, sb, sin_b, cos_b = target_rot.half(gt, cgt, sgt, db)
+                cc, sc = target_rot.double(gt, cgt, sgt, db, sin_b, cos_b)
+                xt = xt + h6 * (vt * cgt + 2.0 * (vt * ca) + 2.0 * (vt * cb) + vt * cc)
+                yt = yt + h6 * (vt * sgt + 2.0 * (vt * sa) + 2.0 * (vt * sb) + vt * sc)
+                gt_new = gt + h6 * (t1 + 2.0 * t2 + 2.0 * t2 + t3)
+                cgt, sgt = _carry(gt_new, cc, sc, (gt_new - gt) - 2.0 * db)
+                gt = gt_new
+            step_index += 1
+            if step_index % RESYNC_STEPS == 0:
+                cgp, sgp = np.cos(gp), np.sin(gp)
+                cgt, sgt = np.cos(gt), np.sin(gt)
+        if progress is not None and k % report_every == 0:
+            progress(k / n_control)
+    if progress is not None:
+        progress(1.0)
+    series = {k: np.stack(v) for k, v in rows.items()} if record else None
+    return BatchResult(acc.finish(), series)
+
+
+def _carry(g_new: np.ndarray, c4: np.ndarray, s4: np.ndarray, remainder: np.ndarray):
+    """Cosine and sine of the new heading from the stage-4 rotation and the small remainder.
+
+    The remainder ``h/6 (w1 - 2 w2 + w4)`` is a second difference of the turn
+    rate over one step, orders of magnitude below 1e-4 rad; where it is not,
+    the heading's cosine and sine are computed directly.
+    """
+    out_c, out_s = _rotate_tiny(c4, s4, remainder)
+    large = np.flatnonzero(np.abs(remainder) > 1e-4)
+    if large.size:
+        out_c[large] = np.cos(g_new[large])
+        out_s[large] = np.sin(g_new[large])
+    return out_c, out_s
+
+
+def _measured(sensor: BatchSensor, k: int, rel: BatchRelativeState, xp, yp, cgp, sgp, vp, xt, yt, cgt, sgt,
+              vt) -> BatchRelativeState:
+    """The relative state the law sees: reports of :class:`BatchSensor`, true state where ideal."""
+    true = np.stack([xp, yp, vp * cgp, vp * sgp, xt, yt, vt * cgt, vt * sgt])
+    m = sensor.observe(k, true)
+    v_p = np.sqrt(m[2] * m[2] + m[3] * m[3])
+    v_t = np.sqrt(m[6] * m[6] + m[7] * m[7])
+    # A still target reports zero velocity: its heading is then irrelevant, take +x.
+    moving = v_t > 0.0
+    v_t_safe = np.where(moving, v_t, 1.0)
+    meas = BatchRelativeState.from_cartesian(
+        m[0], m[1], m[2] / v_p, m[3] / v_p, v_p, m[4], m[5],
+        np.where(moving, m[6] / v_t_safe, 1.0), np.where(moving, m[7] / v_t_safe, 0.0), v_t,
+    )
+    if sensor.all_active:
+        return meas
+    active = sensor.active
+    return BatchRelativeState(*(np.where(active, getattr(meas, f), getattr(rel, f))
+                                for f in BatchRelativeState.__slots__))
