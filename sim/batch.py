@@ -41,12 +41,12 @@ from multiprocessing import get_context
 
 import numpy as np
 
-from companion.config import CaseConfig
 from companion.guidance.batch import BatchReference, BatchRelativeState, make_batch_law
 from companion.guidance.law import EnclosingLaw
 from companion.guidance.protocol import GuidanceLaw
 from companion.guidance.reference import SumOfSinusoids
 from companion.metrics import Metrics, MetricsAccumulator
+from sim.cases import CaseConfig
 from sim.engagement import initial_states
 from sim.sensing import BatchSensor
 

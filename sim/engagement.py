@@ -30,12 +30,12 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from companion.config import CaseConfig
 from companion.guidance.kinematics import PlanarState, relative_state
 from companion.guidance.law import EnclosingLaw
 from companion.guidance.protocol import GuidanceLaw
 from companion.guidance.reference import SumOfSinusoids
 from companion.metrics import Metrics, compute_metrics
+from sim.cases import CaseConfig
 from sim.sensing import FirstOrderLag, Sensor
 
 __all__ = ["EngagementResult", "simulate", "initial_states", "SERIES"]

@@ -14,9 +14,12 @@ from __future__ import annotations
 
 import math
 
+from companion.config import Table, parse_terms
 from companion.guidance.reference import SinusoidTerm, SumOfSinusoids
 
-__all__ = ["NO_MANEUVER", "paper_maneuver", "paper_maneuver_product_form", "constant_maneuver"]
+__all__ = [
+    "NO_MANEUVER", "paper_maneuver", "paper_maneuver_product_form", "constant_maneuver", "parse_maneuver",
+]
 
 NO_MANEUVER = SumOfSinusoids(0.0)
 
@@ -36,3 +39,20 @@ def paper_maneuver() -> SumOfSinusoids:
 def paper_maneuver_product_form(t_s: float) -> float:
     """The paper's maneuver exactly as printed, for checking :func:`paper_maneuver`."""
     return 1.5 - 5.0 * math.cos(0.2 * math.pi * t_s) * math.sin(0.1 * math.pi * t_s)
+
+
+def parse_maneuver(table: Table) -> SumOfSinusoids:
+    """``[maneuver]``: ``kind`` = none | constant | paper | sinusoids."""
+    kind = table.string("kind", "none", choices=("none", "constant", "paper", "sinusoids"))
+    if kind == "none":
+        maneuver = NO_MANEUVER
+    elif kind == "constant":
+        maneuver = constant_maneuver(table.number("constant_m_s2"))
+    elif kind == "paper":
+        maneuver = paper_maneuver()
+    else:
+        maneuver = SumOfSinusoids(
+            table.number("constant_m_s2", 0.0), parse_terms(table, "sin_m_s2", "cos_m_s2")
+        )
+    table.done()
+    return maneuver

@@ -41,20 +41,12 @@ from typing import Any
 
 import numpy as np
 
-from companion.config import (
-    CaseConfig,
-    ConfigError,
-    EngagementConfig,
-    SimConfig,
-    Table,
-    parse_law,
-    parse_sim,
-    read_toml,
-)
+from companion.config import ConfigError, Table, parse_law, read_toml
 from companion.guidance.law import GuidanceError, LawParams
 from companion.guidance.reference import Reference, SinusoidTerm, SumOfSinusoids
 from companion.guidance.registry import LAW_NAMES, baseline_params_type, make_law
 from companion.metrics import STEADY_FROM_S, Metrics
+from sim.cases import CaseConfig, EngagementConfig, SimConfig, parse_sim
 from sim.sensing import SensingConfig
 
 __all__ = ["SweepConfig", "FailureCriteria", "load_sweep", "parse_sweep", "draw_cases", "run_sweep",

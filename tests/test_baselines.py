@@ -9,7 +9,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from companion.config import load_case, make_sim_config
 from companion.guidance.baselines import (
     FeedbackLinearisingParams,
     FeedbackLinearisingRangeLaw,
@@ -21,6 +20,7 @@ from companion.guidance.law import EnclosingLaw
 from companion.guidance.protocol import GuidanceLaw
 from companion.guidance.reference import Reference, ReferenceSample
 from companion.guidance.registry import LAW_NAMES, make_law
+from sim.cases import load_case, make_sim_config
 from sim.engagement import simulate
 
 CASES = Path(__file__).resolve().parents[1] / "configs" / "cases"

@@ -8,13 +8,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from companion.config import load_case, make_sim_config
 from companion.guidance.baselines import FeedbackLinearisingRangeLaw, LyapunovVectorFieldLaw
 from companion.guidance.batch import make_batch_law
 from companion.guidance.law import EnclosingLaw
 from companion.guidance.riccati import closed_form_gains_batch, solve_closed_form, solve_scipy
 from companion.metrics import MetricsAccumulator
 from sim.batch import simulate_batch
+from sim.cases import load_case, make_sim_config
 from sim.engagement import simulate
 from sim.sensing import SensingConfig
 

@@ -11,7 +11,7 @@ import sys
 import pytest
 
 from companion.commands import bench
-from companion.config import load_case
+from sim.cases import load_case
 
 METRIC_KEYS = {
     "settle_time_s", "rho_rms_m", "rho_max_m", "final_aP_mps2", "final_sigma_rad",

@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import pytest
 
-from companion.config import ConfigError, load_case
+from companion.config import ConfigError
+from sim.cases import load_case
 
 GOOD = """
 [engagement]

@@ -11,13 +11,11 @@ from hypothesis import strategies as st
 
 from companion.guidance.angles import angle_difference, wrap_angle
 from companion.guidance.kinematics import PlanarState, relative_state, relative_state_from_polar
-from companion.guidance.law import Command
+from companion.guidance.law import Command, LawParams
 from companion.guidance.reference import Reference, SinusoidTerm, SumOfSinusoids
+from sim.cases import CaseConfig, EngagementConfig, SimConfig
 from sim.engagement import simulate
 from sim.maneuvers import paper_maneuver
-
-from companion.config import CaseConfig, EngagementConfig, SimConfig
-from companion.guidance.law import LawParams
 
 
 @given(st.floats(-1e4, 1e4))

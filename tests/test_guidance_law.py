@@ -8,11 +8,11 @@ import math
 import numpy as np
 import pytest
 
-from companion.config import load_case
 from companion.guidance.kinematics import relative_state_from_polar
 from companion.guidance.law import EnclosingLaw, GuidanceError, LawParams
 from companion.guidance.reference import Reference, ReferenceSample
 from companion.guidance.riccati import RiccatiError, solve_closed_form
+from sim.cases import load_case
 from sim.engagement import simulate
 
 REF75 = Reference.constant(75.0).at(0.0)

@@ -9,8 +9,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from companion.config import ConfigError, load_case, make_sim_config
+from companion.config import ConfigError
 from companion.guidance.kinematics import PlanarState
+from sim.cases import load_case, make_sim_config
 from sim.engagement import simulate
 from sim.sensing import BatchSensor, FirstOrderLag, SensingConfig, Sensor, random_streams
 

@@ -8,9 +8,9 @@ import math
 import numpy as np
 import pytest
 
-from companion.config import load_case
 from companion.guidance.kinematics import PlanarState, relative_state
 from companion.guidance.law import Command
+from sim.cases import load_case
 from sim.engagement import SERIES, simulate
 
 SETTLE_LIMIT_S = 5.0

@@ -19,8 +19,8 @@ import statistics
 import time
 from pathlib import Path
 
-from companion.config import load_case
 from companion.guidance.law import EnclosingLaw
+from sim.cases import load_case
 
 DEFAULT_CASE = Path(__file__).resolve().parents[2] / "configs" / "cases" / "case3.toml"
 

@@ -6,9 +6,9 @@ import dataclasses
 import json
 import time
 
-from companion.config import load_case, make_sim_config
 from companion.metrics import Metrics
 from companion.progress import ProgressBar
+from sim.cases import load_case, make_sim_config
 
 METRIC_UNITS = {
     "settle_time_s": "s", "rho_rms_m": "m", "rho_max_m": "m", "final_aP_mps2": "m/s^2",

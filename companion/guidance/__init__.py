@@ -2,7 +2,7 @@
 
 from companion.guidance.kinematics import PlanarState, RelativeState, relative_state
 from companion.guidance.law import Command, EnclosingLaw, GuidanceError, LawParams
-from companion.guidance.reference import Reference, ReferenceSample, SumOfSinusoids, SinusoidTerm
+from companion.guidance.reference import Reference, ReferenceSample, SinusoidTerm, SumOfSinusoids
 
 __all__ = [
     "PlanarState", "RelativeState", "relative_state", "Command", "EnclosingLaw", "GuidanceError",
