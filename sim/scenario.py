@@ -12,7 +12,7 @@ an unknown key is an error):
                  :class:`~sim.vehicles.CopterParams` or :class:`~sim.vehicles.PlaneParams`.
 ``[target]``     ``east_m``, ``north_m``, ``altitude_m``, ``speed_m_s``, ``heading_deg``
                  (NED), ``rate_hz``, ``icao``, and ``[target.maneuver]`` as
-                 :func:`companion.config.parse_maneuver` reads it (``a_T`` positive turns
+                 :func:`sim.maneuvers.parse_maneuver` reads it (``a_T`` positive turns
                  counter-clockwise, i.e. to the left).
 ``[reference]``  the desired range, :func:`companion.config.parse_reference`.
 ``[run]``        ``duration_s``, ``step_s``, ``truth_rate_hz``, ``ekf_ready_s`` and the
@@ -27,7 +27,8 @@ import math
 from dataclasses import dataclass
 from pathlib import Path
 
-from companion.config import ConfigError, Table, parse_maneuver, parse_reference, read_toml
+from companion.config import ConfigError, Table, parse_reference, read_toml
+from sim.maneuvers import parse_maneuver
 from companion.guidance.reference import Reference, SumOfSinusoids
 from companion.mavlink.geodesy import GeodeticPoint
 
