@@ -24,6 +24,8 @@ SUBCOMMANDS = (
     "companion.commands.fake_autopilot",
     "companion.commands.target",
     "companion.commands.sweep",
+    "companion.commands.run",
+    "companion.commands.demo",
 )
 
 

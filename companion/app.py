@@ -1,0 +1,954 @@
+"""The companion loop: MAVLink messages -> vehicle and target states -> the enclosing law -> setpoints.
+
+Data path (one road)::
+
+    Received message --(messages.py, units.py)--> VehicleFix / target fix
+        --(geodesy.py: LocalFrame about a fixed origin)--> PlanarState of both vehicles
+        --(guidance.kinematics.relative_state)--> RelativeState
+        --(guidance.law.EnclosingLaw.step(dt, rel, r_d(t)))--> Command (a_P)
+        --(CourseCommand, profiles.py)--> setpoint message --> autopilot
+
+Time. The law is stepped once per vehicle position update (GLOBAL_POSITION_INT
+of the autopilot) with ``dt`` the difference of consecutive ``time_boot_ms``;
+``r_d`` is evaluated at the vehicle's boot time; target fixes are stamped with
+the vehicle time at receipt (:class:`~companion.mavlink.targets.VehicleClock`).
+The host clock only paces the 1 Hz HEARTBEAT, the status line and command
+retries, so an autopilot running faster than real time needs nothing special.
+
+Origin. The local frame's origin is the ``[origin]`` of the configuration if
+given, otherwise the autopilot's HOME_POSITION if it arrived before the first
+fix, otherwise the vehicle's first fix. It never moves afterwards.
+
+Engagement (:class:`Engagement`). With ``engage = true`` the companion asks for
+the guided mode (ArduPilot GUIDED, PX4 OFFBOARD) itself once vehicle and target
+data are fresh; for PX4 it first streams a velocity-hold setpoint for
+``stream_before_engage_s`` of vehicle time, because PX4 refuses OFFBOARD
+without a setpoint stream. Success is confirmed only by HEARTBEAT.custom_mode,
+never by the COMMAND_ACK: ArduCopter ACKs a GUIDED request while it is still
+initialising and then drops back to STABILIZE. A mode lost within
+``confirm_s`` of vehicle time after our own request is that trap and the mode
+is requested again; a mode lost later is the pilot taking over. Without
+``engage`` the companion waits for the pilot to select the mode. It commands
+only while the last HEARTBEAT shows the guided mode: the first HEARTBEAT in
+another mode stops the setpoints at once (before the next position update),
+with a log line and STATUSTEXT, and after the pilot took over it resumes only
+when the mode is selected again. Every (re)engagement resets the law's
+integrators (S, w, eta) and the commanded course, because their history
+belongs to an interval in which the law was not flying the vehicle. The
+companion never arms unless ``arm`` is set (``enclose run --arm``).
+
+Stale data (:class:`StaleMonitor`). If the vehicle's position or the target's
+fix is older than ``limit_s`` of vehicle time, guidance setpoints stop; the
+``action`` is either ``autopilot_timeout`` (do nothing more: ArduCopter's
+GUID_TIMEOUT or PX4's COM_OF_LOSS_T failsafe holds the vehicle) or
+``safe_command`` (request LOITER / HOLD once). The event is logged and sent
+as STATUSTEXT; when fresh data returns the loop resumes with reset
+integrators (re-requesting the mode if the companion itself, or the
+autopilot's failsafe during the stale period, left it).
+
+The decision logic (:class:`Engagement`, :class:`StaleMonitor`,
+:class:`CourseCommand`) takes time as an argument and touches no socket;
+:class:`Companion` wires them to a ``send`` callable and :func:`run_loop` to a
+:class:`~companion.mavlink.link.MessageSource`.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, TextIO
+
+from companion.config import ConfigError, Table, parse_law, parse_reference, read_toml
+from companion.guidance.angles import wrap_angle
+from companion.guidance.kinematics import PlanarState, relative_state
+from companion.guidance.law import EnclosingLaw, GuidanceError, LawParams
+from companion.guidance.reference import Reference
+from companion.mavlink import units
+from companion.mavlink.geodesy import GeodeticPoint, LocalFrame
+from companion.mavlink.link import HeartbeatPacer, LinkError, MessageSource, parse_connection
+from companion.mavlink.messages import (
+    Received,
+    decode_command_ack,
+    decode_global_position_int,
+    decode_heartbeat,
+    heartbeat_message,
+    mavlink2,
+    set_message_interval,
+    statustext,
+    time_boot_s,
+)
+from companion.mavlink.profiles import (
+    CONTROL_MODES,
+    PROFILES,
+    GuidanceSetpoint,
+    Profile,
+    get_profile,
+)
+from companion.mavlink.targets import TARGET_KINDS, TargetSourceConfig, TargetTracker, VehicleClock
+
+__all__ = [
+    "LinkConfig", "VehicleConfig", "EngageConfig", "StaleConfig", "CompanionConfig",
+    "load_companion_config", "parse_companion_config", "Engagement", "StaleMonitor", "CourseCommand",
+    "Companion", "run_loop", "CSV_COLUMNS",
+]
+
+# MAVLink severities (common.xml MAV_SEVERITY)
+SEVERITY_WARNING = mavlink2.MAV_SEVERITY_WARNING  # 4
+SEVERITY_NOTICE = mavlink2.MAV_SEVERITY_NOTICE    # 5
+SEVERITY_INFO = mavlink2.MAV_SEVERITY_INFO        # 6
+
+CSV_COLUMNS = (
+    "t", "pursuer_x", "pursuer_y", "pursuer_heading", "pursuer_speed", "target_x", "target_y",
+    "target_heading", "target_speed", "range", "r_d", "rho", "rhodot", "sigma", "los_rate",
+    "a_P", "a_Pn", "a_Pd", "S", "w", "saturated", "singular", "course_cmd", "receipt_s", "sent_s",
+)
+
+
+# ====================================================================================================
+# Configuration
+# ====================================================================================================
+
+@dataclass(frozen=True)
+class LinkConfig:
+    """``[link]``: where the autopilot (and optionally the target) is, and our identity."""
+
+    connect: str = "tcp:127.0.0.1:5762"
+    target_connect: str = ""
+    system_id: int = 1
+    component_id: int = 191
+    vehicle_system_id: int = 1
+    vehicle_component_id: int = 1
+    position_rate_hz: float = 20.0
+    heartbeat_rate_hz: float = 10.0
+
+
+@dataclass(frozen=True)
+class VehicleConfig:
+    """``[vehicle]``: profile, control mode, speeds and limits of the encoding."""
+
+    profile: str = "arducopter"
+    control_mode: str = "turn_rate"
+    speed_m_s: float = 8.0
+    min_speed_m_s: float = 1.0
+    max_course_lead_deg: float = 45.0
+    altitude_hold: bool = True
+    altitude_gain_per_s: float = 0.5
+    max_climb_rate_m_s: float = 1.0
+    lateral_accel_limit_m_s2: float = 9.8
+    cruise_thrust: float = 0.6
+    pitch_trim_deg: float = 0.0
+
+
+@dataclass(frozen=True)
+class EngageConfig:
+    """``[engage]``: who selects the guided mode, and how the companion confirms it."""
+
+    engage: bool = False
+    arm: bool = False
+    confirm_s: float = 10.0
+    retry_s: float = 1.0
+    max_attempts: int = 20
+
+
+@dataclass(frozen=True)
+class StaleConfig:
+    """``[stale]``: age limit of vehicle and target data (vehicle time) and what to do then."""
+
+    limit_s: float = 1.0
+    action: str = "default"
+
+
+@dataclass(frozen=True)
+class CompanionConfig:
+    name: str
+    link: LinkConfig
+    vehicle: VehicleConfig
+    target: TargetSourceConfig
+    engage: EngageConfig
+    stale: StaleConfig
+    reference: Reference
+    law: LawParams
+    origin: GeodeticPoint | None = None
+    status_period_s: float = 1.0
+    description: str = ""
+
+    def make_profile(self) -> Profile:
+        v = self.vehicle
+        if v.profile == "arduplane":
+            return get_profile("arduplane", lateral_accel_limit_m_s2=v.lateral_accel_limit_m_s2,
+                               cruise_thrust=v.cruise_thrust, pitch_trim_rad=math.radians(v.pitch_trim_deg))
+        if v.profile == "px4_fw":
+            return get_profile("px4_fw", cruise_thrust=v.cruise_thrust,
+                               pitch_trim_rad=math.radians(v.pitch_trim_deg))
+        return get_profile(v.profile)
+
+    @property
+    def stale_action(self) -> str:
+        if self.stale.action == "default":
+            return PROFILES[self.vehicle.profile].default_stale_action
+        return self.stale.action
+
+
+def _parse_link(t: Table) -> LinkConfig:
+    d = LinkConfig()
+    cfg = LinkConfig(
+        connect=t.string("connect", d.connect),
+        target_connect=t.string("target_connect", d.target_connect),
+        system_id=t.integer("system_id", d.system_id, minimum=1),
+        component_id=t.integer("component_id", d.component_id, minimum=1),
+        vehicle_system_id=t.integer("vehicle_system_id", d.vehicle_system_id, minimum=1),
+        vehicle_component_id=t.integer("vehicle_component_id", d.vehicle_component_id, minimum=1),
+        position_rate_hz=t.number("position_rate_hz", d.position_rate_hz, positive=True),
+        heartbeat_rate_hz=t.number("heartbeat_rate_hz", d.heartbeat_rate_hz, positive=True),
+    )
+    t.done()
+    for key in ("system_id", "component_id", "vehicle_system_id", "vehicle_component_id"):
+        if getattr(cfg, key) > 255:
+            raise ConfigError(f"{t.where}.{key}: MAVLink ids are 1..255, got {getattr(cfg, key)}")
+    for key in ("connect", "target_connect"):
+        url = getattr(cfg, key)
+        if url:
+            try:
+                parse_connection(url)
+            except LinkError as exc:
+                raise ConfigError(f"{t.where}.{key}: {exc}") from None
+    if cfg.position_rate_hz > 200.0:
+        raise ConfigError(f"{t.where}.position_rate_hz: at most 200 Hz, got {cfg.position_rate_hz}")
+    return cfg
+
+
+def _parse_vehicle(t: Table) -> VehicleConfig:
+    d = VehicleConfig()
+    cfg = VehicleConfig(
+        profile=t.string("profile", d.profile, choices=tuple(PROFILES)),
+        control_mode=t.string("control_mode", d.control_mode, choices=CONTROL_MODES),
+        speed_m_s=t.number("speed_m_s", d.speed_m_s, positive=True),
+        min_speed_m_s=t.number("min_speed_m_s", d.min_speed_m_s, positive=True),
+        max_course_lead_deg=t.number("max_course_lead_deg", d.max_course_lead_deg, positive=True),
+        altitude_hold=t.boolean("altitude_hold", d.altitude_hold),
+        altitude_gain_per_s=t.number("altitude_gain_per_s", d.altitude_gain_per_s, minimum=0.0),
+        max_climb_rate_m_s=t.number("max_climb_rate_m_s", d.max_climb_rate_m_s, minimum=0.0),
+        lateral_accel_limit_m_s2=t.number("lateral_accel_limit_m_s2", d.lateral_accel_limit_m_s2,
+                                          positive=True),
+        cruise_thrust=t.number("cruise_thrust", d.cruise_thrust, minimum=0.0),
+        pitch_trim_deg=t.number("pitch_trim_deg", d.pitch_trim_deg),
+    )
+    t.done()
+    if cfg.max_course_lead_deg > 90.0:
+        raise ConfigError(f"{t.where}.max_course_lead_deg: at most 90, got {cfg.max_course_lead_deg}")
+    if cfg.cruise_thrust > 1.0:
+        raise ConfigError(f"{t.where}.cruise_thrust: normalised thrust is 0..1, got {cfg.cruise_thrust}")
+    if abs(cfg.pitch_trim_deg) > 30.0:
+        raise ConfigError(f"{t.where}.pitch_trim_deg: |pitch| at most 30 deg, got {cfg.pitch_trim_deg}")
+    return cfg
+
+
+def _parse_target(t: Table) -> TargetSourceConfig:
+    d = TargetSourceConfig()
+    kwargs = dict(
+        kind=t.string("kind", d.kind, choices=TARGET_KINDS),
+        system_id=t.integer("system_id", d.system_id, minimum=1),
+        icao_address=t.integer("icao_address", d.icao_address, minimum=0),
+        link=t.string("link", d.link, choices=("any", "vehicle", "target")),
+        filter_theta=t.number("filter_theta", d.filter_theta, positive=True),
+        reset_gap_s=t.number("reset_gap_s", d.reset_gap_s, positive=True),
+    )
+    t.done()
+    try:
+        return TargetSourceConfig(**kwargs)
+    except ValueError as exc:
+        raise ConfigError(f"{t.where}: {exc}") from None
+
+
+def _parse_engage(t: Table) -> EngageConfig:
+    d = EngageConfig()
+    cfg = EngageConfig(
+        engage=t.boolean("engage", d.engage),
+        arm=t.boolean("arm", d.arm),
+        confirm_s=t.number("confirm_s", d.confirm_s, minimum=0.0),
+        retry_s=t.number("retry_s", d.retry_s, positive=True),
+        max_attempts=t.integer("max_attempts", d.max_attempts, minimum=1),
+    )
+    t.done()
+    return cfg
+
+
+def _parse_stale(t: Table) -> StaleConfig:
+    d = StaleConfig()
+    cfg = StaleConfig(
+        limit_s=t.number("limit_s", d.limit_s, positive=True),
+        action=t.string("action", d.action, choices=("default", "autopilot_timeout", "safe_command")),
+    )
+    t.done()
+    return cfg
+
+
+def parse_companion_config(root: Table, name: str) -> CompanionConfig:
+    link = _parse_link(root.table("link", required=False))
+    vehicle = _parse_vehicle(root.table("vehicle", required=False))
+    target = _parse_target(root.table("target", required=False))
+    engage = _parse_engage(root.table("engage", required=False))
+    stale = _parse_stale(root.table("stale", required=False))
+    reference = parse_reference(root.table("reference"))
+    law = parse_law(root.table("law", required=False))
+    origin = None
+    if "origin" in root:
+        o = root.table("origin")
+        origin = GeodeticPoint(o.number("lat_deg"), o.number("lon_deg"), o.number("alt_m", 0.0))
+        o.done()
+        if not (-90.0 < origin.lat_deg < 90.0 and -180.0 <= origin.lon_deg <= 180.0):
+            raise ConfigError(f"{o.where}: origin out of range: {origin}")
+    log = root.table("log", required=False)
+    status_period = log.number("status_period_s", 1.0, positive=True)
+    log.done()
+    description = root.raw("description", "")
+    if not isinstance(description, str):
+        raise ConfigError(f"{root.where}.description: expected a string")
+    root.done()
+    if target.kind != "adsb" and target.system_id == link.vehicle_system_id:
+        raise ConfigError(
+            f"{root.where}: [target] system_id {target.system_id} is the vehicle's own system id; "
+            "the target must be another MAVLink system"
+        )
+    if target.link == "target" and not link.target_connect:
+        raise ConfigError(f"{root.where}: [target] link = 'target' needs [link] target_connect")
+    if stale.limit_s * link.position_rate_hz < 2.0:
+        raise ConfigError(
+            f"{root.where}: [stale] limit_s = {stale.limit_s} s is shorter than two position updates at "
+            f"{link.position_rate_hz} Hz; raise the limit or the rate"
+        )
+    return CompanionConfig(name, link, vehicle, target, engage, stale, reference, law, origin,
+                           status_period, description)
+
+
+def load_companion_config(path: str | Path) -> CompanionConfig:
+    """Read and validate a companion configuration (``configs/companion/*.toml``)."""
+    return parse_companion_config(read_toml(path), Path(path).stem)
+
+
+# ====================================================================================================
+# Pure decision logic (time passed in)
+# ====================================================================================================
+
+@dataclass
+class Decision:
+    """What :class:`Engagement` wants done at one instant."""
+
+    request_mode: bool = False
+    prestream: bool = False
+    messages: list[str] = field(default_factory=list)
+    reset_law: bool = False
+
+
+class Engagement:
+    """Who flies the vehicle: the state machine of mode selection (see the module docstring).
+
+    States: ``waiting`` (not in the guided mode, nothing asked), ``prestream``
+    (PX4: streaming setpoints before asking), ``requested`` (asked, waiting for
+    HEARTBEAT to show the mode), ``engaged`` (the mode is on; the companion
+    commands), ``pilot`` (the pilot left the mode after a confirmed
+    engagement; passive until the mode is selected again), ``gave_up`` (too
+    many refused requests).
+    """
+
+    def __init__(self, guided_label: str, *, engage: bool, confirm_s: float = 10.0, retry_s: float = 1.0,
+                 max_attempts: int = 20, stream_before_s: float = 0.0) -> None:
+        self.label = guided_label
+        self.engage = engage
+        self.confirm_s = confirm_s
+        self.retry_s = retry_s
+        self.max_attempts = max_attempts
+        self.stream_before_s = stream_before_s
+        self.state = "waiting"
+        self.in_guided = False
+        self.mode_known = False
+        self.attempts = 0
+        self._t_request: float | None = None
+        self._t_engaged: float | None = None
+        self._t_stream: float | None = None
+        self._self_requested = False
+        self._lost_while_stale = False
+        self._resume = False
+
+    @property
+    def commanding(self) -> bool:
+        """True while the companion may send guidance setpoints (the guided mode is on)."""
+        return self.state == "engaged" and self.in_guided
+
+    def on_mode(self, in_guided: bool, t_s: float, *, stale: bool = False, mode_name: str = "") -> Decision:
+        """A HEARTBEAT showed the vehicle in (or out of) the guided mode at vehicle time ``t_s``."""
+        d = Decision()
+        was, self.in_guided, self.mode_known = self.in_guided, in_guided, True
+        if in_guided and not was:
+            if self.state in ("requested", "prestream", "waiting", "pilot", "gave_up"):
+                by = "on our request" if self.state == "requested" else "by the pilot"
+                self._self_requested = self.state == "requested"
+                self.state = "engaged"
+                self._t_engaged = t_s
+                self.attempts = 0
+                d.reset_law = True
+                d.messages.append(f"{self.label} on ({by}): guidance engaged")
+        elif was and not in_guided:
+            if self.state == "engaged":
+                early = (self._self_requested and self._t_engaged is not None
+                         and t_s - self._t_engaged < self.confirm_s)
+                if stale or self._lost_while_stale:
+                    self.state = "waiting"
+                    self._lost_while_stale = True
+                    d.messages.append(f"left {self.label} for {mode_name or 'another mode'} while data is "
+                                      "stale: guidance stopped")
+                elif early and self.engage:
+                    self.state = "waiting"
+                    self._t_request = t_s  # retry after retry_s
+                    d.messages.append(f"{self.label} dropped to {mode_name or 'another mode'} "
+                                      f"{t_s - self._t_engaged:.1f} s after our request (vehicle still "
+                                      "initialising?): requesting it again")
+                else:
+                    self.state = "pilot"
+                    d.messages.append(f"pilot selected {mode_name or 'another mode'}: guidance stopped; "
+                                      f"waiting for {self.label}")
+        return d
+
+    def on_ack(self, accepted: bool, t_s: float) -> Decision:
+        d = Decision()
+        if self.state == "requested" and not accepted:
+            d.messages.append(f"{self.label} request refused; retrying in {self.retry_s:g} s")
+        return d
+
+    def relinquish(self, t_s: float) -> Decision:
+        """The companion itself sent the safe mode (stale data): stop now; not the pilot's doing."""
+        d = Decision()
+        if self.state in ("engaged", "requested", "prestream"):
+            self.state = "waiting"
+            self._lost_while_stale = True
+            self._self_requested = False
+        return d
+
+    def on_fresh_again(self) -> None:
+        """Data became fresh after a stale period: a mode lost meanwhile may be taken back."""
+        if self._lost_while_stale and self.state == "waiting":
+            self._lost_while_stale = False
+            self._resume = True
+
+    def decide(self, t_s: float, data_fresh: bool) -> Decision:
+        """Periodic decision at vehicle time ``t_s`` (call on every position update)."""
+        d = Decision()
+        if self.state == "waiting" and self.in_guided and self._resume and data_fresh:
+            # After our own safe command the vehicle is still (or again) in the guided mode.
+            self._resume = False
+            self.state = "engaged"
+            self._t_engaged = t_s
+            self._self_requested = True
+            d.reset_law = True
+            d.messages.append(f"still in {self.label}: guidance engaged again")
+            return d
+        if not self.engage or not data_fresh or not self.mode_known:
+            if self.state == "prestream" and not data_fresh:
+                self.state = "waiting"
+                self._t_stream = None
+            return d
+        if self.state == "waiting" and not self.in_guided:
+            self._resume = False
+            if self._lost_while_stale:
+                return d
+            if self._t_request is not None and t_s - self._t_request < self.retry_s:
+                return d
+            if self.stream_before_s > 0.0:
+                self.state = "prestream"
+                self._t_stream = t_s
+                d.prestream = True
+                d.messages.append(f"streaming setpoints {self.stream_before_s:g} s before requesting "
+                                  f"{self.label}")
+                return d
+            return self._request(t_s, d)
+        if self.state == "prestream":
+            d.prestream = True
+            if t_s - self._t_stream >= self.stream_before_s:
+                return self._request(t_s, d)
+            return d
+        if self.state == "requested":
+            if self.stream_before_s > 0.0:
+                d.prestream = True  # PX4 needs the stream to continue until OFFBOARD shows
+            if t_s - self._t_request >= self.retry_s:
+                return self._request(t_s, d)
+        return d
+
+    def _request(self, t_s: float, d: Decision) -> Decision:
+        if self.attempts >= self.max_attempts:
+            if self.state != "gave_up":
+                self.state = "gave_up"
+                d.messages.append(f"{self.label} not confirmed after {self.attempts} requests: giving up; "
+                                  "select it by hand")
+            return d
+        self.attempts += 1
+        self.state = "requested"
+        self._t_request = t_s
+        d.request_mode = True
+        d.messages.append(f"requesting {self.label} (attempt {self.attempts})")
+        return d
+
+
+class StaleMonitor:
+    """Fresh or stale, for the vehicle's position and the target's fix, in vehicle time.
+
+    :meth:`update` returns the messages of the transitions (empty when nothing changed).
+    """
+
+    def __init__(self, limit_s: float = 1.0) -> None:
+        self.limit_s = limit_s
+        self.vehicle_stale = True
+        self.target_stale = True
+        self._ever_fresh = False
+
+    @property
+    def fresh(self) -> bool:
+        return not (self.vehicle_stale or self.target_stale)
+
+    def update(self, t_now_s: float, vehicle_age_s: float, target_age_s: float) -> tuple[list[str], bool]:
+        """New state from the ages of both data; returns (messages, became_fresh)."""
+        messages: list[str] = []
+        was_fresh = self.fresh
+        v_stale, t_stale = vehicle_age_s > self.limit_s, target_age_s > self.limit_s
+        if self._ever_fresh:
+            if v_stale and not self.vehicle_stale:
+                messages.append(f"vehicle position stale ({vehicle_age_s:.1f} s): guidance stopped")
+            if t_stale and not self.target_stale:
+                messages.append(f"target stale ({target_age_s:.1f} s): guidance stopped")
+        self.vehicle_stale, self.target_stale = v_stale, t_stale
+        became_fresh = self.fresh and not was_fresh
+        if became_fresh:
+            messages.append("data fresh again: guidance resumes" if self._ever_fresh
+                            else "vehicle and target data fresh")
+            self._ever_fresh = True
+        return messages, became_fresh
+
+
+class CourseCommand:
+    """The commanded course ``gamma_c`` of the velocity encodings (guidance frame, rad).
+
+    ``gamma_c`` turns at ``a_P / v`` so that the velocity setpoint and the
+    acceleration feed-forward describe one consistent path; it is kept within
+    ``max_lead_rad`` of the measured course so that it cannot run away from
+    a vehicle that is at its acceleration limit.
+    """
+
+    def __init__(self, max_lead_rad: float) -> None:
+        self.max_lead_rad = max_lead_rad
+        self.course_rad: float | None = None
+
+    def reset(self) -> None:
+        self.course_rad = None
+
+    def step(self, dt_s: float, lateral_accel_m_s2: float, speed_m_s: float, measured_rad: float) -> float:
+        if self.course_rad is None:
+            self.course_rad = measured_rad
+        else:
+            self.course_rad = wrap_angle(self.course_rad + lateral_accel_m_s2 / speed_m_s * dt_s)
+        lead = wrap_angle(self.course_rad - measured_rad)
+        if abs(lead) > self.max_lead_rad:
+            self.course_rad = wrap_angle(measured_rad + math.copysign(self.max_lead_rad, lead))
+        return self.course_rad
+
+
+def _climb_rate(vehicle: VehicleConfig, altitude_ref_m: float | None, altitude_m: float) -> float:
+    if not vehicle.altitude_hold or altitude_ref_m is None:
+        return 0.0
+    rate = vehicle.altitude_gain_per_s * (altitude_ref_m - altitude_m)
+    return max(-vehicle.max_climb_rate_m_s, min(vehicle.max_climb_rate_m_s, rate))
+
+
+# ====================================================================================================
+# The imperative shell
+# ====================================================================================================
+
+@dataclass
+class _Status:
+    t_boot_s: float = 0.0
+    range_m: float = math.nan
+    rho_m: float = math.nan
+    a_p_m_s2: float = math.nan
+    turn_rate_deg_s: float = math.nan
+    positions: int = 0
+    targets: int = 0
+    setpoints: int = 0
+    window_t0: float | None = None
+
+
+class Companion:
+    """One companion instance: feed it :class:`Received` messages and host-time ticks.
+
+    Parameters
+    ----------
+    config : CompanionConfig
+    send : callable
+        Sends one pymavlink message to the autopilot.
+    send_all : callable, optional
+        Sends one message on every link (our HEARTBEAT); defaults to ``send``.
+    log : callable, optional
+        Receives human-readable log lines (already prefixed with vehicle time).
+    csv_file : text file, optional
+        Receives one row of :data:`CSV_COLUMNS` per guidance step.
+    record_latency : bool
+        Keep (receipt, sent) host times of every guidance setpoint (benchmark).
+    """
+
+    def __init__(self, config: CompanionConfig, send: Callable[[Any], None], *,
+                 send_all: Callable[[Any], None] | None = None, log: Callable[[str], None] | None = None,
+                 status: Callable[[str], None] | None = None, csv_file: TextIO | None = None,
+                 record_latency: bool = False, host_clock: Callable[[], float] = time.monotonic) -> None:
+        self.config = config
+        self.profile = config.make_profile()
+        self._send = send
+        self._send_all = send_all or send
+        self._log = log or (lambda line: None)
+        self._status = status or (lambda line: None)
+        self.host_clock = host_clock
+        self.law = EnclosingLaw(config.law)
+        self.reference = config.reference
+        self.clock = VehicleClock()
+        self.tracker = TargetTracker(config.target)
+        e = config.engage
+        self.engagement = Engagement(
+            self.profile.guided_label, engage=e.engage, confirm_s=e.confirm_s, retry_s=e.retry_s,
+            max_attempts=e.max_attempts, stream_before_s=self.profile.stream_before_engage_s,
+        )
+        self.stale = StaleMonitor(config.stale.limit_s)
+        self.course = CourseCommand(math.radians(config.vehicle.max_course_lead_deg))
+        self.frame: LocalFrame | None = LocalFrame(config.origin) if config.origin is not None else None
+        if self.frame is not None:
+            self.tracker.set_frame(self.frame)
+        self.home: GeodeticPoint | None = None
+        self.last_fix = None
+        self.last_fix_t: float | None = None
+        self._last_fix_receipt: float | None = None
+        self.custom_mode: int | None = None
+        self.armed: bool | None = None
+        self.altitude_ref_m: float | None = None
+        self._law_started = False
+        self._heartbeat = HeartbeatPacer(1.0)
+        self._interval_acked: dict[int, bool] = {}
+        self._next_interval_request = 0.0
+        self._interval_attempts = 0
+        self._next_arm_request = 0.0
+        self._next_status = 0.0
+        self._status_window = _Status()
+        self._csv = csv.writer(csv_file) if csv_file is not None else None
+        if self._csv is not None:
+            self._csv.writerow(CSV_COLUMNS)
+        self.latencies: list[tuple[float, float]] | None = [] if record_latency else None
+        self.setpoints_sent = 0
+        self._statustext_id = 0
+        self.events: list[tuple[float, str]] = []
+        self.rows: list[tuple] = []
+        self.keep_rows = False
+
+    # ------------------------------------------------------------------ messages
+    @property
+    def vehicle_ids(self) -> tuple[int, int]:
+        return self.config.link.vehicle_system_id, self.config.link.vehicle_component_id
+
+    def _say(self, text: str, severity: int = SEVERITY_NOTICE) -> None:
+        t = self.clock.at(self.host_clock(), capped=True)
+        stamp = f"[t {t:8.2f} s] " if t is not None else "[t      -   ] "
+        self._log(stamp + text)
+        self.events.append((t if t is not None else math.nan, text))
+        try:
+            self._statustext_id = self._statustext_id % 65535 + 1
+            for message in statustext(f"enclose: {text}", severity, self._statustext_id):
+                self._send(message)
+        except Exception as exc:  # never let a report take the loop down
+            self._log(f"could not send STATUSTEXT: {exc}")
+
+    def handle(self, received: Received) -> None:
+        """Consume one message (any link). Malformed or irrelevant messages are dropped."""
+        msg = received.message
+        try:
+            mtype = msg.get_type()
+            src = (msg.get_srcSystem(), msg.get_srcComponent())
+        except AttributeError:
+            return
+        from_vehicle = src == self.vehicle_ids and received.link == "vehicle"
+        if from_vehicle:
+            t_boot = time_boot_s(msg)
+            if t_boot is not None:
+                self.clock.observe(t_boot, received.receipt_s)
+            if mtype == "GLOBAL_POSITION_INT":
+                self._on_position(received)
+                return
+            if mtype == "HEARTBEAT":
+                self._on_heartbeat(received)
+                return
+            if mtype == "COMMAND_ACK":
+                self._on_ack(received)
+                return
+            if mtype == "HOME_POSITION":
+                self._on_home(msg)
+                return
+        fix = self.tracker.handle(received, self.clock.at(received.receipt_s))
+        if fix is not None:
+            self._status_window.targets += 1
+
+    def _on_home(self, msg: Any) -> None:
+        if self.frame is None and self.home is None:
+            try:
+                lat, lon = units.deg_e7_to_deg(msg.latitude), units.deg_e7_to_deg(msg.longitude)
+                alt = units.mm_to_m(msg.altitude)
+            except (AttributeError, TypeError):
+                return
+            if -90.0 <= lat <= 90.0 and -180.0 <= lon <= 180.0 and not (lat == 0.0 and lon == 0.0):
+                self.home = GeodeticPoint(lat, lon, alt)
+
+    def _on_heartbeat(self, received: Received) -> None:
+        hb = decode_heartbeat(received.message)
+        if hb is None:
+            return
+        first = self.custom_mode is None
+        self.custom_mode, self.armed = hb.custom_mode, hb.armed
+        if first:
+            self._say(f"autopilot found: system {hb.system_id}, {self.profile.mode_name(hb.custom_mode)}, "
+                      f"{'armed' if hb.armed else 'disarmed'}", SEVERITY_INFO)
+            if hb.autopilot != self.profile.autopilot:
+                self._say(f"warning: HEARTBEAT autopilot {hb.autopilot} does not match profile "
+                          f"{self.profile.name} (expects {self.profile.autopilot})", SEVERITY_WARNING)
+        t = self.clock.at(received.receipt_s)
+        t = t if t is not None else 0.0
+        in_guided = self.profile.is_guided(hb.custom_mode)
+        name = self.profile.mode_name(hb.custom_mode)
+        # A mode lost while data is stale (the autopilot's own failsafe) or after our safe command is
+        # not the pilot's doing: the companion may take the mode back once data is fresh.
+        d = self.engagement.on_mode(in_guided, t, stale=not self.stale.fresh, mode_name=name)
+        self._apply(d, t)
+
+    def _on_ack(self, received: Received) -> None:
+        ack = decode_command_ack(received.message)
+        if ack is None:
+            return
+        if ack.command == mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL and ack.accepted:
+            self._interval_acked[ack.command] = True
+        if ack.command == mavlink2.MAV_CMD_DO_SET_MODE:
+            t = self.clock.at(received.receipt_s) or 0.0
+            self._apply(self.engagement.on_ack(ack.accepted, t), t)
+            if not ack.accepted:
+                self._log(f"DO_SET_MODE answered with result {ack.result}")
+
+    def _apply(self, d: Decision, t: float) -> None:
+        for text in d.messages:
+            self._say(text)
+        if d.reset_law:
+            self._reset_guidance(engaging=True)
+        if d.request_mode:
+            self._send(self.profile.mode_request(*self.vehicle_ids))
+
+    def _reset_guidance(self, engaging: bool = False) -> None:
+        """Forget the law's integrators and the commanded course (see the module docstring).
+
+        ``engaging``: the guided mode has just come on, so the profile's one-off messages (ArduPlane's
+        airspeed) are sent too; they are never sent outside the guided mode.
+        """
+        self.law.reset()
+        self.course.reset()
+        self._law_started = False
+        self.altitude_ref_m = self.last_fix.relative_alt_m if self.last_fix is not None else None
+        if engaging or self.engagement.commanding:
+            for m in self.profile.engage_messages(*self.vehicle_ids, self.config.vehicle.speed_m_s):
+                self._send(m)
+
+    # ------------------------------------------------------------------ the control step
+    def _on_position(self, received: Received) -> None:
+        fix = decode_global_position_int(received.message)
+        if fix is None:
+            return
+        t = fix.time_boot_s
+        if self.last_fix_t is not None and t <= self.last_fix_t:
+            if t < self.last_fix_t - 1.0:
+                self._say("vehicle time went back (autopilot reboot?): restarting guidance", SEVERITY_WARNING)
+                self.last_fix_t = None
+                self._reset_guidance()
+            else:
+                return  # duplicate or out-of-order position: no new information
+        dt = t - self.last_fix_t if self.last_fix_t is not None else 0.0
+        vehicle_age = dt if self.last_fix_t is not None else 0.0
+        self.last_fix, self.last_fix_t = fix, t
+        self._last_fix_receipt = received.receipt_s
+        self._status_window.positions += 1
+        if self.frame is None:
+            origin = self.home or GeodeticPoint(fix.lat_deg, fix.lon_deg, fix.alt_msl_m - fix.relative_alt_m)
+            self.frame = LocalFrame(origin)
+            self.tracker.set_frame(self.frame)
+            self._say(f"local origin {origin.lat_deg:.7f}, {origin.lon_deg:.7f} "
+                      f"({'home' if self.home else 'first fix'})", SEVERITY_INFO)
+        elif self.tracker.frame is None:
+            self.tracker.set_frame(self.frame)
+
+        # Freshness: the vehicle's own gap since the last position, and the target's age.
+        self._freshness(t, vehicle_age, self.tracker.age_s(t))
+
+        d = self.engagement.decide(t, self.stale.fresh)
+        self._apply(d, t)
+        if d.prestream and self.engagement.state in ("prestream", "requested"):
+            hold = getattr(self.profile, "hold_velocity", None)
+            if hold is not None:
+                self._send(hold(int(round(t * 1000)), fix.velocity_ned_m_s, *self.vehicle_ids))
+
+        if self.config.engage.arm and self.armed is False:
+            now = self.host_clock()
+            if now >= self._next_arm_request:
+                self._next_arm_request = now + self.config.engage.retry_s
+                self._say("arming (--arm)", SEVERITY_WARNING)
+                self._send(self.profile.arm_request(*self.vehicle_ids))
+
+        if not (self.engagement.commanding and self.stale.fresh):
+            return
+        self._guidance_step(received, fix, t, dt)
+
+    def _freshness(self, t: float, vehicle_age_s: float, target_age_s: float) -> None:
+        was_fresh = self.stale.fresh
+        messages, became_fresh = self.stale.update(t, vehicle_age_s, target_age_s)
+        for text in messages:
+            self._say(text, SEVERITY_WARNING if "stale" in text else SEVERITY_NOTICE)
+        if was_fresh and not self.stale.fresh and self.engagement.commanding \
+                and self.config.stale_action == "safe_command":
+            self._send(self.profile.safe_mode_request(*self.vehicle_ids))
+            self._apply(self.engagement.relinquish(t), t)
+            self._say(f"requested the safe mode ({self.profile.mode_name(self._safe_mode_number())})",
+                      SEVERITY_WARNING)
+        if became_fresh:
+            self.engagement.on_fresh_again()
+            self._reset_guidance()
+
+    def _safe_mode_number(self) -> int:
+        return getattr(self.profile, "LOITER", getattr(self.profile, "HOLD", -1))
+
+    def _guidance_step(self, received: Received, fix, t: float, dt: float) -> None:
+        v = self.config.vehicle
+        east, north, _ = self.frame.to_local(fix.lat_deg, fix.lon_deg, fix.alt_msl_m)
+        vx, vy = units.ned_velocity_to_guidance(fix.velocity_ned_m_s[0], fix.velocity_ned_m_s[1])
+        ground_speed = math.hypot(vx, vy)
+        if ground_speed >= v.min_speed_m_s:
+            course = math.atan2(vy, vx)
+        elif self.course.course_rad is not None:
+            course = self.course.course_rad
+        elif fix.heading_ned_rad is not None:
+            course = units.ned_heading_to_guidance(fix.heading_ned_rad)
+        else:
+            course = 0.0
+        speed = max(ground_speed, v.min_speed_m_s)
+        target = self.tracker.state_at(t)
+        if target is None:
+            return
+        pursuer = PlanarState(east, north, speed, course)
+        try:
+            rel = relative_state(pursuer, target)
+            ref = self.reference.at(t)
+            cmd = self.law.step(dt if self._law_started else 0.0, rel, ref)
+        except (GuidanceError, ValueError) as exc:
+            # Pursuer on the target, or a state the law cannot act on: no setpoint this period, start
+            # the law afresh next time.
+            self._say(f"guidance step skipped: {exc}", SEVERITY_WARNING)
+            self.law.reset()
+            self._law_started = False
+            return
+        self._law_started = True
+        a_p = cmd.lateral_accel
+        command_speed = v.speed_m_s
+        course_cmd = self.course.step(dt, a_p, command_speed, course)
+        sp = GuidanceSetpoint(
+            time_boot_ms=int(round(t * 1000)),
+            course_rad=course_cmd,
+            measured_course_rad=course,
+            speed_m_s=command_speed if self.profile.name in ("arducopter", "px4") else speed,
+            lateral_accel_m_s2=a_p,
+            climb_rate_m_s=_climb_rate(v, self.altitude_ref_m, fix.relative_alt_m),
+            heading_ned_rad=fix.heading_ned_rad if fix.heading_ned_rad is not None
+            else units.guidance_heading_to_ned(course),
+        )
+        for message in self.profile.encode(sp, v.control_mode, *self.vehicle_ids):
+            self._send(message)
+        sent = self.host_clock()
+        self.setpoints_sent += 1
+        self._status_window.setpoints += 1
+        self._status_window.range_m, self._status_window.rho_m = rel.range_m, cmd.range_error
+        self._status_window.a_p_m_s2 = a_p
+        self._status_window.turn_rate_deg_s = math.degrees(
+            units.lateral_accel_to_ned_yaw_rate(a_p, sp.speed_m_s))
+        if self.latencies is not None:
+            self.latencies.append((received.receipt_s, sent))
+        row = (t, east, north, course, speed, target.x_m, target.y_m, target.heading_rad,
+               target.speed_m_s, rel.range_m, ref.r_d_m, cmd.range_error, cmd.range_error_rate,
+               rel.look_angle_rad, rel.los_rate_rad_s, a_p, cmd.nominal_accel, cmd.robust_accel,
+               cmd.sliding_surface, cmd.twisting_integral, int(cmd.saturated), int(cmd.singular),
+               course_cmd, received.receipt_s, sent)
+        if self._csv is not None:
+            self._csv.writerow([f"{x:.9g}" if isinstance(x, float) else x for x in row])
+        if self.keep_rows:
+            self.rows.append(row)
+
+    # ------------------------------------------------------------------ host-time housekeeping
+    def tick(self, host_now_s: float) -> None:
+        """Heartbeat, stream-rate requests, staleness without messages, the status line."""
+        if self._heartbeat.due(host_now_s):
+            self._send_all(heartbeat_message())
+        if self.custom_mode is not None and self._interval_attempts < 5 and not self._interval_acked \
+                and host_now_s >= self._next_interval_request:
+            self._interval_attempts += 1
+            self._next_interval_request = host_now_s + 1.0
+            lk = self.config.link
+            # GLOBAL_POSITION_INT drives the loop; HEARTBEAT faster than 1 Hz lets a pilot's mode change be
+            # seen within a control period.
+            self._send(set_message_interval(*self.vehicle_ids, mavlink2.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
+                                            lk.position_rate_hz))
+            self._send(set_message_interval(*self.vehicle_ids, mavlink2.MAVLINK_MSG_ID_HEARTBEAT,
+                                            lk.heartbeat_rate_hz))
+        t_now = self.clock.at(host_now_s, capped=True)
+        if self.last_fix_t is not None and self.stale.fresh and self._last_fix_receipt is not None:
+            # Staleness is decided in vehicle time at every position update. Only a silent link, where no
+            # vehicle time arrives at all, is decided here, by the host time since the last position
+            # (at the autopilot's real-time rate; an autopilot running faster than real time is thus
+            # declared silent later in its own time, never earlier).
+            silent_s = host_now_s - self._last_fix_receipt
+            if silent_s > self.stale.limit_s:
+                target_age = self.tracker.age_s(self.last_fix_t) + silent_s
+                self._freshness(self.last_fix_t + silent_s, silent_s, target_age)
+        if host_now_s >= self._next_status:
+            self._next_status = host_now_s + self.config.status_period_s
+            self._status(self.status_line(t_now))
+
+    def status_line(self, t_now: float | None) -> str:
+        w = self._status_window
+        span = (t_now - w.window_t0) if (t_now is not None and w.window_t0 is not None) else 0.0
+        rate = (lambda n: f"{n / span:5.1f}") if span > 0 else (lambda n: "  -  ")
+        mode = self.profile.mode_name(self.custom_mode) if self.custom_mode is not None else "no autopilot"
+        state = self.engagement.state
+        if not self.stale.fresh and self.last_fix_t is not None:
+            state += ",stale"
+        line = (f"t {t_now if t_now is not None else 0.0:8.2f} s | {mode:<9} {state:<14} | "
+                f"r {w.range_m:7.1f} m  rho {w.rho_m:+7.2f} m  a_P {w.a_p_m_s2:+6.2f} m/s^2  "
+                f"yaw rate {w.turn_rate_deg_s:+6.1f} deg/s | "
+                f"pos {rate(w.positions)} Hz  tgt {rate(w.targets)} Hz  sp {rate(w.setpoints)} Hz")
+        self._status_window = _Status(window_t0=t_now, range_m=w.range_m, rho_m=w.rho_m, a_p_m_s2=w.a_p_m_s2,
+                                      turn_rate_deg_s=w.turn_rate_deg_s)
+        if not self.engagement.commanding:
+            nan = math.nan
+            sw = self._status_window
+            sw.range_m = sw.rho_m = sw.a_p_m_s2 = sw.turn_rate_deg_s = nan
+        return line
+
+
+def run_loop(companion: Companion, source: MessageSource, *, should_stop: Callable[[], bool],
+             host_clock: Callable[[], float] = time.monotonic, poll_s: float = 0.02) -> None:
+    """The message pump: poll the source, hand every message to the companion, tick it.
+
+    Returns when ``should_stop()`` is true (checked at least every ``poll_s``).
+    """
+    handle, tick = companion.handle, companion.tick
+    while not should_stop():
+        for received in source.poll(poll_s):
+            try:
+                handle(received)
+            except Exception as exc:  # a defect in one message's handling must not stop the vehicle loop
+                companion._log(f"error while handling {received.message.get_type()}: {exc!r}")
+        tick(host_clock())

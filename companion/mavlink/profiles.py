@@ -1,0 +1,421 @@
+"""Autopilot profiles: mode numbers, type masks and setpoint encoding, one class per firmware.
+
+This module owns every number the companion puts in a setpoint or a mode
+command; each is cited where it is defined. Signs and unit scalings go
+through :mod:`companion.mavlink.units` (the NED yaw rate of a lateral
+acceleration, the course in degrees of a guidance angle), so a positive
+lateral acceleration (a left, counter-clockwise turn) is a left turn in every
+encoding: negative NED yaw rate, negative NED roll, decreasing NED course.
+
+=============  ======================================  ============================================
+profile        turn-rate mode                          heading mode
+=============  ======================================  ============================================
+arducopter     SET_POSITION_TARGET_LOCAL_NED frame 1,  same, mask 2055 (velocity + acceleration +
+               mask 1031 (velocity + acceleration +    yaw): yaw = commanded course
+               yaw rate)
+arduplane      SET_ATTITUDE_TARGET, mask 7 (attitude   COMMAND_INT MAV_CMD_GUIDED_CHANGE_HEADING
+               + thrust), roll = atan(-a/g) in NED,    (43002), frame 0, p1 = 0 (course over
+               quaternion yaw 0                        ground), p2 = course + lead (deg, [0, 360)),
+                                                       p3 = lateral acceleration limit (m/s^2)
+px4            SET_POSITION_TARGET_LOCAL_NED frame 1,  (same as turn-rate)
+(multicopter)  mask 1479 (velocity + yaw rate)
+px4_fw         SET_ATTITUDE_TARGET, mask 7, roll =     (same as turn-rate)
+(fixed wing)   atan(-a/g), yaw = current heading
+=============  ======================================  ============================================
+
+Sources: MAVLink common.xml (POSITION_TARGET_TYPEMASK, ATTITUDE_TARGET_TYPEMASK,
+MAV_FRAME, MAV_CMD_DO_SET_MODE, MAV_CMD_DO_CHANGE_SPEED), ardupilotmega.xml
+(MAV_CMD_GUIDED_CHANGE_HEADING, HEADING_TYPE), ArduCopter ``mode.h`` and
+ArduPlane ``mode.h`` (``Mode::Number``), ArduCopter ``GCS_Mavlink.cpp``
+(``handle_message_set_position_target_local_ned``: which ignore-bit
+combinations it flies), ArduPlane ``mode_guided.cpp`` / ``GCS_Mavlink.cpp``
+(the GUIDED heading loop, SET_ATTITUDE_TARGET in GUIDED), PX4
+``px4_custom_mode.h`` (main and sub modes) and the PX4 offboard-mode guide
+(setpoint stream > 2 Hz before OFFBOARD; COM_OF_LOSS_T).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any, ClassVar
+
+from companion.mavlink import units
+from companion.mavlink.messages import command_int, command_long, mavlink2
+
+__all__ = [
+    "GuidanceSetpoint", "Profile", "ArduCopterProfile", "ArduPlaneProfile", "Px4Profile",
+    "Px4FixedWingProfile", "PROFILES", "get_profile", "CONTROL_MODES", "STANDARD_GRAVITY_M_S2",
+    "TYPE_MASK_VEL_ACCEL_YAW_RATE", "TYPE_MASK_VEL_ACCEL_YAW", "TYPE_MASK_VEL_YAW_RATE",
+    "ATTITUDE_MASK_ATTITUDE_THRUST", "ARDUPLANE_GUIDED_P_RAD_PER_RAD",
+    "quaternion_from_euler", "coordinated_turn_roll_ned_rad", "arduplane_course_lead_rad",
+]
+
+STANDARD_GRAVITY_M_S2 = 9.80665
+CONTROL_MODES = ("turn_rate", "heading")
+
+# --- POSITION_TARGET_TYPEMASK (common.xml): a set bit means "ignore this field" -------------------
+_X, _Y, _Z = 1, 2, 4            # POSITION_TARGET_TYPEMASK_X/Y/Z_IGNORE
+_VX, _VY, _VZ = 8, 16, 32       # ..._VX/VY/VZ_IGNORE
+_AX, _AY, _AZ = 64, 128, 256    # ..._AX/AY/AZ_IGNORE
+_YAW, _YAW_RATE = 1024, 2048    # ..._YAW_IGNORE, ..._YAW_RATE_IGNORE
+_POSITION = _X | _Y | _Z
+_ACCEL = _AX | _AY | _AZ
+
+# Velocity + acceleration feed-forward + yaw rate: ignore position and yaw. 1031 is flown by ArduCopter
+# (velocity-plus-acceleration submode, echoed as POSITION_TARGET_LOCAL_NED mask 3079).
+TYPE_MASK_VEL_ACCEL_YAW_RATE = _POSITION | _YAW                 # 1031
+# Velocity + acceleration feed-forward + yaw: ignore position and yaw rate. ArduCopter's handler flies
+# any mask with position ignored and velocity used (set_velaccel), with yaw taken when YAW_IGNORE is clear.
+TYPE_MASK_VEL_ACCEL_YAW = _POSITION | _YAW_RATE                 # 2055
+# Velocity + yaw rate, acceleration ignored: the PX4 offboard velocity setpoint (1479).
+TYPE_MASK_VEL_YAW_RATE = _POSITION | _ACCEL | _YAW              # 1479
+
+# --- ATTITUDE_TARGET_TYPEMASK (common.xml) ----------------------------------------------------------
+# bit 1/2/3 ignore body roll/pitch/yaw rate, bit 7 (64) ignore throttle, bit 8 (128) ignore attitude.
+ATTITUDE_MASK_ATTITUDE_THRUST = (
+    mavlink2.ATTITUDE_TARGET_TYPEMASK_BODY_ROLL_RATE_IGNORE
+    | mavlink2.ATTITUDE_TARGET_TYPEMASK_BODY_PITCH_RATE_IGNORE
+    | mavlink2.ATTITUDE_TARGET_TYPEMASK_BODY_YAW_RATE_IGNORE
+)  # 7: attitude quaternion and thrust are used
+
+MAV_FRAME_LOCAL_NED = mavlink2.MAV_FRAME_LOCAL_NED  # 1 (common.xml MAV_FRAME)
+MAV_FRAME_GLOBAL = mavlink2.MAV_FRAME_GLOBAL        # 0: frame of GUIDED_CHANGE_HEADING as SITL accepts it
+
+# MAV_MODE_FLAG_CUSTOM_MODE_ENABLED (common.xml MAV_MODE_FLAG): DO_SET_MODE p1 = 1, p2 = custom mode.
+_CUSTOM_MODE_ENABLED = mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED  # 1
+
+# ArduPlane GUIDED heading loop (mode_guided.cpp): bank demand = GUIDED_P x course error, GUIDED_P =
+# 5000 centidegrees of bank per radian of error (default) = 0.873 rad/rad, limited to atan(p3 / g).
+ARDUPLANE_GUIDED_P_RAD_PER_RAD = math.radians(50.0)
+
+# MAV_CMD_GUIDED_CHANGE_HEADING (ardupilotmega.xml, 43002): p1 HEADING_TYPE, 0 = course over ground.
+MAV_CMD_GUIDED_CHANGE_HEADING = mavlink2.MAV_CMD_GUIDED_CHANGE_HEADING
+HEADING_TYPE_COURSE_OVER_GROUND = mavlink2.HEADING_TYPE_COURSE_OVER_GROUND  # 0
+
+
+@dataclass(frozen=True, slots=True)
+class GuidanceSetpoint:
+    """What the companion wants the vehicle to do now, in guidance-frame terms.
+
+    ===========================  ======  ===========================================================
+    attribute                    unit    meaning
+    ===========================  ======  ===========================================================
+    time_boot_ms                 ms      vehicle time of the position update that produced it
+    course_rad                   rad     commanded course, guidance frame (CCW from east)
+    measured_course_rad          rad     the vehicle's course over ground now, guidance frame
+    speed_m_s                    m/s     commanded ground speed (> 0)
+    lateral_accel_m_s2           m/s^2   a_P, positive turns left (CCW)
+    climb_rate_m_s               m/s     vertical speed wanted, positive up (altitude hold)
+    heading_ned_rad              rad     vehicle yaw (NED), for encodings that carry a yaw
+    ===========================  ======  ===========================================================
+    """
+
+    time_boot_ms: int
+    course_rad: float
+    measured_course_rad: float
+    speed_m_s: float
+    lateral_accel_m_s2: float
+    climb_rate_m_s: float = 0.0
+    heading_ned_rad: float = 0.0
+
+
+def quaternion_from_euler(roll_rad: float, pitch_rad: float,
+                          yaw_rad: float) -> tuple[float, float, float, float]:
+    """(w, x, y, z) of the aerospace ZYX rotation (yaw, then pitch, then roll), as MAVLink's q fields."""
+    cr, sr = math.cos(0.5 * roll_rad), math.sin(0.5 * roll_rad)
+    cp, sp = math.cos(0.5 * pitch_rad), math.sin(0.5 * pitch_rad)
+    cy, sy = math.cos(0.5 * yaw_rad), math.sin(0.5 * yaw_rad)
+    return (
+        cr * cp * cy + sr * sp * sy,
+        sr * cp * cy - cr * sp * sy,
+        cr * sp * cy + sr * cp * sy,
+        cr * cp * sy - sr * sp * cy,
+    )
+
+
+def coordinated_turn_roll_ned_rad(lateral_accel_m_s2: float, speed_m_s: float) -> float:
+    """Bank angle (NED roll, positive right wing down) of a level coordinated turn with that acceleration.
+
+    A level coordinated turn at speed v and NED yaw rate psi_dot has
+    ``tan(phi) = v psi_dot / g``; the sign flip from a lateral acceleration to
+    a NED yaw rate is :func:`units.lateral_accel_to_ned_yaw_rate`, so a left
+    turn (a > 0) banks left (phi < 0). The result is ``atan(-a / g)`` with
+    magnitude ``atan(|a| / g)``.
+    """
+    yaw_rate = units.lateral_accel_to_ned_yaw_rate(lateral_accel_m_s2, speed_m_s)
+    return math.atan(speed_m_s * yaw_rate / STANDARD_GRAVITY_M_S2)
+
+
+def arduplane_course_lead_rad(lateral_accel_m_s2: float,
+                              guided_p_rad_per_rad: float = ARDUPLANE_GUIDED_P_RAD_PER_RAD) -> float:
+    """Course lead (guidance frame, positive CCW) that makes ArduPlane bank ``atan(|a|/g)`` into the turn.
+
+    ArduPlane's GUIDED heading loop banks ``GUIDED_P x course error``; asking
+    for the measured course plus ``atan(a / g) / GUIDED_P`` therefore demands
+    the coordinated-turn bank of the wanted acceleration at once. A fixed
+    small lead would get only part of the acceleration asked for.
+    """
+    return math.atan(lateral_accel_m_s2 / STANDARD_GRAVITY_M_S2) / guided_p_rad_per_rad
+
+
+class Profile:
+    """One autopilot family: what "guided" is, how to ask for it, how to encode a setpoint.
+
+    Subclasses set the class attributes and implement :meth:`encode`.
+    """
+
+    name: ClassVar[str]
+    autopilot: ClassVar[int]                 # HEARTBEAT.autopilot expected (MAV_AUTOPILOT)
+    guided_label: ClassVar[str]
+    mode_names: ClassVar[dict[int, str]]
+    stream_before_engage_s: ClassVar[float] = 0.0   # PX4: setpoints must flow before OFFBOARD
+    default_stale_action: ClassVar[str] = "autopilot_timeout"
+    setpoint_timeout_s: ClassVar[float] = 3.0       # the autopilot's own setpoint timeout
+
+    def is_guided(self, custom_mode: int) -> bool:
+        raise NotImplementedError
+
+    def mode_name(self, custom_mode: int) -> str:
+        return self.mode_names.get(custom_mode, f"mode {custom_mode}")
+
+    def mode_request(self, target_system: int, target_component: int) -> Any:
+        raise NotImplementedError
+
+    def safe_mode_request(self, target_system: int, target_component: int) -> Any:
+        raise NotImplementedError
+
+    def encode(self, sp: GuidanceSetpoint, control_mode: str, target_system: int,
+               target_component: int) -> list[Any]:
+        raise NotImplementedError
+
+    def engage_messages(self, target_system: int, target_component: int, speed_m_s: float) -> list[Any]:
+        """Messages sent once when guidance (re)starts, besides the setpoints (e.g. airspeed)."""
+        return []
+
+    def arm_request(self, target_system: int, target_component: int) -> Any:
+        # MAV_CMD_COMPONENT_ARM_DISARM (400): p1 = 1 arm.
+        return command_long(target_system, target_component, mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, 1.0)
+
+
+def _check_control_mode(control_mode: str) -> None:
+    if control_mode not in CONTROL_MODES:
+        raise ValueError(f"control mode must be one of {CONTROL_MODES}, got {control_mode!r}")
+
+
+def _velocity_accel_ned(sp: GuidanceSetpoint) -> tuple[float, float, float, float]:
+    """Velocity along the commanded course and a_P along its left normal, both (north, east)."""
+    vx, vy = sp.speed_m_s * math.cos(sp.course_rad), sp.speed_m_s * math.sin(sp.course_rad)
+    # Left normal of the course in the guidance frame: (-sin, cos); a_P > 0 points left.
+    ax, ay = -sp.lateral_accel_m_s2 * math.sin(sp.course_rad), sp.lateral_accel_m_s2 * math.cos(sp.course_rad)
+    vn, ve = units.guidance_vector_to_ned(vx, vy)
+    an, ae = units.guidance_vector_to_ned(ax, ay)
+    return vn, ve, an, ae
+
+
+class ArduCopterProfile(Profile):
+    """ArduCopter in GUIDED (custom mode 4), velocity + acceleration setpoints in MAV_FRAME_LOCAL_NED."""
+
+    name = "arducopter"
+    autopilot = mavlink2.MAV_AUTOPILOT_ARDUPILOTMEGA  # 3
+    guided_label = "GUIDED"
+    # ArduCopter mode.h Mode::Number
+    GUIDED = 4
+    LOITER = 5
+    mode_names = {0: "STABILIZE", 2: "ALT_HOLD", 3: "AUTO", 4: "GUIDED", 5: "LOITER", 6: "RTL",
+                  9: "LAND", 16: "POSHOLD", 17: "BRAKE"}
+    default_stale_action = "autopilot_timeout"   # GUID_TIMEOUT (3 s): velocity/accel zeroed, copter holds
+    setpoint_timeout_s = 3.0
+
+    def is_guided(self, custom_mode: int) -> bool:
+        return custom_mode == self.GUIDED
+
+    def mode_request(self, target_system: int, target_component: int) -> Any:
+        # MAV_CMD_DO_SET_MODE (176): p1 = MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, p2 = custom mode.
+        return command_long(target_system, target_component, mavlink2.MAV_CMD_DO_SET_MODE,
+                            _CUSTOM_MODE_ENABLED, self.GUIDED)
+
+    def safe_mode_request(self, target_system: int, target_component: int) -> Any:
+        return command_long(target_system, target_component, mavlink2.MAV_CMD_DO_SET_MODE,
+                            _CUSTOM_MODE_ENABLED, self.LOITER)
+
+    def encode(self, sp: GuidanceSetpoint, control_mode: str, target_system: int,
+               target_component: int) -> list[Any]:
+        _check_control_mode(control_mode)
+        vn, ve, an, ae = _velocity_accel_ned(sp)
+        vd = -sp.climb_rate_m_s  # NED z is down
+        if control_mode == "turn_rate":
+            mask, yaw, yaw_rate = TYPE_MASK_VEL_ACCEL_YAW_RATE, 0.0, units.lateral_accel_to_ned_yaw_rate(
+                sp.lateral_accel_m_s2, sp.speed_m_s)
+        else:
+            mask, yaw, yaw_rate = TYPE_MASK_VEL_ACCEL_YAW, units.guidance_heading_to_ned(sp.course_rad), 0.0
+        return [mavlink2.MAVLink_set_position_target_local_ned_message(
+            sp.time_boot_ms, target_system, target_component, MAV_FRAME_LOCAL_NED, mask,
+            0.0, 0.0, 0.0, vn, ve, vd, an, ae, 0.0, yaw, yaw_rate,
+        )]
+
+
+class ArduPlaneProfile(Profile):
+    """ArduPlane in GUIDED (custom mode 15): course or attitude targets, airspeed by DO_CHANGE_SPEED."""
+
+    name = "arduplane"
+    autopilot = mavlink2.MAV_AUTOPILOT_ARDUPILOTMEGA  # 3
+    guided_label = "GUIDED"
+    # ArduPlane mode.h Mode::Number
+    GUIDED = 15
+    LOITER = 12
+    mode_names = {0: "MANUAL", 2: "STABILIZE", 5: "FBWA", 6: "FBWB", 7: "CRUISE", 10: "AUTO", 11: "RTL",
+                  12: "LOITER", 13: "TAKEOFF", 15: "GUIDED"}
+    # A plane in GUIDED keeps flying its last course or attitude when setpoints stop (no GUID_TIMEOUT
+    # on the heading command): the safe default is to command LOITER.
+    default_stale_action = "safe_command"
+    setpoint_timeout_s = math.inf
+
+    def __init__(self, lateral_accel_limit_m_s2: float = 9.8, cruise_thrust: float = 0.6,
+                 pitch_trim_rad: float = 0.0,
+                 guided_p_rad_per_rad: float = ARDUPLANE_GUIDED_P_RAD_PER_RAD) -> None:
+        self.lateral_accel_limit_m_s2 = lateral_accel_limit_m_s2
+        self.cruise_thrust = cruise_thrust
+        self.pitch_trim_rad = pitch_trim_rad
+        self.guided_p_rad_per_rad = guided_p_rad_per_rad
+
+    def is_guided(self, custom_mode: int) -> bool:
+        return custom_mode == self.GUIDED
+
+    def mode_request(self, target_system: int, target_component: int) -> Any:
+        return command_long(target_system, target_component, mavlink2.MAV_CMD_DO_SET_MODE,
+                            _CUSTOM_MODE_ENABLED, self.GUIDED)
+
+    def safe_mode_request(self, target_system: int, target_component: int) -> Any:
+        return command_long(target_system, target_component, mavlink2.MAV_CMD_DO_SET_MODE,
+                            _CUSTOM_MODE_ENABLED, self.LOITER)
+
+    def engage_messages(self, target_system: int, target_component: int, speed_m_s: float) -> list[Any]:
+        # MAV_CMD_DO_CHANGE_SPEED (178): p1 = 0 airspeed, p2 = m/s, p3 = -1 throttle unchanged.
+        return [command_long(target_system, target_component, mavlink2.MAV_CMD_DO_CHANGE_SPEED,
+                             0.0, speed_m_s, -1.0)]
+
+    def heading_command(self, sp: GuidanceSetpoint, target_system: int, target_component: int) -> Any:
+        lead = arduplane_course_lead_rad(sp.lateral_accel_m_s2, self.guided_p_rad_per_rad)
+        course_deg = units.course_deg_from_guidance(sp.measured_course_rad + lead)
+        return command_int(
+            target_system, target_component, MAV_FRAME_GLOBAL, MAV_CMD_GUIDED_CHANGE_HEADING,
+            HEADING_TYPE_COURSE_OVER_GROUND, course_deg, self.lateral_accel_limit_m_s2,
+        )
+
+    def encode(self, sp: GuidanceSetpoint, control_mode: str, target_system: int,
+               target_component: int) -> list[Any]:
+        _check_control_mode(control_mode)
+        if control_mode == "heading":
+            return [self.heading_command(sp, target_system, target_component)]
+        roll = coordinated_turn_roll_ned_rad(sp.lateral_accel_m_s2, sp.speed_m_s)
+        # Quaternion yaw 0: ArduPlane feeds the quaternion's yaw to the rudder, so the current heading
+        # there would cross the controls.
+        q = quaternion_from_euler(roll, self.pitch_trim_rad, 0.0)
+        return [mavlink2.MAVLink_set_attitude_target_message(
+            sp.time_boot_ms, target_system, target_component, ATTITUDE_MASK_ATTITUDE_THRUST, q,
+            0.0, 0.0, 0.0, self.cruise_thrust,
+        )]
+
+
+class Px4Profile(Profile):
+    """PX4 multicopter in OFFBOARD (main mode 6): velocity + yaw rate in MAV_FRAME_LOCAL_NED."""
+
+    name = "px4"
+    autopilot = mavlink2.MAV_AUTOPILOT_PX4  # 12
+    guided_label = "OFFBOARD"
+    # px4_custom_mode.h: custom_mode = main_mode << 16 | sub_mode << 24.
+    MAIN_AUTO, MAIN_OFFBOARD = 4, 6
+    SUB_AUTO_LOITER = 3          # AUTO sub mode LOITER ("Hold")
+    OFFBOARD = MAIN_OFFBOARD << 16
+    HOLD = (MAIN_AUTO << 16) | (SUB_AUTO_LOITER << 24)
+    mode_names = {1 << 16: "MANUAL", 2 << 16: "ALTCTL", 3 << 16: "POSCTL", OFFBOARD: "OFFBOARD",
+                  HOLD: "HOLD", (4 << 16) | (4 << 24): "MISSION", (4 << 16) | (5 << 24): "RTL",
+                  (4 << 16) | (6 << 24): "LAND", 7 << 16: "STABILIZED"}
+    # PX4 offboard guide: the vehicle must receive setpoints at > 2 Hz before OFFBOARD is accepted;
+    # PX4 SITL accepted DO_SET_MODE after about one second of a 20 Hz stream.
+    stream_before_engage_s = 1.5   # margin over "about a second": PX4 counts from the first setpoint it got
+    default_stale_action = "autopilot_timeout"   # COM_OF_LOSS_T (1 s), then the COM_OBL_RC_ACT failsafe
+    setpoint_timeout_s = 1.0
+
+    def is_guided(self, custom_mode: int) -> bool:
+        return (custom_mode >> 16) & 0xFF == self.MAIN_OFFBOARD
+
+    def mode_name(self, custom_mode: int) -> str:
+        main, sub = (custom_mode >> 16) & 0xFF, (custom_mode >> 24) & 0xFF
+        fallback = self.mode_names.get(main << 16, f"main {main} sub {sub}")
+        return self.mode_names.get((main << 16) | (sub << 24), fallback)
+
+    def mode_request(self, target_system: int, target_component: int) -> Any:
+        # MAV_CMD_DO_SET_MODE: p1 = MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, p2 = main mode, p3 = sub mode.
+        return command_long(target_system, target_component, mavlink2.MAV_CMD_DO_SET_MODE,
+                            _CUSTOM_MODE_ENABLED, self.MAIN_OFFBOARD, 0.0)
+
+    def safe_mode_request(self, target_system: int, target_component: int) -> Any:
+        return command_long(target_system, target_component, mavlink2.MAV_CMD_DO_SET_MODE,
+                            _CUSTOM_MODE_ENABLED, self.MAIN_AUTO, self.SUB_AUTO_LOITER)
+
+    def encode(self, sp: GuidanceSetpoint, control_mode: str, target_system: int,
+               target_component: int) -> list[Any]:
+        _check_control_mode(control_mode)
+        vn, ve, _, _ = _velocity_accel_ned(sp)
+        yaw_rate = units.lateral_accel_to_ned_yaw_rate(sp.lateral_accel_m_s2, sp.speed_m_s)
+        return [mavlink2.MAVLink_set_position_target_local_ned_message(
+            sp.time_boot_ms, target_system, target_component, MAV_FRAME_LOCAL_NED, TYPE_MASK_VEL_YAW_RATE,
+            0.0, 0.0, 0.0, vn, ve, -sp.climb_rate_m_s, 0.0, 0.0, 0.0, 0.0, yaw_rate,
+        )]
+
+    def hold_velocity(self, time_boot_ms: int, velocity_ned_m_s: tuple[float, float, float],
+                      target_system: int, target_component: int) -> Any:
+        """A setpoint that keeps the present velocity: the stream PX4 needs before OFFBOARD."""
+        vn, ve, _ = velocity_ned_m_s
+        return mavlink2.MAVLink_set_position_target_local_ned_message(
+            time_boot_ms, target_system, target_component, MAV_FRAME_LOCAL_NED, TYPE_MASK_VEL_YAW_RATE,
+            0.0, 0.0, 0.0, vn, ve, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
+        )
+
+
+class Px4FixedWingProfile(Px4Profile):
+    """PX4 fixed wing in OFFBOARD: SET_ATTITUDE_TARGET with the coordinated-turn bank and a cruise thrust."""
+
+    name = "px4_fw"
+
+    def __init__(self, cruise_thrust: float = 0.6, pitch_trim_rad: float = 0.0) -> None:
+        self.cruise_thrust = cruise_thrust
+        self.pitch_trim_rad = pitch_trim_rad
+
+    def encode(self, sp: GuidanceSetpoint, control_mode: str, target_system: int,
+               target_component: int) -> list[Any]:
+        _check_control_mode(control_mode)
+        roll = coordinated_turn_roll_ned_rad(sp.lateral_accel_m_s2, sp.speed_m_s)
+        # PX4's fixed-wing attitude controller takes roll and pitch from the quaternion and coordinates
+        # yaw itself; the current heading keeps the quaternion a true attitude.
+        q = quaternion_from_euler(roll, self.pitch_trim_rad, sp.heading_ned_rad)
+        return [mavlink2.MAVLink_set_attitude_target_message(
+            sp.time_boot_ms, target_system, target_component, ATTITUDE_MASK_ATTITUDE_THRUST, q,
+            0.0, 0.0, 0.0, self.cruise_thrust,
+        )]
+
+    def hold_velocity(self, time_boot_ms: int, velocity_ned_m_s: tuple[float, float, float],
+                      target_system: int, target_component: int) -> Any:
+        """Wings level at cruise thrust: the pre-OFFBOARD stream of a plane."""
+        q = quaternion_from_euler(0.0, self.pitch_trim_rad, 0.0)
+        return mavlink2.MAVLink_set_attitude_target_message(
+            time_boot_ms, target_system, target_component, ATTITUDE_MASK_ATTITUDE_THRUST, q,
+            0.0, 0.0, 0.0, self.cruise_thrust,
+        )
+
+
+PROFILES: dict[str, type[Profile]] = {
+    "arducopter": ArduCopterProfile, "arduplane": ArduPlaneProfile, "px4": Px4Profile,
+    "px4_fw": Px4FixedWingProfile,
+}
+
+
+def get_profile(name: str, **options: float) -> Profile:
+    """A profile by name with its options (only the plane profiles take any)."""
+    try:
+        cls = PROFILES[name]
+    except KeyError:
+        raise ValueError(f"unknown profile {name!r}; choose one of {', '.join(PROFILES)}") from None
+    return cls(**options)
