@@ -48,7 +48,7 @@ __all__ = [
     "Px4FixedWingProfile", "PROFILES", "get_profile", "CONTROL_MODES", "STANDARD_GRAVITY_M_S2",
     "TYPE_MASK_VEL_ACCEL_YAW_RATE", "TYPE_MASK_VEL_ACCEL_YAW", "TYPE_MASK_VEL_YAW_RATE",
     "ATTITUDE_MASK_ATTITUDE_THRUST", "ARDUPLANE_GUIDED_P_RAD_PER_RAD",
-    "quaternion_from_euler", "coordinated_turn_roll_ned_rad", "arduplane_course_lead_rad",
+    "coordinated_turn_roll_ned_rad", "arduplane_course_lead_rad",
 ]
 
 STANDARD_GRAVITY_M_S2 = 9.80665
@@ -118,20 +118,6 @@ class GuidanceSetpoint:
     lateral_accel_m_s2: float
     climb_rate_m_s: float = 0.0
     heading_ned_rad: float = 0.0
-
-
-def quaternion_from_euler(roll_rad: float, pitch_rad: float,
-                          yaw_rad: float) -> tuple[float, float, float, float]:
-    """(w, x, y, z) of the aerospace ZYX rotation (yaw, then pitch, then roll), as MAVLink's q fields."""
-    cr, sr = math.cos(0.5 * roll_rad), math.sin(0.5 * roll_rad)
-    cp, sp = math.cos(0.5 * pitch_rad), math.sin(0.5 * pitch_rad)
-    cy, sy = math.cos(0.5 * yaw_rad), math.sin(0.5 * yaw_rad)
-    return (
-        cr * cp * cy + sr * sp * sy,
-        sr * cp * cy - cr * sp * sy,
-        cr * sp * cy + sr * cp * sy,
-        cr * cp * sy - sr * sp * cy,
-    )
 
 
 def coordinated_turn_roll_ned_rad(lateral_accel_m_s2: float, speed_m_s: float) -> float:
@@ -311,7 +297,7 @@ class ArduPlaneProfile(Profile):
         roll = coordinated_turn_roll_ned_rad(sp.lateral_accel_m_s2, sp.speed_m_s)
         # Quaternion yaw 0: ArduPlane feeds the quaternion's yaw to the rudder, so the current heading
         # there would cross the controls.
-        q = quaternion_from_euler(roll, self.pitch_trim_rad, 0.0)
+        q = units.quaternion_from_euler(roll, self.pitch_trim_rad, 0.0)
         return [mavlink2.MAVLink_set_attitude_target_message(
             sp.time_boot_ms, target_system, target_component, ATTITUDE_MASK_ATTITUDE_THRUST, q,
             0.0, 0.0, 0.0, self.cruise_thrust,
@@ -390,7 +376,7 @@ class Px4FixedWingProfile(Px4Profile):
         roll = coordinated_turn_roll_ned_rad(sp.lateral_accel_m_s2, sp.speed_m_s)
         # PX4's fixed-wing attitude controller takes roll and pitch from the quaternion and coordinates
         # yaw itself; the current heading keeps the quaternion a true attitude.
-        q = quaternion_from_euler(roll, self.pitch_trim_rad, sp.heading_ned_rad)
+        q = units.quaternion_from_euler(roll, self.pitch_trim_rad, sp.heading_ned_rad)
         return [mavlink2.MAVLink_set_attitude_target_message(
             sp.time_boot_ms, target_system, target_component, ATTITUDE_MASK_ATTITUDE_THRUST, q,
             0.0, 0.0, 0.0, self.cruise_thrust,
@@ -399,7 +385,7 @@ class Px4FixedWingProfile(Px4Profile):
     def hold_velocity(self, time_boot_ms: int, velocity_ned_m_s: tuple[float, float, float],
                       target_system: int, target_component: int) -> Any:
         """Wings level at cruise thrust: the pre-OFFBOARD stream of a plane."""
-        q = quaternion_from_euler(0.0, self.pitch_trim_rad, 0.0)
+        q = units.quaternion_from_euler(0.0, self.pitch_trim_rad, 0.0)
         return mavlink2.MAVLink_set_attitude_target_message(
             time_boot_ms, target_system, target_component, ATTITUDE_MASK_ATTITUDE_THRUST, q,
             0.0, 0.0, 0.0, self.cruise_thrust,

@@ -21,7 +21,8 @@ __all__ = [
     "deg_e7_to_deg", "deg_to_deg_e7", "mm_to_m", "m_to_mm", "cm_s_to_m_s", "m_s_to_cm_s",
     "cdeg_to_rad", "rad_to_cdeg", "ned_heading_to_guidance", "guidance_heading_to_ned",
     "ned_velocity_to_guidance", "guidance_vector_to_ned", "lateral_accel_to_ned_yaw_rate",
-    "ned_yaw_rate_to_lateral_accel", "course_deg_from_guidance",
+    "ned_yaw_rate_to_lateral_accel", "course_deg_from_guidance", "ned_heading_to_cdeg",
+    "quaternion_from_euler", "euler_from_quaternion",
 ]
 
 
@@ -93,3 +94,35 @@ def lateral_accel_to_ned_yaw_rate(a_m_s2: float, speed_m_s: float) -> float:
 def ned_yaw_rate_to_lateral_accel(yaw_rate_rad_s: float, speed_m_s: float) -> float:
     """NED yaw rate (positive clockwise) -> lateral acceleration (positive CCW)."""
     return -yaw_rate_rad_s * speed_m_s
+
+
+def ned_heading_to_cdeg(psi_rad: float) -> int:
+    """NED heading -> centidegrees in [0, 36000), as GLOBAL_POSITION_INT.hdg and VFR_HUD carry it."""
+    return int(round(math.degrees(psi_rad) * 100.0)) % 36000
+
+
+def quaternion_from_euler(roll_rad: float, pitch_rad: float,
+                          yaw_rad: float) -> tuple[float, float, float, float]:
+    """(w, x, y, z) of the aerospace ZYX rotation (yaw, then pitch, then roll), as MAVLink's q fields.
+
+    NED body attitude: roll positive right wing down, pitch positive nose up,
+    yaw clockwise from north.
+    """
+    cr, sr = math.cos(0.5 * roll_rad), math.sin(0.5 * roll_rad)
+    cp, sp = math.cos(0.5 * pitch_rad), math.sin(0.5 * pitch_rad)
+    cy, sy = math.cos(0.5 * yaw_rad), math.sin(0.5 * yaw_rad)
+    return (
+        cr * cp * cy + sr * sp * sy,
+        sr * cp * cy - cr * sp * sy,
+        cr * sp * cy + sr * cp * sy,
+        cr * cp * sy - sr * sp * cy,
+    )
+
+
+def euler_from_quaternion(q: tuple[float, float, float, float]) -> tuple[float, float, float]:
+    """(roll, pitch, yaw) in radians of a MAVLink (w, x, y, z) quaternion; inverse of the above."""
+    w, x, y, z = q
+    roll = math.atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
+    pitch = math.asin(max(-1.0, min(1.0, 2.0 * (w * y - z * x))))
+    yaw = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+    return roll, pitch, yaw
