@@ -51,3 +51,9 @@ def test_that_quaternions_round_trip_through_euler_angles(roll, pitch, yaw):
 def test_that_a_right_bank_has_a_positive_x_component():
     w, x, y, z = units.quaternion_from_euler(0.3, 0.0, 0.0)
     assert x > 0 and y == 0 and z == 0
+
+
+def test_that_boot_times_convert_and_wrap_like_uint32():
+    assert units.ms_to_s(1500) == 1.5
+    assert units.s_to_ms(1.5) == 1500
+    assert units.s_to_ms(2**32 / 1000.0 + 0.001) == 1

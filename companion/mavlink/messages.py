@@ -114,7 +114,7 @@ def time_boot_s(message: Any) -> float | None:
     """``time_boot_ms`` of a message in seconds, or None if it has none."""
     value = getattr(message, "time_boot_ms", None)
     if isinstance(value, int) and value >= 0:
-        return value * 1e-3
+        return units.ms_to_s(value)
     return None
 
 
@@ -133,7 +133,7 @@ def decode_global_position_int(message: Any) -> VehicleFix | None:
         hdg = None if message.hdg == _UINT16_UNKNOWN else units.cdeg_to_rad(message.hdg)
         return VehicleFix(
             system_id=message.get_srcSystem(),
-            time_boot_s=message.time_boot_ms * 1e-3,
+            time_boot_s=units.ms_to_s(message.time_boot_ms),
             lat_deg=lat,
             lon_deg=lon,
             alt_msl_m=units.mm_to_m(message.alt),
