@@ -29,7 +29,14 @@ next to the code, and in docs/fake-autopilot.md):
 
 When the run ends (scenario duration or ``duration_s``) the ground-truth metrics
 (:func:`companion.metrics.compute_metrics` on the true states) are returned and
-optionally written as JSON.
+optionally written as JSON. With an external target (``target="external"``) the
+target's truth is the target as published: each target message forwarded is the
+target's state at the simulated time it arrives, moved along its published velocity
+until the next one (the scenario's target only until the first message).
+
+With ``log_dir`` the run is recorded: ``fake-<profile>.tlog`` holds every frame sent
+and received on every link (wall-clock Unix timestamps), ``truth.csv`` the true states
+sampled for the report (:data:`TRUTH_COLUMNS`), flushed every half second of wall time.
 """
 
 from __future__ import annotations
@@ -47,6 +54,7 @@ import sys
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
+from pathlib import Path
 from typing import TextIO
 
 os.environ.setdefault("MAVLINK20", "1")
@@ -57,6 +65,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink  # noqa: E402
 from companion.config import ConfigError  # noqa: E402
 from companion.guidance.angles import wrap_angle  # noqa: E402
 from companion.guidance.kinematics import PlanarState, relative_state  # noqa: E402
+from companion.logs import TlogWriter  # noqa: E402
 from companion.mavlink import units  # noqa: E402
 from companion.mavlink.geodesy import LocalFrame  # noqa: E402
 from companion.metrics import compute_metrics  # noqa: E402
@@ -65,10 +74,13 @@ from sim.vehicles import CopterModel, PlaneModel  # noqa: E402
 
 __all__ = [
     "PROFILES",
+    "TRUTH_COLUMNS",
     "FakeAutopilot",
+    "PublishedTarget",
     "Link",
     "parse_listen_url",
     "encode_target_messages",
+    "decode_target_message",
     "px4_custom_mode",
     "ArduCopterFirmware",
     "ArduPlaneFirmware",
@@ -116,6 +128,32 @@ MSG_GLOBAL_POSITION_INT = 33
 MSG_AUTOPILOT_VERSION = 148
 MSG_EKF_STATUS_REPORT = 193
 MSG_HOME_POSITION = 242
+
+# truth.csv (--log-dir): one row per ground-truth sample (run.truth_rate_hz of simulated time), the samples
+# the report is computed from. Positions in the local frame about the origin (east, north, up), altitude
+# above the origin, courses NED in [0, 2 pi), lateral acceleration positive to the left, rho = range - r_d,
+# sigma the look angle from the pursuer's course, mode the firmware's mode name, saturated 0 or 1.
+TRUTH_COLUMNS = (
+    "t_s",
+    "time_boot_ms",
+    "pursuer_east_m",
+    "pursuer_north_m",
+    "pursuer_alt_m",
+    "pursuer_course_ned_rad",
+    "pursuer_speed_m_s",
+    "pursuer_lateral_accel_m_s2",
+    "target_east_m",
+    "target_north_m",
+    "target_course_ned_rad",
+    "target_speed_m_s",
+    "range_m",
+    "r_d_m",
+    "rho_m",
+    "sigma_rad",
+    "mode",
+    "saturated",
+)
+TRUTH_FLUSH_WALL_S = 0.5  # truth.csv reaches the operating system at least this often (wall time)
 
 
 def px4_custom_mode(main_mode: int, sub_mode: int = 0) -> int:
@@ -239,6 +277,9 @@ class Link:
         self.on_connect: Callable[[Link], None] | None = None
         self.seen: set[tuple[int, int]] = set()
         self.received = 0
+        # Recording (--log-dir): every frame sent or received on this link, stamped with wall-clock Unix
+        # time as telemetry logs are; shared by all links of the fake.
+        self.tlog: TlogWriter | None = None
 
     @property
     def connected(self) -> bool:
@@ -297,6 +338,10 @@ class Link:
         msgs = self.rx.parse_buffer(data) or []
         out = [m for m in msgs if m.get_type() != "BAD_DATA"]
         self.received += len(out)
+        if self.tlog is not None and out:
+            now = time.time()
+            for m in out:
+                self.tlog.write(m.get_msgbuf(), now)
         return out
 
     # file-like write for the pymavlink encoders
@@ -311,7 +356,11 @@ class Link:
             try:
                 self.sock.sendto(buf, self.peer)
             except OSError:
-                pass
+                return
+        else:
+            return
+        if self.tlog is not None:  # one frame per call: pymavlink's send() writes each packed frame at once
+            self.tlog.write(buf, time.time())
 
     def write_raw(self, buf: bytes) -> None:
         self.write(buf)
@@ -341,9 +390,8 @@ class Link:
 # ------------------------------------------------------------------------------------------------
 
 
-def _cdeg_heading(psi_ned_rad: float) -> int:
-    """NED heading -> centidegrees in [0, 36000), as GLOBAL_POSITION_INT.hdg and ADSB_VEHICLE.heading want."""
-    return units.rad_to_cdeg(psi_ned_rad % (2.0 * math.pi)) % 36000
+# Two conversions companion.mavlink.units does not have yet; each is defined here once, for every use in
+# the fake autopilot and the target emitter.
 
 
 def encode_target_messages(
@@ -368,7 +416,7 @@ def encode_target_messages(
             units.m_s_to_cm_s(v_n),
             units.m_s_to_cm_s(v_e),
             0,
-            _cdeg_heading(psi),
+            units.ned_heading_to_cdeg(psi),
         )
     ]
     if form == "follow_target":
@@ -401,7 +449,7 @@ def encode_target_messages(
                 lon,
                 1,
                 units.m_to_mm(geo.alt_m),
-                _cdeg_heading(psi),
+                units.ned_heading_to_cdeg(psi),
                 min(units.m_s_to_cm_s(sample.speed_m_s), 65535),
                 0,
                 b"TARGET",
@@ -412,6 +460,67 @@ def encode_target_messages(
             )
         )
     return msgs
+
+
+@dataclass(frozen=True, slots=True)
+class PublishedTarget:
+    """One target state as a target message published it, in the local frame.
+
+    ``stamp_s`` is the simulated time the publisher says the state is for (GLOBAL_POSITION_INT
+    ``time_boot_ms``, FOLLOW_TARGET ``timestamp``), None for ADSB_VEHICLE, which has no time field.
+    """
+
+    east_m: float
+    north_m: float
+    up_m: float
+    v_east_m_s: float
+    v_north_m_s: float
+    stamp_s: float | None
+    heading_ned_rad: float | None  # reported heading, used when the target is still
+
+
+# FOLLOW_TARGET.est_capabilities bits and ADSB_FLAGS (common.xml)
+_FT_POS, _FT_VEL = 1, 2
+_ADSB_COORDS, _ADSB_HEADING, _ADSB_VELOCITY = 1, 4, 8
+_TARGET_MESSAGES = ("GLOBAL_POSITION_INT", "FOLLOW_TARGET", "ADSB_VEHICLE")
+
+
+def decode_target_message(msg, frame: LocalFrame, icao: int) -> PublishedTarget | None:
+    """The target state carried by a GLOBAL_POSITION_INT, FOLLOW_TARGET or ADSB_VEHICLE message.
+
+    The inverse of :func:`encode_target_messages`. None for any other message, for a FOLLOW_TARGET
+    without a position, and for an ADSB_VEHICLE of another ICAO address or without valid coordinates.
+    A FOLLOW_TARGET without the velocity bit, or an ADSB_VEHICLE without valid heading and velocity,
+    gives a still target.
+    """
+    kind = msg.get_type()
+    if kind == "GLOBAL_POSITION_INT":
+        e, n, u = frame.to_local(
+            units.deg_e7_to_deg(msg.lat), units.deg_e7_to_deg(msg.lon), units.mm_to_m(msg.alt)
+        )
+        hdg = None if msg.hdg == 65535 else units.cdeg_to_rad(msg.hdg)  # UINT16_MAX: unknown
+        v_e, v_n = units.ned_velocity_to_guidance(units.cm_s_to_m_s(msg.vx), units.cm_s_to_m_s(msg.vy))
+        return PublishedTarget(e, n, u, v_e, v_n, units.ms_to_s(msg.time_boot_ms), hdg)
+    if kind == "FOLLOW_TARGET":
+        if not msg.est_capabilities & _FT_POS:
+            return None
+        e, n, u = frame.to_local(units.deg_e7_to_deg(msg.lat), units.deg_e7_to_deg(msg.lon), msg.alt)
+        v_n, v_e = (msg.vel[0], msg.vel[1]) if msg.est_capabilities & _FT_VEL else (0.0, 0.0)
+        return PublishedTarget(e, n, u, v_e, v_n, units.ms_to_s(msg.timestamp), None)
+    if kind == "ADSB_VEHICLE":
+        if msg.ICAO_address != icao or not msg.flags & _ADSB_COORDS:
+            return None
+        e, n, u = frame.to_local(
+            units.deg_e7_to_deg(msg.lat), units.deg_e7_to_deg(msg.lon), units.mm_to_m(msg.altitude)
+        )
+        v_n = v_e = 0.0
+        hdg = None
+        if msg.flags & _ADSB_HEADING and msg.flags & _ADSB_VELOCITY:
+            hdg = units.cdeg_to_rad(msg.heading)
+            speed = units.cm_s_to_m_s(msg.hor_velocity)
+            v_n, v_e = speed * math.cos(hdg), speed * math.sin(hdg)
+        return PublishedTarget(e, n, u, v_e, v_n, None, hdg)
+    return None
 
 
 # ------------------------------------------------------------------------------------------------
@@ -808,9 +917,7 @@ class ArduPlaneFirmware(Firmware):
         # ArduPlane GCS_MAVLINK_Plane::handle_set_attitude_target: only in GUIDED, no ACK.
         if not self.in_guided:
             return
-        q = msg.q
-        roll = math.atan2(2.0 * (q[0] * q[1] + q[2] * q[3]), 1.0 - 2.0 * (q[1] ** 2 + q[2] ** 2))
-        yaw = math.atan2(2.0 * (q[0] * q[3] + q[1] * q[2]), 1.0 - 2.0 * (q[2] ** 2 + q[3] ** 2))
+        roll, _, yaw = units.euler_from_quaternion(tuple(msg.q))
         v: PlaneModel = self.vehicle
         v.command_bank(roll)
         # Observed trap: ArduPlane feeds the quaternion's yaw to the rudder. A quaternion carrying a yaw
@@ -1004,8 +1111,7 @@ class PX4Firmware(Firmware):
             and self.in_guided
             and not msg.type_mask & mavlink.ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE
         ):
-            q = msg.q
-            roll = math.atan2(2.0 * (q[0] * q[1] + q[2] * q[3]), 1.0 - 2.0 * (q[1] ** 2 + q[2] ** 2))
+            roll, _, _ = units.euler_from_quaternion(tuple(msg.q))
             self.vehicle.command_bank(roll)
 
 
@@ -1036,6 +1142,9 @@ class FakeAutopilot:
         Publish the scenario's target as system 2 (internal) or leave it to ``enclose target``.
     target_as : {"global_position_int", "follow_target", "adsb"}
         Extra message form for the internal target (GLOBAL_POSITION_INT is always sent).
+    log_dir : path or None
+        Record the run there: ``fake-<profile>.tlog`` (every frame sent and received on every link)
+        and ``truth.csv`` (the true states at ``run.truth_rate_hz``, see :data:`TRUTH_COLUMNS`).
     """
 
     def __init__(
@@ -1052,6 +1161,7 @@ class FakeAutopilot:
         status_every_s: float = 5.0,
         wait_for_client: bool = True,
         log_stream: TextIO | None = None,
+        log_dir: str | os.PathLike | None = None,
     ) -> None:
         if profile not in PROFILES:
             raise ConfigError(f"unknown profile {profile!r}; choose one of {', '.join(PROFILES)}")
@@ -1110,7 +1220,18 @@ class FakeAutopilot:
                 )
         self._next_target_t = 0.0
         self._next_status_t = 0.0
+        # External target (--target external): the last published state, the fake's simulated time when it
+        # arrived, and the publisher's system id; statistics of its stamps against this clock.
+        self._ext: tuple[float, PublishedTarget] | None = None
+        self._ext_sysid: int | None = None
+        self._ext_count = 0
+        self._ext_stamp_sq = 0.0
+        self._ext_stamp_max = 0.0
+        self._ext_stamp_n = 0
         self._truth_every = max(1, int(round(1.0 / (scenario.run.truth_rate_hz * self.dt))))
+        self.tlog: TlogWriter | None = None
+        self._csv: TextIO | None = None
+        self._csv_flushed = 0.0
         try:
             for i, url in enumerate(listen):
                 link = Link(url, i)
@@ -1120,6 +1241,38 @@ class FakeAutopilot:
             self.close()
             raise ConfigError(f"cannot listen on {url}: {exc}") from None
         self.started_wall: float | None = None
+        if log_dir is not None:
+            try:
+                self._open_recording(Path(log_dir))
+            except OSError as exc:
+                self.close()
+                raise ConfigError(
+                    f"--log-dir {log_dir}: cannot write the recording: {exc.strerror or exc}"
+                ) from None
+
+    # ----- recording -----
+    def _open_recording(self, log_dir: Path) -> None:
+        """Create (replace) ``fake-<profile>.tlog`` and ``truth.csv`` in ``log_dir``."""
+        log_dir.mkdir(parents=True, exist_ok=True)
+        tlog_path = log_dir / f"fake-{self.profile.name}.tlog"
+        tlog_path.unlink(missing_ok=True)  # TlogWriter appends; a new run starts a new log
+        self.tlog = TlogWriter(tlog_path)
+        for link in self.links:
+            link.tlog = self.tlog
+        self._csv = open(log_dir / "truth.csv", "w", encoding="utf-8", newline="")
+        self._csv.write(",".join(TRUTH_COLUMNS) + "\n")
+        self._csv.flush()
+        self._csv_flushed = time.monotonic()
+
+    def _close_recording(self) -> None:
+        if self._csv is not None:
+            self._csv.close()
+            self._csv = None
+        if self.tlog is not None:
+            for link in self.links:
+                link.tlog = None
+            self.tlog.close()
+            self.tlog = None
 
     # ----- construction -----
     def _make_vehicle(self):
@@ -1161,7 +1314,7 @@ class FakeAutopilot:
 
     @property
     def time_boot_ms(self) -> int:
-        return int(round(self.sim_time * 1000.0)) & 0xFFFFFFFF
+        return units.s_to_ms(self.sim_time)
 
     # ----- logging -----
     def log(self, text: str) -> None:
@@ -1201,7 +1354,7 @@ class FakeAutopilot:
                     units.m_s_to_cm_s(v.vn),
                     units.m_s_to_cm_s(v.ve),
                     units.m_s_to_cm_s(-v.vu),
-                    _cdeg_heading(v.yaw),
+                    units.ned_heading_to_cdeg(v.yaw),
                 )
             # GPS_RAW_INT: fix_type 3 (GPS_FIX_TYPE_3D_FIX), 10 satellites, eph/epv in cm
             return mav.gps_raw_int_encode(
@@ -1213,7 +1366,7 @@ class FakeAutopilot:
                 121,
                 200,
                 min(units.m_s_to_cm_s(v.ground_speed_m_s), 65534),
-                _cdeg_heading(v.course_ned_rad),
+                units.ned_heading_to_cdeg(v.course_ned_rad),
                 10,
             )
         if msg_id == MSG_LOCAL_POSITION_NED:
@@ -1423,9 +1576,71 @@ class FakeAutopilot:
             if other is not link and other.connected:
                 other.write_raw(buf)
 
+    def _take_external_target(self, msg) -> None:
+        """With --target external: a target message forwarded from the emitter becomes the target's truth.
+
+        The target is what was published: the state is taken as the target's at the simulated time it
+        arrives here (the moment it is forwarded, the moment the companion is given it), then moved
+        along its published velocity. The publisher's stamp is only compared with this clock (the
+        statistics are logged with -v); a publisher is never trusted to know this clock better than it.
+        """
+        src = msg.get_srcSystem()
+        if src == VEHICLE_SYSID:
+            return
+        kind = msg.get_type()
+        if kind != "ADSB_VEHICLE":
+            if self._ext_sysid is None:
+                self._ext_sysid = src  # the first system publishing a target is the target
+            elif src != self._ext_sysid:
+                return
+        fix = decode_target_message(msg, self.frame, self.scenario.target.icao)
+        if fix is None:
+            return
+        t = self.sim_time
+        if self._ext is None:
+            self.log(f"external target: first {kind} from system {src}; the ground truth follows it")
+        else:
+            last = self._ext[1].stamp_s
+            if fix.stamp_s is not None and last is not None and fix.stamp_s < last:
+                return  # older than the state already taken (a late duplicate)
+        self._ext = (t, fix)
+        self._ext_count += 1
+        if fix.stamp_s is not None:
+            err = fix.stamp_s - t
+            self._ext_stamp_n += 1
+            self._ext_stamp_sq += err * err
+            self._ext_stamp_max = max(self._ext_stamp_max, abs(err))
+
+    def _external_sample(self, t: float) -> TargetSample:
+        """The external target at simulated time ``t``: its last published state moved along its velocity."""
+        t_r, fix = self._ext
+        dt = t - t_r
+        v_e, v_n = fix.v_east_m_s, fix.v_north_m_s
+        speed = math.hypot(v_e, v_n)
+        if speed > 1e-3:
+            heading = math.atan2(v_n, v_e)  # guidance angle: CCW from east
+        elif fix.heading_ned_rad is not None:
+            heading = units.ned_heading_to_guidance(fix.heading_ned_rad)
+        else:
+            heading = self.target_sample.heading_rad
+        return TargetSample(t, fix.east_m + v_e * dt, fix.north_m + v_n * dt, fix.up_m, speed, heading, 0.0)
+
+    def external_target_stats(self) -> dict:
+        """Messages taken from the external target and how their stamps compared with this clock."""
+        n = self._ext_stamp_n
+        return {
+            "messages": self._ext_count,
+            "system": self._ext_sysid,
+            "stamp_error_rms_s": math.sqrt(self._ext_stamp_sq / n) if n else None,
+            "stamp_error_max_s": self._ext_stamp_max if n else None,
+        }
+
     def _handle(self, link: Link, msg) -> None:
         kind = msg.get_type()
         self._route(link, msg)
+        if self.target_mode == "external" and kind in _TARGET_MESSAGES:
+            self._take_external_target(msg)
+            return
         if kind in ("COMMAND_LONG", "COMMAND_INT"):
             if not self._addressed_to_us(msg):
                 return
@@ -1516,16 +1731,46 @@ class FakeAutopilot:
         gamma_p = units.ned_heading_to_guidance(v.course_ned_rad)
         pursuer = PlanarState(v.east, v.north, max(speed, 1e-6), gamma_p)
         target = PlanarState(s.east_m, s.north_m, s.speed_m_s, s.heading_rad)
-        r_d = self.scenario.reference.at(self.sim_time).r_d_m
+        t = self.sim_time
+        r_d = self.scenario.reference.at(t).r_d_m
         rng = math.hypot(s.east_m - v.east, s.north_m - v.north)
         sigma = relative_state(pursuer, target).look_angle_rad if rng > 1e-6 else 0.0
-        self._truth_rows.append((self.sim_time, rng - r_d, v.lateral_accel, sigma, bool(v.saturated), rng))
+        rho, a_p, sat = rng - r_d, v.lateral_accel, bool(v.saturated)
+        self._truth_rows.append((t, rho, a_p, sigma, sat, rng))
+        if self._csv is not None:
+            two_pi = 2.0 * math.pi
+            # repr: the shortest text that reads back as the same float, so metrics recomputed from the
+            # file equal the report's
+            row = (
+                repr(t),
+                str(self.time_boot_ms),
+                repr(v.east),
+                repr(v.north),
+                repr(v.up),
+                repr(v.course_ned_rad % two_pi),
+                repr(speed),
+                repr(a_p),
+                repr(s.east_m),
+                repr(s.north_m),
+                repr(units.guidance_heading_to_ned(s.heading_rad) % two_pi),
+                repr(s.speed_m_s),
+                repr(rng),
+                repr(r_d),
+                repr(rho),
+                repr(sigma),
+                self.firmware.mode,
+                "1" if sat else "0",
+            )
+            self._csv.write(",".join(row) + "\n")
 
     def _step(self) -> None:
         self.vehicle.step(self.dt)
         self.step_index += 1
         t = self.sim_time
-        self.target_sample = self.target_truth.at(t)
+        if self._ext is not None:
+            self.target_sample = self._external_sample(t)
+        else:
+            self.target_sample = self.target_truth.at(t)
         while self._pilot_switches and self._pilot_switches[0][0] <= t + 1e-9:
             _, name = self._pilot_switches.pop(0)
             if (
@@ -1569,11 +1814,14 @@ class FakeAutopilot:
         rho = rng - self.scenario.reference.at(self.sim_time).r_d_m
         wall = time.monotonic() - self.started_wall if self.started_wall else 0.0
         rate = self.sim_time / wall if wall > 0 else 0.0
+        extra = ""
+        if self.target_mode == "external":
+            extra = f" target=external({self._ext_count} msgs)" if self._ext else " target=scenario(none yet)"
         print(
             f"[fake {self.profile.name}] t={self.sim_time:7.2f}s mode={self.firmware.mode:<9} "
             f"range={rng:7.1f}m rho={rho:+7.2f}m a_lat={v.lateral_accel:+6.2f}m/s^2 "
             f"speed={v.ground_speed_m_s:5.1f}m/s links={sum(lk.connected for lk in self.links)} "
-            f"x{rate:4.1f}",
+            f"x{rate:4.1f}{extra}",
             file=self.log_stream,
             flush=True,
         )
@@ -1641,12 +1889,28 @@ class FakeAutopilot:
                     budget -= 1
                 for lk in self.links:
                     lk.flush()
+                if self._csv is not None and time.monotonic() - self._csv_flushed >= TRUTH_FLUSH_WALL_S:
+                    self._csv.flush()
+                    self._csv_flushed = time.monotonic()
         finally:
             for lk in self.links:
                 lk.flush()
             sel.close()
+            self._close_recording()
         if self._stop_reason:
             self.log(self._stop_reason)
+        if self.target_mode == "external":
+            st = self.external_target_stats()
+            if st["messages"]:
+                stamps = (
+                    f"; stamps minus this clock: RMS {st['stamp_error_rms_s']:.3f} s, "
+                    f"max {st['stamp_error_max_s']:.3f} s"
+                    if st["stamp_error_rms_s"] is not None
+                    else ""
+                )
+                self.log(f"external target: {st['messages']} messages from system {st['system']}{stamps}")
+            else:
+                self.log("external target: no target message arrived; the truth is the scenario's target")
         return self.metrics()
 
     def metrics(self) -> dict | None:
@@ -1667,6 +1931,7 @@ class FakeAutopilot:
         return {n: np.asarray(c) for n, c in zip(names, cols, strict=True)}
 
     def close(self) -> None:
+        self._close_recording()
         for lk in self.links:
             lk.close()
 

@@ -28,9 +28,10 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from companion.config import ConfigError, Table, parse_reference, read_toml
-from sim.maneuvers import parse_maneuver
 from companion.guidance.reference import Reference, SumOfSinusoids
+from companion.mavlink import units
 from companion.mavlink.geodesy import GeodeticPoint
+from sim.maneuvers import parse_maneuver
 
 __all__ = [
     "VehicleInit",
@@ -267,16 +268,22 @@ class TargetTrajectory:
     closed-form integral); the position is the quadrature of the velocity by
     Simpson's rule on a fixed grid of ``step_s``, so the fake autopilot and the
     stand-alone emitter compute identical states at identical times. Queries
-    may go forward or backward in time (backward restarts from t = 0).
+    may go forward or backward in time (backward resumes from the last checkpoint
+    before ``t``, with the same result as integrating from t = 0).
     """
+
+    CHECKPOINT_STEPS = 100  # a backward query resumes from the last checkpoint, not from t = 0
 
     def __init__(self, cfg: TargetConfig, step_s: float = 0.01) -> None:
         self.cfg = cfg
         self.step_s = step_s
-        self._gamma0 = math.pi / 2.0 - math.radians(cfg.heading_deg)  # NED heading -> guidance angle
+        self._gamma0 = units.ned_heading_to_guidance(math.radians(cfg.heading_deg))
         self._k = 0
         self._e = cfg.east_m
         self._n = cfg.north_m
+        # (east, north) after every CHECKPOINT_STEPS steps: resuming from one repeats exactly the
+        # arithmetic of integrating from 0, so the state does not depend on the order of the queries
+        self._checkpoints: list[tuple[float, float]] = [(self._e, self._n)]
 
     def heading(self, t: float) -> float:
         v = self.cfg.speed_m_s
@@ -306,12 +313,17 @@ class TargetTrajectory:
         h = self.step_s
         k_goal = int(math.floor(t / h + 1e-9))
         if k_goal < self._k:
-            self._k, self._e, self._n = 0, self.cfg.east_m, self.cfg.north_m
+            c = min(k_goal // self.CHECKPOINT_STEPS, len(self._checkpoints) - 1)
+            self._k = c * self.CHECKPOINT_STEPS
+            self._e, self._n = self._checkpoints[c]
+        every = self.CHECKPOINT_STEPS
         while self._k < k_goal:
             de, dn = self._advance(self._k * h, h)
             self._e += de
             self._n += dn
             self._k += 1
+            if self._k % every == 0 and self._k // every == len(self._checkpoints):
+                self._checkpoints.append((self._e, self._n))
         rest = t - self._k * h
         e, n = self._e, self._n
         if rest > 1e-12:

@@ -11,6 +11,12 @@ system 1 that carries ``time_boot_ms`` re-anchors the clock; between them the
 clock advances by wall time x ``speedup``. Until an autopilot is heard, the
 emitter runs its own clock from 0 at ``speedup``. The scenario's
 ``[faults] target_dropout_s`` window is honoured as well.
+
+Each message is stamped with the simulated time its state was computed for:
+GLOBAL_POSITION_INT ``time_boot_ms`` and FOLLOW_TARGET ``timestamp`` (ADSB_VEHICLE
+has no time field; the GLOBAL_POSITION_INT sent with it carries the stamp).
+``clock_offset_s`` shifts the published target's clock against the autopilot's,
+as a target with a wrong clock (or a late link) would show it.
 """
 
 from __future__ import annotations
@@ -29,6 +35,7 @@ os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import ardupilotmega as mavlink  # noqa: E402
 
 from companion.config import ConfigError  # noqa: E402
+from companion.mavlink import units  # noqa: E402
 from companion.mavlink.geodesy import GeodeticPoint, LocalFrame  # noqa: E402
 from sim.fake_autopilot import encode_target_messages  # noqa: E402
 from sim.scenario import Scenario, TargetTrajectory, load_scenario  # noqa: E402
@@ -65,6 +72,7 @@ class EmitterParams:
     rate_hz: float = 10.0
     speedup: float = 1.0
     duration_s: float | None = None
+    clock_offset_s: float = 0.0
 
     def __post_init__(self) -> None:
         if not 1 <= self.sysid <= 255:
@@ -79,6 +87,8 @@ class EmitterParams:
             raise ConfigError(f"--speedup must be positive, got {self.speedup}")
         if self.duration_s is not None and not self.duration_s > 0:
             raise ConfigError(f"--duration must be positive, got {self.duration_s}")
+        if not math.isfinite(self.clock_offset_s):
+            raise ConfigError(f"--clock-offset must be a number of seconds, got {self.clock_offset_s}")
 
 
 class AutopilotClock:
@@ -123,6 +133,7 @@ class ClientLink:
         self.sock: socket.socket | None = None
         self.peer: tuple[str, int] | None = None
         self._next_try = 0.0
+        self._out = bytearray()
         self.rx = mavlink.MAVLink(None)
         self.rx.robust_parsing = True
         self.mav = mavlink.MAVLink(self, srcSystem=sysid, srcComponent=1)
@@ -157,24 +168,42 @@ class ClientLink:
         self.rx = mavlink.MAVLink(None)
         self.rx.robust_parsing = True
 
+    MAX_BACKLOG = 1 << 16  # bytes queued for a slow TCP peer; beyond that whole frames are dropped
+
     def _lost(self) -> None:
         if self.sock is not None:
             self.sock.close()
         self.sock = None
+        self._out.clear()
 
     def write(self, buf: bytes) -> None:
         if self.sock is None:
             return
+        if self.kind == "tcp":
+            # Whole frames only: a frame that does not fit is dropped (as a radio link would drop it), and
+            # a partly sent one is finished first, so the peer never sees a cut frame.
+            if len(self._out) <= self.MAX_BACKLOG:
+                self._out += buf
+            self.flush()
+            return
+        if self.peer is None:
+            return
         try:
-            if self.kind == "tcp":
-                self.sock.sendall(buf)
-            elif self.peer is not None:
-                self.sock.sendto(buf, self.peer)
-        except (BlockingIOError, InterruptedError):
-            pass  # a full buffer drops the sample, as a radio link would
+            self.sock.sendto(buf, self.peer)
         except OSError:
-            if self.kind == "tcp":
-                self._lost()  # peer gone: reconnect later; a UDP send error (no listener yet) is ignored
+            pass  # a full buffer drops the sample; no listener yet (connection refused) is ignored
+
+    def flush(self) -> None:
+        """Send what the TCP peer will take now."""
+        if self.kind != "tcp" or self.sock is None or not self._out:
+            return
+        try:
+            sent = self.sock.send(self._out)
+            del self._out[:sent]
+        except (BlockingIOError, InterruptedError):
+            pass
+        except OSError:
+            self._lost()  # peer gone: reconnect later
 
     def read(self) -> list:
         if self.sock is None:
@@ -236,6 +265,7 @@ class TargetEmitter:
             while not self._stop:
                 wall = time.monotonic()
                 conn.ensure(wall)
+                conn.flush()
                 if conn.connected != was_connected:
                     was_connected = conn.connected
                     self._log(f"link {self.p.connect} {'up' if was_connected else 'down'}")
@@ -243,13 +273,16 @@ class TargetEmitter:
                 if self.p.duration_s is not None and sim >= self.p.duration_s:
                     break
                 if sim + 1e-9 >= next_pub:
-                    if conn.connected and (dropout is None or not dropout[0] <= sim < dropout[1]):
-                        sample = self.trajectory.at(sim)
+                    # the target's time: the autopilot's clock as estimated here, plus the offset if asked
+                    t_target = max(0.0, sim + self.p.clock_offset_s)
+                    if conn.connected and (dropout is None or not dropout[0] <= t_target < dropout[1]):
+                        sample = self.trajectory.at(t_target)
+                        # stamped with the time the state was computed for (time_boot_ms, timestamp)
                         for msg in encode_target_messages(
                             conn.mav,
                             self.frame,
                             sample,
-                            int(round(sim * 1000)),
+                            int(round(t_target * 1000)),
                             self.p.form,
                             self.scenario.target.icao,
                         ):
@@ -270,7 +303,7 @@ class TargetEmitter:
                 for msg in conn.read():
                     if msg.get_srcSystem() == AUTOPILOT_SYSID and msg.get_type() in _TIMED:
                         first = not clock.following
-                        t_ap = msg.time_boot_ms / 1000.0
+                        t_ap = units.ms_to_s(msg.time_boot_ms)
                         clock.anchor(t_ap, time.monotonic())
                         if first:
                             self._log(f"following the autopilot's clock at t = {t_ap:.2f} s")
@@ -293,6 +326,7 @@ def main_from_args(args) -> int:
         rate_hz=args.rate if args.rate is not None else scenario.target.rate_hz,
         speedup=args.speedup,
         duration_s=args.duration,
+        clock_offset_s=args.clock_offset,
     )
     emitter = TargetEmitter(scenario, params, verbose=args.verbose)
 

@@ -59,6 +59,15 @@ def test_trajectory_is_deterministic_and_accurate():
     assert math.hypot(ref.east_m - x, ref.north_m - y) < 0.01
 
 
+def test_trajectory_queries_in_any_order_give_identical_states():
+    """Backward queries resume from a checkpoint: bit-identical to integrating forward from 0."""
+    cfg = load_scenario(SCENARIO).target
+    times = [0.0, 0.005, 3.33, 47.01, 46.99, 12.0, 100.0, 99.995, 1.0, 63.456]
+    jumping = TargetTrajectory(cfg, 0.01)
+    for t in times:
+        assert jumping.at(t) == TargetTrajectory(cfg, 0.01).at(t)
+
+
 def test_autopilot_clock_extrapolates_between_anchors():
     clock = AutopilotClock(speedup=20.0, wall_now=100.0)
     assert clock.now(100.5) == pytest.approx(10.0)

@@ -36,11 +36,17 @@ def register(sub) -> None:
         "--report", metavar="FILE", help="write the ground-truth metrics as JSON when the run ends"
     )
     p.add_argument(
+        "--log-dir",
+        metavar="DIR",
+        help="record the run in DIR: fake-PROFILE.tlog (every MAVLink frame sent and received on every "
+        "link) and truth.csv (the true states of both vehicles at the ground-truth rate)",
+    )
+    p.add_argument(
         "--target",
         choices=("internal", "external", "none"),
         default="internal",
-        help="publish the scenario's target as system 2 (internal), or leave it to "
-        "'enclose target' (external; still used as ground truth), or none",
+        help="publish the scenario's target as system 2 (internal), or take it from 'enclose target' "
+        "(external: the ground truth is the target it publishes), or none",
     )
     p.add_argument(
         "--target-as",
@@ -83,6 +89,7 @@ def run(args) -> int:
         verbose=args.verbose,
         status_every_s=args.status_every,
         wait_for_client=not args.no_wait,
+        log_dir=args.log_dir,
     )
     install_signal_handlers(ap)
     print(

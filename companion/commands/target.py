@@ -43,6 +43,14 @@ def register(sub) -> None:
         help="clock speed when no autopilot is heard (default 1)",
     )
     p.add_argument("--duration", type=float, metavar="S", help="stop after S simulated seconds")
+    p.add_argument(
+        "--clock-offset",
+        type=float,
+        default=0.0,
+        metavar="S",
+        help="publish the target S simulated seconds ahead of the autopilot's clock (negative: behind), "
+        "as a target with a wrong clock or a late link would (default 0)",
+    )
     p.add_argument("-v", "--verbose", action="store_true")
     p.set_defaults(func=run)
 
