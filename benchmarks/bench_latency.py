@@ -76,7 +76,8 @@ def main() -> int:
     (tmp / "bench.toml").write_text(config)
     companion = subprocess.Popen(
         [sys.executable, "-m", "companion.cli", "run", "--config", str(tmp / "bench.toml"),
-         "--connect", f"tcp:127.0.0.1:{port}", "--quiet", "--latency", str(latency_file)],
+         "--connect", f"tcp:127.0.0.1:{port}", "--quiet", "--latency", str(latency_file),
+         "--log-dir", str(tmp / "record")],
         cwd=ROOT, stdout=subprocess.DEVNULL, stderr=open(tmp / "companion.err", "w"), start_new_session=True)
     try:
         server.settimeout(15.0)
@@ -100,9 +101,10 @@ def main() -> int:
             now = time.monotonic()
             elapsed = now - t0
             if elapsed >= warmup_s and cpu_start is None:
-                cpu_start, window_start = cpu_seconds(companion.pid), now
+                # The companion's host clock is on the Unix time scale (it stamps its telemetry log).
+                cpu_start, window_start = cpu_seconds(companion.pid), time.time()
             if elapsed >= warmup_s + args.seconds:
-                cpu_end, window_end = cpu_seconds(companion.pid), now
+                cpu_end, window_end = cpu_seconds(companion.pid), time.time()
                 break
             if now >= next_tick:
                 t_boot_ms = int(round(k * period * 1000)) + 1
@@ -156,6 +158,8 @@ def main() -> int:
     pairs = json.loads(latency_file.read_text()) if latency_file.exists() else []
     inside = [sent - receipt for receipt, sent in pairs if window_start <= receipt <= window_end]
     window = window_end - window_start
+    record = sorted((tmp / "record").glob("*"))
+    print(f"record written: {', '.join(f'{p.name} {p.stat().st_size} B' for p in record) or 'none'}")
     cpu = (cpu_end - cpu_start) / window
     print(f"companion at {args.rate:g} Hz on loopback, {window:.1f} s window, {len(inside)} setpoints")
     print(f"  receipt -> setpoint sent (inside the companion): p50 {percentile(inside, 50) * 1e3:.3f} ms, "

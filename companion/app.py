@@ -88,12 +88,13 @@ from companion.mavlink.profiles import (
     Profile,
     get_profile,
 )
+from companion.mavlink.targets import _MESSAGE_OF_KIND as TARGET_MESSAGE_TYPES  # the one type each kind reads
 from companion.mavlink.targets import TARGET_KINDS, TargetSourceConfig, TargetTracker, VehicleClock
 
 __all__ = [
     "LinkConfig", "VehicleConfig", "EngageConfig", "StaleConfig", "CompanionConfig",
     "load_companion_config", "parse_companion_config", "Engagement", "StaleMonitor", "CourseCommand",
-    "Companion", "run_loop", "CSV_COLUMNS",
+    "Companion", "run_loop", "CSV_COLUMNS", "LogConfig",
 ]
 
 # MAVLink severities (common.xml MAV_SEVERITY)
@@ -105,8 +106,12 @@ CSV_COLUMNS = (
     "t", "pursuer_x", "pursuer_y", "pursuer_heading", "pursuer_speed", "target_x", "target_y",
     "target_heading", "target_speed", "range", "r_d", "rho", "rhodot", "sigma", "los_rate",
     "a_P", "a_Pn", "a_Pd", "S", "w", "saturated", "singular", "course_cmd", "receipt_s", "sent_s",
+    # Appended (older readers index by name): the vehicle clock of the step, the rest of the relative
+    # state, and the profile-independent setpoint that was encoded and sent.
+    "time_boot_ms", "los_angle", "range_rate", "sp_speed", "sp_climb_rate", "sp_heading_ned",
 )
 
+_RECEIPT_COLUMN, _SENT_COLUMN = CSV_COLUMNS.index("receipt_s"), CSV_COLUMNS.index("sent_s")
 
 # ====================================================================================================
 # Configuration
@@ -163,6 +168,26 @@ class StaleConfig:
 
 
 @dataclass(frozen=True)
+class LogConfig:
+    """``[log]``: the status line period and the engagement record (see ``docs/replay.md``).
+
+    The record goes to ``dir / <start time formatted by folder>`` (UTC, ``time.strftime``): the
+    telemetry log ``tlog``, the guidance internals ``csv`` and the event log ``events``.
+    ``named_value_hz`` is the rate (vehicle time) of the NAMED_VALUE_FLOAT published for a ground
+    station; 0 publishes none.
+    """
+
+    status_period_s: float = 1.0
+    record: bool = True
+    dir: str = "runs"
+    folder: str = "%Y-%m-%dT%H-%M-%S"
+    tlog: str = "companion.tlog"
+    csv: str = "guidance.csv"
+    events: str = "events.log"
+    named_value_hz: float = 2.0
+
+
+@dataclass(frozen=True)
 class CompanionConfig:
     name: str
     link: LinkConfig
@@ -175,6 +200,7 @@ class CompanionConfig:
     origin: GeodeticPoint | None = None
     status_period_s: float = 1.0
     description: str = ""
+    log: LogConfig = LogConfig()
 
     def make_profile(self) -> Profile:
         v = self.vehicle
@@ -287,6 +313,31 @@ def _parse_stale(t: Table) -> StaleConfig:
     return cfg
 
 
+def _parse_log(t: Table) -> LogConfig:
+    d = LogConfig()
+    cfg = LogConfig(
+        status_period_s=t.number("status_period_s", d.status_period_s, positive=True),
+        record=t.boolean("record", d.record),
+        dir=t.string("dir", d.dir),
+        folder=t.string("folder", d.folder),
+        tlog=t.string("tlog", d.tlog),
+        csv=t.string("csv", d.csv),
+        events=t.string("events", d.events),
+        named_value_hz=t.number("named_value_hz", d.named_value_hz, minimum=0.0),
+    )
+    t.done()
+    for key in ("folder", "tlog", "csv", "events"):
+        if not getattr(cfg, key):
+            raise ConfigError(f"{t.where}.{key}: must not be empty")
+    for key in ("tlog", "csv", "events"):
+        if "/" in getattr(cfg, key):
+            raise ConfigError(f"{t.where}.{key}: a file name inside the engagement folder, not a path")
+    if cfg.named_value_hz > 10.0:
+        raise ConfigError(f"{t.where}.named_value_hz: at most 10 Hz (a ground-station plot), "
+                          f"got {cfg.named_value_hz}")
+    return cfg
+
+
 def parse_companion_config(root: Table, name: str) -> CompanionConfig:
     link = _parse_link(root.table("link", required=False))
     vehicle = _parse_vehicle(root.table("vehicle", required=False))
@@ -302,9 +353,8 @@ def parse_companion_config(root: Table, name: str) -> CompanionConfig:
         o.done()
         if not (-90.0 < origin.lat_deg < 90.0 and -180.0 <= origin.lon_deg <= 180.0):
             raise ConfigError(f"{o.where}: origin out of range: {origin}")
-    log = root.table("log", required=False)
-    status_period = log.number("status_period_s", 1.0, positive=True)
-    log.done()
+    log_cfg = _parse_log(root.table("log", required=False))
+    status_period = log_cfg.status_period_s
     description = root.raw("description", "")
     if not isinstance(description, str):
         raise ConfigError(f"{root.where}.description: expected a string")
@@ -322,7 +372,7 @@ def parse_companion_config(root: Table, name: str) -> CompanionConfig:
             f"{link.position_rate_hz} Hz; raise the limit or the rate"
         )
     return CompanionConfig(name, link, vehicle, target, engage, stale, reference, law, origin,
-                           status_period, description)
+                           status_period, description, log_cfg)
 
 
 def load_companion_config(path: str | Path) -> CompanionConfig:
@@ -594,12 +644,16 @@ class Companion:
         Receives one row of :data:`CSV_COLUMNS` per guidance step.
     record_latency : bool
         Keep (receipt, sent) host times of every guidance setpoint (benchmark).
+    step_hook : callable, optional
+        Called with the :data:`CSV_COLUMNS` row of every guidance step, after its setpoint was sent
+        (the recorder's live NAMED_VALUE_FLOAT).
     """
 
     def __init__(self, config: CompanionConfig, send: Callable[[Any], None], *,
                  send_all: Callable[[Any], None] | None = None, log: Callable[[str], None] | None = None,
                  status: Callable[[str], None] | None = None, csv_file: TextIO | None = None,
-                 record_latency: bool = False, host_clock: Callable[[], float] = time.monotonic) -> None:
+                 record_latency: bool = False, host_clock: Callable[[], float] = time.monotonic,
+                 step_hook: Callable[[tuple], None] | None = None) -> None:
         self.config = config
         self.profile = config.make_profile()
         self._send = send
@@ -611,6 +665,7 @@ class Companion:
         self.reference = config.reference
         self.clock = VehicleClock()
         self.tracker = TargetTracker(config.target)
+        self._target_type = TARGET_MESSAGE_TYPES[config.target.kind]
         e = config.engage
         self.engagement = Engagement(
             self.profile.guided_label, engage=e.engage, confirm_s=e.confirm_s, retry_s=e.retry_s,
@@ -636,6 +691,7 @@ class Companion:
         self._next_arm_request = 0.0
         self._next_status = 0.0
         self._status_window = _Status()
+        self._step_hook = step_hook
         self._csv = csv.writer(csv_file) if csv_file is not None else None
         if self._csv is not None:
             self._csv.writerow(CSV_COLUMNS)
@@ -688,6 +744,8 @@ class Companion:
             if mtype == "HOME_POSITION":
                 self._on_home(msg)
                 return
+        if mtype != self._target_type:
+            return  # not the target's kind: the tracker would ignore it (and not count it as rejected)
         fix = self.tracker.handle(received, self.clock.at(received.receipt_s))
         if fix is not None:
             self._status_window.targets += 1
@@ -881,9 +939,15 @@ class Companion:
                target.speed_m_s, rel.range_m, ref.r_d_m, cmd.range_error, cmd.range_error_rate,
                rel.look_angle_rad, rel.los_rate_rad_s, a_p, cmd.nominal_accel, cmd.robust_accel,
                cmd.sliding_surface, cmd.twisting_integral, int(cmd.saturated), int(cmd.singular),
-               course_cmd, received.receipt_s, sent)
+               course_cmd, received.receipt_s, sent, sp.time_boot_ms, rel.los_angle_rad, rel.range_rate_m_s,
+               sp.speed_m_s, sp.climb_rate_m_s, sp.heading_ned_rad)
+        if self._step_hook is not None:
+            self._step_hook(row)
         if self._csv is not None:
-            self._csv.writerow([f"{x:.9g}" if isinstance(x, float) else x for x in row])
+            out = [f"{x:.9g}" if isinstance(x, float) else x for x in row]
+            # Host times are Unix seconds: nine significant digits would keep whole seconds only.
+            out[_RECEIPT_COLUMN], out[_SENT_COLUMN] = f"{received.receipt_s:.6f}", f"{sent:.6f}"
+            self._csv.writerow(out)
         if self.keep_rows:
             self.rows.append(row)
 

@@ -23,9 +23,10 @@ SUBCOMMANDS = (
     "companion.commands.bench",
     "companion.commands.fake_autopilot",
     "companion.commands.target",
-    "companion.commands.sweep",
     "companion.commands.run",
     "companion.commands.demo",
+    "companion.commands.sweep",
+    "companion.commands.replay",
 )
 
 

@@ -28,9 +28,10 @@ from __future__ import annotations
 
 import os
 import struct
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, BinaryIO, Iterable, Iterator
+from typing import Any, BinaryIO
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink_dialect
 
@@ -80,12 +81,27 @@ class TlogWriter:
         self._fh.write(_STAMP.pack(int(unix_time_s * 1e6)) + bytes(frame))
         self.records += 1
 
+    def write_us(self, frame: bytes, timestamp_us: int) -> None:
+        """Write one raw frame with its timestamp already in whole microseconds since the Unix epoch."""
+        if self._fh is None:
+            raise ValueError(f"{self.path}: log already closed")
+        self._fh.write(_STAMP.pack(timestamp_us) + bytes(frame))
+        self.records += 1
+
+    def write_batch(self, records: list[tuple[bytes, int]]) -> None:
+        """Write ``(frame, timestamp_us)`` records, in order, with one ``write`` call."""
+        if self._fh is None:
+            raise ValueError(f"{self.path}: log already closed")
+        pack = _STAMP.pack
+        self._fh.write(b"".join(pack(stamp) + bytes(frame) for frame, stamp in records))
+        self.records += len(records)
+
     def close(self) -> None:
         if self._fh is not None:
             self._fh.close()
             self._fh = None
 
-    def __enter__(self) -> "TlogWriter":
+    def __enter__(self) -> TlogWriter:
         return self
 
     def __exit__(self, *exc: Any) -> None:
@@ -106,6 +122,7 @@ class TlogStats:
     out_of_order: int = 0
     first_timestamp_us: int | None = None
     last_timestamp_us: int | None = None
+    bytes_read: int = 0  # how far the reader has got (progress); the file size once it is done
 
     @property
     def duration_s(self) -> float:
@@ -272,8 +289,10 @@ class _Scanner:
                     stats.bad_frames += 1
                 else:
                     stats.decoded += 1
+                    stats.bytes_read = pos
                     yield LogEntry(stamp, msg)
             pos += length
+        stats.bytes_read = size
 
 
 def _message_ids(types: Iterable[str]) -> set[int]:

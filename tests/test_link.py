@@ -156,7 +156,8 @@ def test_enclose_run_prints_status_sends_heartbeats_and_exits_cleanly_on_sigterm
     port = server.getsockname()[1]
     proc = subprocess.Popen(
         [sys.executable, "-m", "companion.cli", "run", "--config", "configs/companion/fake-arducopter.toml",
-         "--connect", f"tcp:127.0.0.1:{port}"], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+         "--connect", f"tcp:127.0.0.1:{port}", "--log-dir", str(tmp_path / "record")],
+        cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
         start_new_session=True)
     try:
         server.settimeout(10.0)
@@ -176,6 +177,12 @@ def test_enclose_run_prints_status_sends_heartbeats_and_exits_cleanly_on_sigterm
         assert proc.returncode == 0, err.decode()
         assert b"no autopilot" in out  # one status line per second
         assert b"SIGTERM" in err
+        # The record holds the HEARTBEATs it sent, and was closed cleanly.
+        from companion.logs import TlogStats, read_tlog
+
+        stats = TlogStats()
+        beats = [e for e in read_tlog(tmp_path / "record" / "companion.tlog", {"HEARTBEAT"}, stats)]
+        assert len(beats) >= len(heartbeats) and stats.truncated == 0
     finally:
         if proc.poll() is None:
             os.killpg(proc.pid, signal.SIGKILL)

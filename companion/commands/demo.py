@@ -83,7 +83,7 @@ def run(args) -> int:
             "--report", str(out / "report.json")],
         "companion": enclose + [
             "run", "--config", str(config_path), "--connect", f"tcp:127.0.0.1:{vehicle_port}", "--engage",
-            "--csv", str(out / "companion.csv"), "--log", str(out / "companion.log")],
+            "--csv", str(out / "companion.csv"), "--log", str(out / "companion.log"), "--log-dir", str(out)],
         "target": enclose + [
             "target", "--scenario", str(scenario_path), "--connect", f"tcp:127.0.0.1:{target_port}",
             f"--origin={o.lat_deg},{o.lon_deg},{o.alt_m}", "--speedup", f"{args.speedup:g}"],
@@ -139,7 +139,8 @@ def run(args) -> int:
     figures = _plot(out, args.profile)
     for path in figures:
         print(f"wrote {path}")
-    for name in ("report.json", "companion.csv", "companion.log", "fake-autopilot.err", "target.err"):
+    for name in ("report.json", "companion.tlog", "companion.csv", "companion.log", "fake-autopilot.err",
+                 "target.err"):
         if (out / name).exists():
             print(f"wrote {out / name}")
     return 0

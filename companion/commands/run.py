@@ -3,9 +3,13 @@
 Connects to the autopilot (``--connect`` or ``[link] connect``), optionally to a
 second link carrying the target (``--target-connect``), and runs the
 enclosing law on every vehicle position update. One status line per second
-on standard output; events on standard error (and in ``--log``). Ctrl-C
-(SIGINT) or SIGTERM stops it cleanly: the links are closed and the files
-flushed; no further setpoint is sent, so the autopilot's own setpoint
+on standard output; events on standard error. Every run is recorded in its
+own folder (``[log] dir``/start time, or ``--log-dir``): ``companion.tlog``
+(every MAVLink frame received and sent), ``guidance.csv`` (the guidance
+internals, one row per step) and ``events.log``; ``--csv`` and ``--log``
+put the last two elsewhere, ``--no-record`` writes only those asked for.
+Ctrl-C (SIGINT) or SIGTERM stops it cleanly: the links are closed and the
+files flushed; no further setpoint is sent, so the autopilot's own setpoint
 timeout takes over.
 """
 
@@ -17,6 +21,7 @@ import json
 import signal
 import sys
 import time
+from pathlib import Path
 
 
 def register(sub) -> None:
@@ -28,8 +33,15 @@ def register(sub) -> None:
     p.add_argument("--target-connect", metavar="URL", help="second link carrying the target")
     p.add_argument("--engage", action="store_true", help="request the guided/offboard mode (engage = true)")
     p.add_argument("--arm", action="store_true", help="arm the vehicle if it is disarmed (never otherwise)")
-    p.add_argument("--csv", metavar="FILE", help="write the guidance internals, one row per step")
-    p.add_argument("--log", metavar="FILE", help="also write the event log here")
+    p.add_argument("--log-dir", metavar="DIR",
+                   help="record this run in DIR (default: [log] dir / start time, e.g. "
+                        "runs/2026-12-13T05-12-03)")
+    p.add_argument("--no-record", action="store_true",
+                   help="no telemetry log; the CSV and event log only where --csv / --log ask")
+    p.add_argument("--csv", metavar="FILE", help="write the guidance internals here, one row per step "
+                                                "(default: guidance.csv in the record folder)")
+    p.add_argument("--log", metavar="FILE",
+                   help="write the event log here (default: events.log in the record folder)")
     p.add_argument("--latency", metavar="FILE", help="write receipt->sent latencies (JSON) at exit")
     p.add_argument("--duration", type=float, metavar="S", help="stop after S seconds of wall time")
     p.add_argument("--quiet", action="store_true", help="no status line")
@@ -40,6 +52,8 @@ def run(args) -> int:
     from companion.app import Companion, load_companion_config, run_loop
     from companion.commands import UserError
     from companion.mavlink.link import LinkError, LinkSet, MavLink
+    from companion.mavlink.messages import heartbeat_message
+    from companion.recording import RecordClock, Recorder, RecordingSource, engagement_folder
 
     config = load_companion_config(args.config)
     link_cfg = config.link
@@ -61,20 +75,41 @@ def run(args) -> int:
     signal.signal(signal.SIGINT, on_signal)
     signal.signal(signal.SIGTERM, on_signal)
 
-    log_file = open(args.log, "w", encoding="utf-8") if args.log else None
-    csv_file = open(args.csv, "w", encoding="utf-8", newline="") if args.csv else None
+    clock = RecordClock()
+    lc = config.log
+    record = lc.record and not args.no_record
+    folder = None
+    if record:
+        folder = Path(args.log_dir) if args.log_dir else engagement_folder(lc.dir, lc.folder, clock())
+    tlog_path = folder / lc.tlog if folder is not None else None
+    csv_path = args.csv or (folder / lc.csv if folder is not None else None)
+    events_path = args.log or (folder / lc.events if folder is not None else None)
+    try:
+        recorder = Recorder(tlog_path, csv_path, events_path, clock, lc.named_value_hz)
+    except OSError as exc:
+        raise UserError(f"cannot write the record: {exc}") from None
+    csv_file = recorder.csv_file
+    if folder is not None:
+        # What replay needs to run the same companion again: the configuration and the command-line choices.
+        try:
+            config_text = Path(args.config).read_text(encoding="utf-8")
+            (folder / "config.toml").write_text(config_text, encoding="utf-8")
+            (folder / "run.json").write_text(json.dumps({
+                "config": str(args.config), "engage": engage.engage, "arm": engage.arm,
+                "connect": link_cfg.connect, "target_connect": link_cfg.target_connect,
+                "start_unix_s": clock(), "tlog": lc.tlog}, indent=1) + "\n", encoding="utf-8")
+        except OSError as exc:
+            recorder.close()
+            raise UserError(f"cannot write the record in {folder}: {exc.strerror or exc}") from None
 
     def log(line: str) -> None:
         print(line, file=sys.stderr, flush=True)
-        if log_file is not None:
-            log_file.write(line + "\n")
-            log_file.flush()
+        recorder.event(line)
 
     def status(line: str) -> None:
         if not args.quiet:
             print(line, flush=True)
-        if log_file is not None:
-            log_file.write(line + "\n")
+        recorder.event(line)
 
     links = None
     try:
@@ -88,8 +123,26 @@ def run(args) -> int:
         except LinkError as exc:
             raise UserError(str(exc)) from None
         links = LinkSet(vehicle, target)
-        companion = Companion(config, links.send, send_all=lambda m: links.send_heartbeat(), log=log,
-                              status=status, csv_file=csv_file, record_latency=bool(args.latency))
+        for link in links.links:
+            link.clock = clock  # receipt times on the record clock: replay sees the same numbers
+
+        def send(message) -> None:
+            links.send(message)
+            recorder.sent(message)
+
+        def send_all(_message) -> None:
+            # Our HEARTBEAT on every link, each packed (and recorded) with that link's sequence number.
+            for link in links.links:
+                beat = heartbeat_message()
+                link.send(beat)
+                recorder.sent(beat)
+
+        recorder.send = send
+        companion = Companion(config, send, send_all=send_all, log=log, status=status, csv_file=csv_file,
+                              record_latency=bool(args.latency), host_clock=clock,
+                              step_hook=recorder.publish if lc.named_value_hz > 0 else None)
+        if recorder.paths:
+            log("enclose run: recording " + ", ".join(str(p) for p in recorder.paths))
         log(f"enclose run: {config.name}, profile {config.vehicle.profile} ({config.vehicle.control_mode}), "
             f"autopilot {link_cfg.connect}" + (f", target {link_cfg.target_connect}" if target else "")
             + (", engage" if engage.engage else ", waiting for the pilot") + (", arm" if engage.arm else ""))
@@ -100,7 +153,7 @@ def run(args) -> int:
         gc.collect()
         gc.freeze()
         gc.set_threshold(50_000, 50, 100)
-        run_loop(companion, links,
+        run_loop(companion, RecordingSource(links, recorder), host_clock=clock,
                  should_stop=lambda: stop["flag"] or (deadline is not None and time.monotonic() >= deadline))
         reason = {signal.SIGINT: "interrupted (SIGINT)", signal.SIGTERM: "terminated (SIGTERM)"}.get(
             stop["signal"], "duration reached")
@@ -111,8 +164,5 @@ def run(args) -> int:
     finally:
         if links is not None:
             links.close()
-        if csv_file is not None:
-            csv_file.close()
-        if log_file is not None:
-            log_file.close()
+        recorder.close()
     return 0

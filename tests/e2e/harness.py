@@ -183,6 +183,7 @@ class RunResult:
     csv_rows: list[dict]
     companion_log: str
     companion_rc: int | None
+    replay: dict | None = None  # enclose replay --json of the companion's record
 
 
 def scenario_with_faults(base: Path, out: Path, faults: str, duration_s: float | None = None) -> Path:
@@ -235,7 +236,7 @@ def run_engagement(profile: str, out_dir: Path, *, speedup: float = 10.0, scenar
         procs.start("companion", ENCLOSE + [
             "run", "--config", str(companion_config), "--connect", f"tcp:127.0.0.1:{proxy.port}",
             "--csv", str(out_dir / "companion.csv"), "--log", str(out_dir / "companion.log"),
-            *extra_run_args])
+            "--log-dir", str(out_dir / "record"), *extra_run_args])
         if external_target:
             from sim.scenario import load_scenario
 
@@ -263,7 +264,31 @@ def run_engagement(profile: str, out_dir: Path, *, speedup: float = 10.0, scenar
     log = (out_dir / "companion.log").read_text() if (out_dir / "companion.log").exists() else ""
     if not report.exists():
         raise AssertionError(f"no report from the fake autopilot; see {out_dir}")
-    return RunResult(out_dir, json.loads(report.read_text()), proxy.capture, rows, log, companion_rc)
+    replayed = replay_record(out_dir / "record")
+    if replayed is not None and replayed["setpoints_recorded"] > 0 and not (
+            replayed["max_setpoint_rel_diff"] is not None and replayed["max_setpoint_rel_diff"] <= 1e-9
+            and replayed["setpoints_matched"] == replayed["setpoints_recorded"]):
+        raise AssertionError(f"enclose replay does not reproduce the recorded setpoints: {replayed}")
+    return RunResult(out_dir, json.loads(report.read_text()), proxy.capture, rows, log, companion_rc,
+                     replayed)
+
+
+def replay_record(folder: Path) -> dict | None:
+    """``enclose replay --json`` of the companion's record in ``folder`` (None if there is none)."""
+    import contextlib
+    import io
+
+    from companion.cli import main
+
+    tlog = folder / "companion.tlog"
+    if not tlog.exists():
+        return None
+    out = io.StringIO()
+    with contextlib.redirect_stdout(out):
+        rc = main(["replay", str(tlog), "--json"])
+    if rc != 0:
+        raise AssertionError(f"enclose replay {tlog} failed with exit code {rc}")
+    return json.loads(out.getvalue())
 
 
 def _listening(port: int) -> bool:

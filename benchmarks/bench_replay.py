@@ -1,0 +1,143 @@
+"""Replay throughput against a plain pymavlink ``recv_match`` loop over one log (a benchmark, not a test).
+
+    python benchmarks/bench_replay.py [--log FILE] [--repeats 5] [--duration 1000] [--speedup 20]
+
+Without ``--log`` it first records one long engagement (the fake ArduCopter and ``enclose run --engage``
+on loopback, ``--duration`` simulated seconds at ``--speedup``; about 100 messages per simulated second)
+into ``out/bench-replay/record/`` and reuses it on later runs. Then, ``--repeats`` times each, in this
+process:
+
+* replay: :func:`companion.replay.replay` with the run's own configuration (read the log, rebuild the
+  states, step the law at every vehicle update, compare the setpoints);
+* baseline: ``mavutil.mavlink_connection(log)`` and ``recv_match()`` until the end, nothing else;
+* for the breakdown, the reader alone: :func:`companion.logs.read_tlog` over the types replay decodes
+  (every frame CRC-checked), without the companion;
+
+and prints the median messages per second of each (messages = records in the log) and the ratios.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import signal
+import socket
+import statistics
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from pymavlink import mavutil  # noqa: E402
+
+from companion.app import load_companion_config  # noqa: E402
+from companion.logs import read_tlog  # noqa: E402
+from companion.replay import REPLAY_TYPES, replay  # noqa: E402
+
+
+def _free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _listening(port: int) -> bool:
+    rows = Path("/proc/net/tcp").read_text().splitlines()[1:]
+    return any(r.split()[3] == "0A" and int(r.split()[1].split(":")[1], 16) == port for r in rows)
+
+
+def record(folder: Path, duration_s: float, speedup: float) -> Path:
+    folder.mkdir(parents=True, exist_ok=True)
+    port = _free_port()
+    enclose = [sys.executable, "-m", "companion.cli"]
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    procs = []
+    print(f"recording {duration_s:g} s of engagement at x{speedup:g} into {folder} ...", flush=True)
+    try:
+        fake = subprocess.Popen(enclose + [
+            "fake-autopilot", "--profile", "arducopter", "--listen", f"tcpin:127.0.0.1:{port}",
+            "--scenario", str(ROOT / "configs" / "scenarios" / "arducopter-maneuvering.toml"),
+            "--speedup", f"{speedup:g}", "--duration", f"{duration_s:g}"],
+            cwd=ROOT, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+        procs.append(fake)
+        deadline = time.monotonic() + 10.0
+        while not _listening(port):
+            if time.monotonic() > deadline:
+                raise SystemExit("the fake autopilot did not start")
+            time.sleep(0.05)
+        companion = subprocess.Popen(enclose + [
+            "run", "--config", str(ROOT / "configs" / "companion" / "fake-arducopter.toml"),
+            "--connect", f"tcp:127.0.0.1:{port}", "--engage", "--quiet", "--log-dir", str(folder)],
+            cwd=ROOT, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+        procs.append(companion)
+        fake.wait(duration_s / speedup + 60.0)
+        os.killpg(companion.pid, signal.SIGINT)
+        companion.wait(10.0)
+    finally:
+        for p in procs:
+            if p.poll() is None:
+                os.killpg(p.pid, signal.SIGKILL)
+                p.wait(5.0)
+    return folder / "companion.tlog"
+
+
+def recv_match_loop(path: Path) -> int:
+    conn = mavutil.mavlink_connection(str(path), dialect="ardupilotmega")
+    n = 0
+    while conn.recv_match() is not None:
+        n += 1
+    conn.close()
+    return n
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--log", metavar="FILE", help="a companion telemetry log (default: record one)")
+    ap.add_argument("--config", metavar="FILE",
+                    help="companion configuration (default: config.toml beside the log)")
+    ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--duration", type=float, default=1000.0,
+                    help="simulated seconds to record (default 1000)")
+    ap.add_argument("--speedup", type=float, default=20.0, help="speed-up of the recording run (default 20)")
+    args = ap.parse_args()
+    if args.log:
+        path = Path(args.log)
+    else:
+        path = ROOT / "out" / "bench-replay" / "record" / "companion.tlog"
+        if not path.exists():
+            path = record(path.parent, args.duration, args.speedup)
+    config = load_companion_config(args.config or path.parent / "config.toml")
+    replay_rates, baseline_rates, reader_rates = [], [], []
+    result = None
+    for _ in range(args.repeats):
+        start = time.perf_counter()
+        result = replay(path, config, engaged="log")
+        replay_rates.append(result.stats.records / (time.perf_counter() - start))
+        start = time.perf_counter()
+        n = recv_match_loop(path)
+        baseline_rates.append(n / (time.perf_counter() - start))
+        start = time.perf_counter()
+        for _ in read_tlog(path, REPLAY_TYPES):
+            pass
+        reader_rates.append(result.stats.records / (time.perf_counter() - start))
+    s = result.summary()
+    print(f"log {path}: {path.stat().st_size / 1e6:.1f} MB, {s['messages']} messages "
+          f"({n} seen by recv_match), {s['duration_s']:.0f} s, {s['guidance_steps']} guidance steps, "
+          f"max setpoint rel. diff {s['max_setpoint_rel_diff']}")
+    r, b = statistics.median(replay_rates), statistics.median(baseline_rates)
+    print(f"replay (read, rebuild the states, law at every update, compare): median {r:,.0f} messages/s "
+          f"over {args.repeats} runs (min {min(replay_rates):,.0f}, max {max(replay_rates):,.0f})")
+    print(f"pymavlink recv_match loop (decode only):                          median {b:,.0f} messages/s "
+          f"(min {min(baseline_rates):,.0f}, max {max(baseline_rates):,.0f})")
+    d = statistics.median(reader_rates)
+    print(f"reader alone (read_tlog of the replay types, CRC-checked):         median {d:,.0f} messages/s "
+          f"({d / b:.2f}x recv_match)")
+    print(f"ratio replay / recv_match: {r / b:.2f}x (target >= 5x: {'met' if r / b >= 5 else 'NOT met'})")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

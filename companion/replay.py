@@ -1,0 +1,545 @@
+"""Replay a recorded engagement through the live companion: the same code path, fed from a file.
+
+A log is one more :class:`~companion.mavlink.link.MessageSource`: :class:`LogSource` turns its records
+into :class:`~companion.mavlink.messages.Received` items whose receipt time is the record's timestamp
+(:func:`companion.recording.host_seconds`), batched as a live read batches them (records with one
+timestamp arrive in one poll), and :func:`companion.app.run_loop` hands them to a
+:class:`~companion.app.Companion` whose host clock is the timestamp of the batch being handled. The
+vehicle and target states are therefore rebuilt at each vehicle update exactly as live, and the
+host-time housekeeping (heartbeat pacing, the silent-link check) runs on the record timestamps: the
+replay is a pure function of the file and the configuration.
+
+What the companion would send is captured, not sent. Messages the log holds from the companion's own
+``(system_id, component_id)`` are what it sent then; they are not fed to it again, and those of the
+setpoint types (:data:`SETPOINT_TYPES`) are compared field by field with the recomputed ones after the
+same MAVLink encoding (float32 fields are compared as float32, so a faithful replay is bit for bit).
+
+Formats: MAVLink telemetry logs (``.tlog``: ours, MAVProxy's, QGroundControl's) and ArduPilot DataFlash
+logs (``.bin``, read through pymavlink's DFReader and turned into the MAVLink messages the companion
+reads; see :func:`dataflash_messages`). PX4 ULog (``.ulg``) is recognised and refused with one line.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import io
+import math
+import os
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, TextIO
+
+import numpy as np
+
+from companion.app import CSV_COLUMNS, Companion, CompanionConfig, Decision, run_loop
+from companion.logs import LogFormatError, TlogStats, read_tlog
+from companion.mavlink.messages import Received, mavlink2
+from companion.metrics import compute_metrics
+from companion.recording import host_seconds
+
+__all__ = ["ReplayResult", "replay", "LogSource", "SETPOINT_TYPES", "REPLAY_TYPES", "REL_DIFF_FLOOR",
+           "REPRODUCED_REL_DIFF", "detect_format", "AlwaysEngaged"]
+
+# The guidance setpoints of every profile (companion.mavlink.profiles): what is compared.
+SETPOINT_TYPES = frozenset({"SET_POSITION_TARGET_LOCAL_NED", "SET_POSITION_TARGET_GLOBAL_INT",
+                            "SET_ATTITUDE_TARGET", "COMMAND_INT"})
+
+# Message types the companion reads (app.Companion.handle, targets.decode_target) and every type carrying
+# time_boot_ms (each one from the vehicle moves the vehicle clock). Other frames are CRC-checked only.
+REPLAY_TYPES = frozenset(
+    {"GLOBAL_POSITION_INT", "HEARTBEAT", "COMMAND_ACK", "HOME_POSITION", "FOLLOW_TARGET", "ADSB_VEHICLE"}
+    | {cls.msgname for cls in mavlink2.mavlink_map.values() if "time_boot_ms" in cls.fieldnames}
+    | SETPOINT_TYPES
+)
+
+# Relative difference of a recorded and a recomputed setpoint field: |recomputed - recorded| /
+# max(|recorded|, REL_DIFF_FLOOR). The floor keeps a field that is zero (an ignored velocity, a zero
+# feed-forward) from turning a last-bit float32 difference into an infinite ratio; it is far below any
+# resolution that matters to a vehicle (1e-6 m/s, rad, m/s^2).
+REL_DIFF_FLOOR = 1e-6
+REPRODUCED_REL_DIFF = 1e-9  # at most this: the replay reproduces the log
+
+_ULOG_MAGIC = b"ULog\x01\x12\x35"
+_DATAFLASH_MAGIC = b"\xa3\x95"
+
+
+def detect_format(path: str | os.PathLike) -> str:
+    """``"tlog"``, ``"dataflash"`` or ``"ulog"`` from the first bytes (the suffix is not trusted)."""
+    try:
+        with open(path, "rb") as fh:
+            head = fh.read(16)
+    except FileNotFoundError:
+        raise LogFormatError(f"{path}: no such file") from None
+    except IsADirectoryError:
+        raise LogFormatError(f"{path}: is a folder, not a log") from None
+    if head.startswith(_ULOG_MAGIC):
+        return "ulog"
+    if head.startswith(_DATAFLASH_MAGIC) and len(head) >= 3 and head[2] == 128:  # FMT describes itself first
+        return "dataflash"
+    return "tlog"
+
+
+# ----------------------------------------------------------------------------------------------------
+# Sources
+# ----------------------------------------------------------------------------------------------------
+
+@dataclass
+class _Entry:
+    timestamp_us: int
+    message: Any
+
+
+class LogSource:
+    """A :class:`~companion.mavlink.link.MessageSource` over a log's entries.
+
+    Parameters
+    ----------
+    entries : iterator of objects with ``timestamp_us`` and ``message``
+        In file order.
+    own_ids : (system_id, component_id)
+        The companion's identity: such entries are what it sent; they are kept in :attr:`sent`, not fed.
+    link_of : callable
+        Link name (``"vehicle"`` / ``"target"``) of a received message.
+    progress : callable, optional
+        Called now and then with no argument (the caller reads its own position).
+    """
+
+    def __init__(self, entries: Iterator[Any], own_ids: tuple[int, int],
+                 link_of: Callable[[Any], str], progress: Callable[[], None] | None = None) -> None:
+        self._entries = iter(entries)
+        self.own_ids = own_ids
+        self.link_of = link_of
+        self.progress = progress
+        self.now_s = 0.0
+        self._now_us = -1
+        self._pending: Any = None
+        self.exhausted = False
+        self.sent: list[tuple[float, Any]] = []
+        self.fed = 0
+
+    def poll(self, timeout_s: float) -> list[Received]:
+        """The next batch: every record that shares one timestamp (as one live read), oldest first."""
+        out: list[Received] = []
+        own, link_of, entries = self.own_ids, self.link_of, self._entries
+        first = self._pending
+        self._pending = None
+        if first is None:
+            first = next(entries, None)
+            if first is None:
+                self.exhausted = True
+                return out
+        stamp = first.timestamp_us
+        # The companion's host clock is monotonic; a log's out-of-order record (counted by the reader) is
+        # taken as received at the latest time seen so far.
+        if stamp > self._now_us:
+            self._now_us = stamp
+            self.now_s = host_seconds(stamp)
+        now = self.now_s
+        entry = first
+        while True:
+            msg = entry.message
+            header = msg._header
+            if (header.srcSystem, header.srcComponent) == own:
+                self.sent.append((now, msg))
+            else:
+                out.append(Received(msg, now, link_of(msg)))
+            entry = next(entries, None)
+            if entry is None:
+                break
+            if entry.timestamp_us != stamp:
+                self._pending = entry
+                break
+        self.fed += len(out)
+        if self.progress is not None and (self.fed & 0xFFF) < len(out):
+            self.progress()
+        return out
+
+
+class AlwaysEngaged:
+    """Engagement stand-in for logs flown without the companion: the law runs at every fresh update.
+
+    Same interface as :class:`companion.app.Engagement`; it never requests a mode.
+    """
+
+    def __init__(self) -> None:
+        self.state = "engaged"
+        self.in_guided = True
+        self.mode_known = True
+        self._started = False
+
+    @property
+    def commanding(self) -> bool:
+        return True
+
+    def on_mode(self, in_guided: bool, t_s: float, *, stale: bool = False, mode_name: str = "") -> Decision:
+        return Decision()
+
+    def on_ack(self, accepted: bool, t_s: float) -> Decision:
+        return Decision()
+
+    def relinquish(self, t_s: float) -> Decision:
+        return Decision()
+
+    def on_fresh_again(self) -> None:
+        pass
+
+    def decide(self, t_s: float, data_fresh: bool) -> Decision:
+        return Decision()
+
+
+# ----------------------------------------------------------------------------------------------------
+# DataFlash (.bin)
+# ----------------------------------------------------------------------------------------------------
+
+def dataflash_messages(path: str | os.PathLike, vehicle_ids: tuple[int, int], target_sysid: int,
+                       stats: TlogStats) -> tuple[Iterator[_Entry], dict[str, Any]]:
+    """MAVLink messages rebuilt from an ArduPilot DataFlash log (pymavlink ``DFReader_binary``).
+
+    Read: ``GPS`` (``Lat``, ``Lng``, ``Alt``, ``Spd``, ``GCrs``, ``VZ``, ``TimeUS``) as the vehicle's
+    GLOBAL_POSITION_INT (velocity from ground speed and course), ``ATT.Yaw`` as its heading, ``MODE.ModeNum``
+    as the HEARTBEAT custom mode, ``ORGN`` (type 0, EKF origin) or else ``POS`` of the first fix as
+    HOME_POSITION, and ``ADSB`` (``ICAO_address``, ``Lat``, ``Lng``, ``Alt``, ``Heading``, ``Hor_vel``)
+    as ADSB_VEHICLE reports for a target of kind ``adsb``. ArduPilot does not log another vehicle's
+    GLOBAL_POSITION_INT; without ADSB records the log holds no target. Times are the vehicle's boot time
+    (``TimeUS``), also used as receipt time.
+    """
+    from pymavlink import DFReader
+
+    info: dict[str, Any] = {"format": "dataflash", "target_records": 0}
+    try:
+        with contextlib.redirect_stdout(io.StringIO()):
+            log = DFReader.DFReader_binary(str(path), zero_time_base=True)
+    except Exception as exc:  # DFReader raises bare exceptions on a damaged header
+        raise LogFormatError(f"{path}: not a readable DataFlash log: {exc}") from None
+    enc_vehicle = mavlink2.MAVLink(None, srcSystem=vehicle_ids[0], srcComponent=vehicle_ids[1])
+    parser = mavlink2.MAVLink(None)
+    stats.bytes_total = os.path.getsize(path)
+
+    def real(msg: Any) -> Any:
+        return parser.decode(bytearray(msg.pack(enc_vehicle)))
+
+    def gen() -> Iterator[_Entry]:
+        heading_cdeg, mode, home_sent = 65535, None, False
+        while True:
+            # DFReader reports a record it cannot decode on standard output and goes on: count those.
+            chatter = io.StringIO()
+            try:
+                with contextlib.redirect_stdout(chatter):
+                    m = log.recv_match(type=["GPS", "ATT", "MODE", "ORGN", "ADSB"])
+            except Exception:
+                stats.bad_frames += 1
+                continue
+            finally:
+                stats.bad_frames += chatter.getvalue().count("bad msg")
+            if m is None:
+                return
+            stats.records += 1
+            kind = m.get_type()
+            t_us = int(getattr(m, "TimeUS", 0))
+            if stats.first_timestamp_us is None:
+                stats.first_timestamp_us = t_us
+            stats.last_timestamp_us = max(t_us, stats.last_timestamp_us or 0)
+            if kind == "ATT":
+                heading_cdeg = int(round((m.Yaw % 360.0) * 100.0)) % 36000
+                continue
+            if kind == "MODE":
+                mode = int(m.ModeNum)
+                yield _Entry(t_us, real(mavlink2.MAVLink_heartbeat_message(
+                    mavlink2.MAV_TYPE_GENERIC, mavlink2.MAV_AUTOPILOT_ARDUPILOTMEGA,
+                    mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | mavlink2.MAV_MODE_FLAG_SAFETY_ARMED,
+                    mode, mavlink2.MAV_STATE_ACTIVE, 3)))
+                continue
+            if kind == "ORGN" and not home_sent and int(getattr(m, "Type", 0)) == 0:
+                home_sent = True
+                yield _Entry(t_us, real(mavlink2.MAVLink_home_position_message(
+                    int(round(m.Lat * 1e7)), int(round(m.Lng * 1e7)), int(round(m.Alt * 1e3)),
+                    0.0, 0.0, 0.0, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0)))
+                continue
+            if kind == "ADSB":
+                info["target_records"] += 1
+                enc = mavlink2.MAVLink(None, srcSystem=target_sysid, srcComponent=1)
+                msg = mavlink2.MAVLink_adsb_vehicle_message(
+                    int(m.ICAO_address), int(m.Lat), int(m.Lng), 0, int(m.Alt), int(m.Heading),
+                    int(m.Hor_vel), int(m.Ver_vel), b"", 0, 0,
+                    mavlink2.ADSB_FLAGS_VALID_COORDS | mavlink2.ADSB_FLAGS_VALID_HEADING
+                    | mavlink2.ADSB_FLAGS_VALID_VELOCITY, 0)
+                yield _Entry(t_us, parser.decode(bytearray(msg.pack(enc))))
+                continue
+            if kind == "GPS" and int(getattr(m, "Status", 3)) >= 3:
+                course = math.radians(m.GCrs)
+                vn, ve = m.Spd * math.cos(course), m.Spd * math.sin(course)
+                yield _Entry(t_us, real(mavlink2.MAVLink_global_position_int_message(
+                    (t_us // 1000) & 0xFFFFFFFF, int(round(m.Lat * 1e7)), int(round(m.Lng * 1e7)),
+                    int(round(m.Alt * 1e3)), 0, int(round(vn * 100)), int(round(ve * 100)),
+                    int(round(m.VZ * 100)), heading_cdeg)))
+            stats.decoded += 1
+
+    return gen(), info
+
+
+# ----------------------------------------------------------------------------------------------------
+# Setpoint comparison
+# ----------------------------------------------------------------------------------------------------
+
+def _setpoint_key(msg_type: str, time_boot_ms: int | None, counters: dict) -> tuple:
+    base = (msg_type, time_boot_ms)
+    k = counters.get(base, 0)
+    counters[base] = k + 1
+    return base + (k,)
+
+
+def _field_values(msg: Any) -> list[float]:
+    out: list[float] = []
+    for name in msg.get_fieldnames():
+        v = getattr(msg, name)
+        if isinstance(v, (list, tuple)):
+            out.extend(float(x) for x in v)
+        elif isinstance(v, (int, float)):
+            out.append(float(v))
+    return out
+
+
+def _payload(frame: bytes) -> bytes:
+    """The payload of a MAVLink 1 or 2 frame (the encoded fields; header, CRC and signature excluded)."""
+    start = 10 if frame[0] == 0xFD else 6
+    return bytes(frame[start:start + frame[1]])
+
+
+@dataclass
+class SetpointComparison:
+    recorded: int = 0
+    recomputed: int = 0
+    matched: int = 0
+    bit_exact: int = 0
+    max_rel_diff: float | None = None
+    worst: str = ""
+
+    def as_dict(self) -> dict[str, Any]:
+        return {"setpoints_recorded": self.recorded, "setpoints_recomputed": self.recomputed,
+                "setpoints_matched": self.matched, "setpoints_bit_exact": self.bit_exact,
+                "max_setpoint_rel_diff": self.max_rel_diff}
+
+
+class SetpointCapture:
+    """What the replayed companion would have sent, encoded as on the wire (kept as frames)."""
+
+    def __init__(self, own_ids: tuple[int, int]) -> None:
+        self.encoder = mavlink2.MAVLink(None, srcSystem=own_ids[0], srcComponent=own_ids[1])
+        self.frames: list[tuple[str, int | None, bytes]] = []
+
+    def __call__(self, message: Any) -> None:
+        msg_type = message.get_type()
+        if msg_type in SETPOINT_TYPES:
+            self.frames.append((msg_type, getattr(message, "time_boot_ms", None), message.pack(self.encoder)))
+
+
+def compare_setpoints(recorded: list[Any],
+                      recomputed: list[tuple[str, int | None, bytes]]) -> SetpointComparison:
+    """Pair setpoints by (type, time_boot_ms, occurrence) and compare their encoded fields.
+
+    Equal payload bytes are equal float32/integer fields (bit-exact); otherwise both are decoded and every
+    numeric field compared with the relative difference of :data:`REL_DIFF_FLOOR`.
+    """
+    cmp = SetpointComparison(recorded=len(recorded), recomputed=len(recomputed))
+    ours: dict[tuple, bytes] = {}
+    counters: dict = {}
+    for msg_type, boot_ms, frame in recomputed:
+        ours[_setpoint_key(msg_type, boot_ms, counters)] = frame
+    counters = {}
+    parser = mavlink2.MAVLink(None)
+    worst = -1.0
+    for m in recorded:
+        frame = ours.get(_setpoint_key(m.get_type(), getattr(m, "time_boot_ms", None), counters))
+        if frame is None:
+            continue
+        cmp.matched += 1
+        if _payload(m.get_msgbuf()) == _payload(frame):
+            cmp.bit_exact += 1
+            diff = 0.0
+        else:
+            a, b = _field_values(m), _field_values(parser.decode(bytearray(frame)))
+            if len(a) != len(b):
+                diff = math.inf
+            else:
+                diff = max(abs(y - x) / max(abs(x), REL_DIFF_FLOOR) for x, y in zip(a, b))
+        if diff > worst:
+            worst = diff
+            if diff > 0:
+                cmp.worst = f"{m.get_type()} at time_boot_ms {getattr(m, 'time_boot_ms', '-')}"
+    if recorded and cmp.matched:
+        cmp.max_rel_diff = worst
+    return cmp
+
+
+# ----------------------------------------------------------------------------------------------------
+# Replay
+# ----------------------------------------------------------------------------------------------------
+
+@dataclass
+class ReplayResult:
+    path: Path
+    format: str
+    stats: TlogStats
+    config_name: str
+    engaged_from: str
+    rows: list[tuple]
+    segments: list[tuple[int, int]]
+    comparison: SetpointComparison
+    target_found: bool
+    notes: list[str] = field(default_factory=list)
+    events: list[tuple[float, str]] = field(default_factory=list)
+
+    @property
+    def open_loop(self) -> bool:
+        """True unless the recomputed setpoints are those that flew the recorded path."""
+        c = self.comparison
+        return not (c.max_rel_diff is not None and c.max_rel_diff <= REPRODUCED_REL_DIFF
+                    and c.matched == c.recorded == c.recomputed)
+
+    def series(self, segment: tuple[int, int] | None = None) -> dict[str, np.ndarray]:
+        lo, hi = segment if segment is not None else (0, len(self.rows))
+        rows = self.rows[lo:hi]
+        if not rows:
+            return {k: np.zeros(0) for k in CSV_COLUMNS}
+        arr = np.array(rows, dtype=float)
+        return {k: arr[:, i] for i, k in enumerate(CSV_COLUMNS)}
+
+    def main_segment(self) -> tuple[int, int] | None:
+        """The longest engagement (most guidance steps)."""
+        if not self.segments:
+            return None
+        return max(self.segments, key=lambda s: s[1] - s[0])
+
+    def metrics(self) -> dict[str, float | None]:
+        from companion.metrics import Metrics
+
+        keys = [f.name for f in dataclasses.fields(Metrics)]
+        seg = self.main_segment()
+        if seg is None or seg[1] - seg[0] < 2:
+            return {k: None for k in keys}
+        s = self.series(seg)
+        return compute_metrics(s["t"], s["rho"], s["a_P"], s["sigma"], s["saturated"], s["range"]).as_dict()
+
+    def summary(self) -> dict[str, Any]:
+        st = self.stats
+        out: dict[str, Any] = {
+            "log": str(self.path), "format": self.format, "config": self.config_name,
+            "messages": st.records, "decoded": st.decoded, "bad_frames": st.bad_frames,
+            "skipped_bytes": st.skipped_bytes, "unknown_frames": st.unknown_frames, "truncated": st.truncated,
+            "out_of_order": st.out_of_order, "duration_s": st.duration_s,
+            "guidance_steps": len(self.rows), "engagements": len(self.segments),
+            "engaged_from": self.engaged_from, "target_found": self.target_found,
+            "open_loop": self.open_loop,
+        }
+        out.update(self.comparison.as_dict())
+        out["engagement_spans_s"] = [[self.rows[a][0], self.rows[b - 1][0]]
+                                     for a, b in self.segments if b > a]
+        out.update(self.metrics())
+        out["notes"] = list(self.notes)
+        return out
+
+
+def _link_rule(config: CompanionConfig) -> Callable[[Any], str]:
+    # A telemetry log does not say which link a frame came in on. With one link (the usual case) it is the
+    # vehicle link; with a separate target link, the target's own system id marks the target link.
+    if not config.link.target_connect:
+        return lambda msg: "vehicle"
+    target_sysid = config.target.system_id
+
+    def link_of(msg: Any) -> str:
+        return "target" if msg._header.srcSystem == target_sysid else "vehicle"
+
+    return link_of
+
+
+def replay(path: str | os.PathLike, config: CompanionConfig, *, engaged: str = "auto",
+           csv_file: TextIO | None = None, progress: Callable[[float], None] | None = None) -> ReplayResult:
+    """Feed a log to a :class:`Companion` built from ``config``; see the module docstring.
+
+    ``engaged``: ``"log"`` follows the modes and the companion's own engagement logic as recorded (exact
+    reproduction); ``"always"`` runs the law at every vehicle update with fresh data (:class:`AlwaysEngaged`:
+    for logs flown without the companion); ``"auto"`` is ``"log"`` when the log holds setpoints of the
+    companion (its own system and component), else ``"always"``.
+
+    Raises :class:`~companion.logs.LogFormatError` for a file that is not a supported log.
+    """
+    path = Path(path)
+    fmt = detect_format(path)
+    if fmt == "ulog":
+        raise LogFormatError(f"{path}: PX4 ULog (.ulg) is not supported; record the MAVLink stream as a "
+                             ".tlog (QGroundControl, MAVProxy or enclose run) instead")
+    stats = TlogStats()
+    own = (config.link.system_id, config.link.component_id)
+    vehicle_ids = (config.link.vehicle_system_id, config.link.vehicle_component_id)
+    notes: list[str] = []
+    if fmt == "dataflash":
+        entries, info = dataflash_messages(path, vehicle_ids, config.target.system_id, stats)
+        if config.target.kind != "adsb":
+            notes.append("a DataFlash log holds another vehicle only as ADSB records: set [target] kind = "
+                         "\"adsb\" and icao_address to use them")
+        has_own = False
+    else:
+        entries = read_tlog(path, REPLAY_TYPES, stats)
+        has_own = _holds_own_setpoints(path, own)
+
+    mode = engaged
+    if mode == "auto":
+        mode = "log" if has_own else "always"
+    if mode not in ("log", "always"):
+        raise ValueError(f"engaged must be auto, log or always, got {engaged!r}")
+
+    size = max(stats.bytes_total, 1)
+    source = LogSource(entries, own, _link_rule(config),
+                       progress=(lambda: progress(stats.bytes_read / size)) if progress and fmt == "tlog"
+                       else None)
+    capture = SetpointCapture(own)
+    companion = Companion(config, capture, send_all=lambda m: None, csv_file=csv_file,
+                          host_clock=lambda: source.now_s)
+    companion.keep_rows = True
+    if mode == "always":
+        companion.engagement = AlwaysEngaged()
+
+    # Engagements: the runs of guidance steps between resets of the law (every (re)engagement and every
+    # recovery from stale data resets it, see companion.app), keeping those with at least one step.
+    rows = companion.rows
+    resets: list[int] = []
+    reset_guidance = companion._reset_guidance
+
+    def on_reset(engaging: bool = False) -> None:
+        resets.append(len(rows))
+        reset_guidance(engaging)
+
+    companion._reset_guidance = on_reset
+    run_loop(companion, source, should_stop=lambda: source.exhausted, host_clock=lambda: source.now_s,
+             poll_s=0.0)
+    bounds = sorted(set([0] + resets + [len(rows)]))
+    segments = [(a, b) for a, b in zip(bounds, bounds[1:]) if b > a]
+    if progress is not None:
+        progress(1.0)
+    recorded = [m for _, m in source.sent if m.get_type() in SETPOINT_TYPES]
+    comparison = compare_setpoints(recorded, capture.frames)
+    target_found = companion.tracker.accepted > 0
+    if not target_found:
+        notes.append(f"no target in this log for [target] kind = {config.target.kind!r}"
+                     + (f", system {config.target.system_id}" if config.target.kind != "adsb" else
+                        f", ICAO {config.target.icao_address}") + ": no guidance step could be computed")
+    if fmt == "dataflash" and info["target_records"] == 0:
+        notes.append("this DataFlash log has no ADSB records: it holds no target position")
+    if companion.last_fix is None:
+        notes.append(f"no GLOBAL_POSITION_INT from the vehicle (system {vehicle_ids[0]}, component "
+                     f"{vehicle_ids[1]}) in this log")
+    return ReplayResult(path, fmt, stats, config.name, mode, rows, segments, comparison, target_found, notes,
+                        companion.events)
+
+
+def _holds_own_setpoints(path: Path, own: tuple[int, int]) -> bool:
+    """True if the log holds a setpoint frame from ``own`` (a quick scan of the headers only)."""
+    ids = {cls.id for cls in mavlink2.mavlink_map.values() if cls.msgname in SETPOINT_TYPES}
+    probe = TlogStats()
+    for entry in read_tlog(path, SETPOINT_TYPES, probe):
+        h = entry.message._header
+        if (h.srcSystem, h.srcComponent) == own and h.msgId in ids:
+            return True
+    return False
