@@ -8,8 +8,8 @@ manifold S(t). Plotting reads result series only; it computes no guidance.
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from pathlib import Path
-from typing import Mapping
 
 import numpy as np
 

@@ -10,7 +10,11 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from companion.guidance.riccati import (
-    RiccatiError, residual, solve_closed_form, solve_scipy, system_matrices,
+    RiccatiError,
+    residual,
+    solve_closed_form,
+    solve_scipy,
+    system_matrices,
 )
 
 PAPER_Q1, PAPER_Q2, PAPER_R = 1e8, 1e8, 4e4

@@ -108,8 +108,10 @@ def test_that_out_of_order_timestamps_are_kept_and_counted(tmp_path):
     assert len(entries) == 30 and stats.out_of_order == 1
 
 
-@pytest.mark.parametrize("content", [b"", b"hello, this is a text file\n" * 100, random.Random(7).randbytes(5000)],
-                         ids=["empty", "text", "random"])
+@pytest.mark.parametrize(
+    "content", [b"", b"hello, this is a text file\n" * 100, random.Random(7).randbytes(5000)],
+    ids=["empty", "text", "random"],
+)
 def test_that_a_file_that_is_not_a_log_gets_one_clear_error(tmp_path, content):
     path = tmp_path / "notes.tlog"
     path.write_bytes(content)

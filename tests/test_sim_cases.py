@@ -110,7 +110,8 @@ def test_that_the_simulator_polar_state_agrees_with_its_cartesian_state(paper_ru
 
 def test_that_a_coarser_control_period_holds_the_command(case_path):
     case = load_case(case_path(4))
-    case = dataclasses.replace(case, sim=dataclasses.replace(case.sim, control_period_s=0.01, duration_s=30.0))
+    coarse = dataclasses.replace(case.sim, control_period_s=0.01, duration_s=30.0)
+    case = dataclasses.replace(case, sim=coarse)
     res = simulate(case)
     assert res.t[1] - res.t[0] == pytest.approx(0.01)
     assert len(res.t) == 3001

@@ -156,7 +156,7 @@ class Reference:
             )
 
     @classmethod
-    def constant(cls, r_d_m: float) -> "Reference":
+    def constant(cls, r_d_m: float) -> Reference:
         return cls(SumOfSinusoids(float(r_d_m)))
 
     @property

@@ -18,7 +18,8 @@ import math
 from companion.guidance.angles import wrap_angle
 
 __all__ = [
-    "ms_to_s", "s_to_ms", "deg_e7_to_deg", "deg_to_deg_e7", "mm_to_m", "m_to_mm", "cm_s_to_m_s", "m_s_to_cm_s",
+    "ms_to_s", "s_to_ms", "deg_e7_to_deg", "deg_to_deg_e7", "mm_to_m", "m_to_mm",
+    "cm_s_to_m_s", "m_s_to_cm_s",
     "cdeg_to_rad", "rad_to_cdeg", "ned_heading_to_guidance", "guidance_heading_to_ned",
     "ned_velocity_to_guidance", "guidance_vector_to_ned", "lateral_accel_to_ned_yaw_rate",
     "ned_yaw_rate_to_lateral_accel", "course_deg_from_guidance", "ned_heading_to_cdeg",
