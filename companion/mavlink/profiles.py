@@ -199,19 +199,11 @@ def _velocity_accel_ned(sp: GuidanceSetpoint) -> tuple[float, float, float, floa
     return vn, ve, an, ae
 
 
-class ArduCopterProfile(Profile):
-    """ArduCopter in GUIDED (custom mode 4), velocity + acceleration setpoints in MAV_FRAME_LOCAL_NED."""
+class _ArduPilotProfile(Profile):
+    """What ArduCopter and ArduPlane share: a custom-mode number for GUIDED and one for LOITER."""
 
-    name = "arducopter"
-    autopilot = mavlink2.MAV_AUTOPILOT_ARDUPILOTMEGA  # 3
-    guided_label = "GUIDED"
-    # ArduCopter mode.h Mode::Number
-    GUIDED = 4
-    LOITER = 5
-    mode_names = {0: "STABILIZE", 2: "ALT_HOLD", 3: "AUTO", 4: "GUIDED", 5: "LOITER", 6: "RTL",
-                  9: "LAND", 16: "POSHOLD", 17: "BRAKE"}
-    default_stale_action = "autopilot_timeout"   # GUID_TIMEOUT (3 s): velocity/accel zeroed, copter holds
-    setpoint_timeout_s = 3.0
+    GUIDED: ClassVar[int]
+    LOITER: ClassVar[int]
 
     def is_guided(self, custom_mode: int) -> bool:
         return custom_mode == self.GUIDED
@@ -224,6 +216,21 @@ class ArduCopterProfile(Profile):
     def safe_mode_request(self, target_system: int, target_component: int) -> Any:
         return command_long(target_system, target_component, mavlink2.MAV_CMD_DO_SET_MODE,
                             _CUSTOM_MODE_ENABLED, self.LOITER)
+
+
+class ArduCopterProfile(_ArduPilotProfile):
+    """ArduCopter in GUIDED (custom mode 4), velocity + acceleration setpoints in MAV_FRAME_LOCAL_NED."""
+
+    name = "arducopter"
+    autopilot = mavlink2.MAV_AUTOPILOT_ARDUPILOTMEGA  # 3
+    guided_label = "GUIDED"
+    # ArduCopter mode.h Mode::Number
+    GUIDED = 4
+    LOITER = 5
+    mode_names = {0: "STABILIZE", 2: "ALT_HOLD", 3: "AUTO", 4: "GUIDED", 5: "LOITER", 6: "RTL",
+                  9: "LAND", 16: "POSHOLD", 17: "BRAKE"}
+    default_stale_action = "autopilot_timeout"   # GUID_TIMEOUT (3 s): velocity/accel zeroed, copter holds
+    setpoint_timeout_s = 3.0
 
     def encode(self, sp: GuidanceSetpoint, control_mode: str, target_system: int,
                target_component: int) -> list[Any]:
@@ -241,7 +248,7 @@ class ArduCopterProfile(Profile):
         )]
 
 
-class ArduPlaneProfile(Profile):
+class ArduPlaneProfile(_ArduPilotProfile):
     """ArduPlane in GUIDED (custom mode 15): course or attitude targets, airspeed by DO_CHANGE_SPEED."""
 
     name = "arduplane"
@@ -264,17 +271,6 @@ class ArduPlaneProfile(Profile):
         self.cruise_thrust = cruise_thrust
         self.pitch_trim_rad = pitch_trim_rad
         self.guided_p_rad_per_rad = guided_p_rad_per_rad
-
-    def is_guided(self, custom_mode: int) -> bool:
-        return custom_mode == self.GUIDED
-
-    def mode_request(self, target_system: int, target_component: int) -> Any:
-        return command_long(target_system, target_component, mavlink2.MAV_CMD_DO_SET_MODE,
-                            _CUSTOM_MODE_ENABLED, self.GUIDED)
-
-    def safe_mode_request(self, target_system: int, target_component: int) -> Any:
-        return command_long(target_system, target_component, mavlink2.MAV_CMD_DO_SET_MODE,
-                            _CUSTOM_MODE_ENABLED, self.LOITER)
 
     def engage_messages(self, target_system: int, target_component: int, speed_m_s: float) -> list[Any]:
         # MAV_CMD_DO_CHANGE_SPEED (178): p1 = 0 airspeed, p2 = m/s, p3 = -1 throttle unchanged.
