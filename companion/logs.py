@@ -40,7 +40,9 @@ try:  # pymavlink's own choice of CRC: the C implementation when installed.
 except ImportError:  # pragma: no cover - fastcrc is a dependency
     _mcrf4xx = None
 
-__all__ = ["TlogWriter", "TlogStats", "LogEntry", "LogFormatError", "read_tlog", "TLOG_SUFFIX"]
+__all__ = [
+    "TlogWriter", "TlogStats", "LogEntry", "LogFormatError", "read_tlog", "probe_tlog", "TLOG_SUFFIX",
+]
 
 TLOG_SUFFIX = ".tlog"
 _STAMP = struct.Struct(">Q")
@@ -334,10 +336,30 @@ def read_tlog(path: str | os.PathLike, types: Iterable[str] | None = None,
     stats = stats if stats is not None else TlogStats()
     stats.bytes_total = len(buf)
     scanner = _Scanner(buf, _message_ids(types) if types is not None else None, stats)
-    probe = _Scanner(buf[:_PROBE_BYTES], None, TlogStats())
-    if not buf or (probe._check(0) is None and probe._resync(0) >= len(probe.buf)):
+    _require_tlog_head(path, buf[:_PROBE_BYTES])
+    return iter(scanner)
+
+
+def _require_tlog_head(path: Path, head: bytes) -> None:
+    probe = _Scanner(head, None, TlogStats())
+    if not head or (probe._check(0) is None and probe._resync(0) >= len(head)):
         raise LogFormatError(
             f"{path}: not a telemetry log (.tlog): no timestamped MAVLink frame in its first "
-            f"{min(len(buf), _PROBE_BYTES)} bytes"
+            f"{len(head)} bytes"
         )
-    return iter(scanner)
+
+
+def probe_tlog(path: str | os.PathLike) -> None:
+    """Raise :class:`LogFormatError` unless the first 64 KiB of ``path`` hold a tlog record.
+
+    Reads no more than those bytes, so a caller can refuse a file that is no log at once.
+    """
+    path = Path(path)
+    try:
+        with open(path, "rb") as fh:
+            head = fh.read(_PROBE_BYTES)
+    except FileNotFoundError:
+        raise LogFormatError(f"{path}: no such file") from None
+    except IsADirectoryError:
+        raise LogFormatError(f"{path}: is a folder, not a telemetry log") from None
+    _require_tlog_head(path, head)

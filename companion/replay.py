@@ -34,7 +34,7 @@ from typing import Any, TextIO
 import numpy as np
 
 from companion.app import CSV_COLUMNS, Companion, CompanionConfig, Decision, run_loop
-from companion.logs import LogFormatError, TlogStats, read_tlog
+from companion.logs import LogFormatError, TlogStats, probe_tlog, read_tlog
 from companion.mavlink.messages import Received, mavlink2
 from companion.metrics import compute_metrics
 from companion.recording import host_seconds
@@ -79,6 +79,21 @@ def detect_format(path: str | os.PathLike) -> str:
     if head.startswith(_DATAFLASH_MAGIC) and len(head) >= 3 and head[2] == 128:  # FMT describes itself first
         return "dataflash"
     return "tlog"
+
+
+def check_log(path: str | os.PathLike) -> str:
+    """The format of a log replay can read (see :func:`detect_format`), or :class:`LogFormatError` at once.
+
+    Cheap: it reads the first bytes, and for a telemetry log probes its start for a MAVLink record, so a
+    file that is no log is refused before any configuration is looked at.
+    """
+    fmt = detect_format(path)
+    if fmt == "ulog":
+        raise LogFormatError(f"{path}: PX4 ULog (.ulg) is not supported; record the MAVLink stream as a "
+                             ".tlog (QGroundControl, MAVProxy or enclose run) instead")
+    if fmt == "tlog":
+        probe_tlog(path)
+    return fmt
 
 
 # ----------------------------------------------------------------------------------------------------
@@ -466,10 +481,7 @@ def replay(path: str | os.PathLike, config: CompanionConfig, *, engaged: str = "
     Raises :class:`~companion.logs.LogFormatError` for a file that is not a supported log.
     """
     path = Path(path)
-    fmt = detect_format(path)
-    if fmt == "ulog":
-        raise LogFormatError(f"{path}: PX4 ULog (.ulg) is not supported; record the MAVLink stream as a "
-                             ".tlog (QGroundControl, MAVProxy or enclose run) instead")
+    fmt = check_log(path)
     stats = TlogStats()
     own = (config.link.system_id, config.link.component_id)
     vehicle_ids = (config.link.vehicle_system_id, config.link.vehicle_component_id)

@@ -306,3 +306,15 @@ def test_that_a_dataflash_log_without_target_says_so(capsys, tmp_path):
     out = _replay(capsys, path, "--config", _adsb_config(tmp_path))
     assert out["target_found"] is False and out["guidance_steps"] == 0
     assert any("no ADSB records" in n for n in out["notes"])
+
+
+def test_that_a_file_that_is_not_a_log_is_refused_before_any_config_is_needed(tmp_path):
+    import subprocess
+    import sys
+
+    junk = tmp_path / "notes.tlog"
+    junk.write_bytes(b"not a log\n" * 300)
+    out = subprocess.run([sys.executable, "-m", "companion.cli", "replay", str(junk)],
+                         capture_output=True, text=True, timeout=60)
+    assert out.returncode == 2 and "not a telemetry log" in out.stderr
+    assert out.stderr.strip().count("\n") == 0

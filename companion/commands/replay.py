@@ -115,8 +115,12 @@ def run(args) -> int:
     from companion.commands import UserError
     from companion.logs import LogFormatError
     from companion.progress import ProgressBar
-    from companion.replay import replay
+    from companion.replay import check_log, replay
 
+    try:
+        check_log(args.log)
+    except LogFormatError as exc:
+        raise UserError(str(exc)) from None
     config, config_path = _config(args)
     csv_file = None
     try:
