@@ -288,7 +288,10 @@ def test_stale_target_stops_setpoints_reports_and_recovers(tmp_path_factory):
     assert any(t > first_after for t in sps), "guidance did not resume"
     texts = statustexts(result.capture)
     stale = [t for t, text in texts if "target stale" in text]
-    assert stale and last_before + limit - 0.1 <= stale[0] <= last_before + limit + CONTROL_PERIOD_S + 0.05
+    # Reported at the first update older than the limit; the capture stamps it with the vehicle time it
+    # last saw, one vehicle period (0.05 s) of resolution. 1e-9: the bound is met with equality in floats.
+    report_bound = last_before + limit + CONTROL_PERIOD_S + 0.05 + 1e-9
+    assert stale and last_before + limit - 0.1 <= stale[0] <= report_bound
     assert any("resumes" in text for _, text in texts)
     late = [abs(r["rho"]) for r in result.csv_rows if r["t"] >= 65.0]
     assert late and max(late) < 1.0, f"not re-converged: max |rho| after 65 s = {max(late):.2f} m"
