@@ -21,7 +21,6 @@ from __future__ import annotations
 import argparse
 import os
 import signal
-import socket
 import statistics
 import subprocess
 import sys
@@ -36,22 +35,12 @@ from pymavlink import mavutil  # noqa: E402
 from companion.app import load_companion_config  # noqa: E402
 from companion.logs import read_tlog  # noqa: E402
 from companion.replay import REPLAY_TYPES, replay  # noqa: E402
-
-
-def _free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def _listening(port: int) -> bool:
-    rows = Path("/proc/net/tcp").read_text().splitlines()[1:]
-    return any(r.split()[3] == "0A" and int(r.split()[1].split(":")[1], 16) == port for r in rows)
+from sim.loopback import free_port, wait_tcp_listening  # noqa: E402
 
 
 def record(folder: Path, duration_s: float, speedup: float) -> Path:
     folder.mkdir(parents=True, exist_ok=True)
-    port = _free_port()
+    port = free_port()
     enclose = [sys.executable, "-m", "companion.cli"]
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     procs = []
@@ -63,11 +52,8 @@ def record(folder: Path, duration_s: float, speedup: float) -> Path:
             "--speedup", f"{speedup:g}", "--duration", f"{duration_s:g}"],
             cwd=ROOT, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
         procs.append(fake)
-        deadline = time.monotonic() + 10.0
-        while not _listening(port):
-            if time.monotonic() > deadline:
-                raise SystemExit("the fake autopilot did not start")
-            time.sleep(0.05)
+        if not wait_tcp_listening(port, 10.0):
+            raise SystemExit("the fake autopilot did not start")
         companion = subprocess.Popen(enclose + [
             "run", "--config", str(ROOT / "configs" / "companion" / "fake-arducopter.toml"),
             "--connect", f"tcp:127.0.0.1:{port}", "--engage", "--quiet", "--log-dir", str(folder)],

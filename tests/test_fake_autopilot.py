@@ -27,6 +27,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink  # noqa: E402
 
 from companion.metrics import Metrics  # noqa: E402
 from sim.fake_autopilot import FakeAutopilot, px4_custom_mode  # noqa: E402
+from sim.loopback import free_port  # noqa: E402
 from sim.scenario import load_scenario  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -41,12 +42,6 @@ GUIDED = {"arducopter": 4, "arduplane": 15, "px4": px4_custom_mode(6)}
 CRUISE = {"arducopter": 5, "arduplane": 12, "px4": px4_custom_mode(4, 3)}
 
 
-def free_port(kind: int = socket.SOCK_STREAM) -> int:
-    s = socket.socket(socket.AF_INET, kind)
-    s.bind(("127.0.0.1", 0))
-    port = s.getsockname()[1]
-    s.close()
-    return port
 
 
 class Client:

@@ -29,7 +29,6 @@ from test_fake_autopilot import (  # noqa: E402
     SCENARIOS,
     Client,
     engage,
-    free_port,
     stream_setpoints,
 )
 
@@ -44,6 +43,7 @@ from sim.fake_autopilot import (  # noqa: E402
     decode_target_message,
     encode_target_messages,
 )
+from sim.loopback import free_port  # noqa: E402
 from sim.scenario import TargetTrajectory, load_scenario  # noqa: E402
 
 COPTER = SCENARIOS["arducopter"]

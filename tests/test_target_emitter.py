@@ -21,6 +21,7 @@ from companion.config import ConfigError  # noqa: E402
 from companion.mavlink.geodesy import LocalFrame  # noqa: E402
 from companion.mavlink.units import deg_e7_to_deg  # noqa: E402
 from sim.fake_autopilot import FakeAutopilot  # noqa: E402
+from sim.loopback import free_port  # noqa: E402
 from sim.scenario import TargetTrajectory, load_scenario  # noqa: E402
 from sim.target_emitter import AutopilotClock, parse_origin  # noqa: E402
 
@@ -29,12 +30,6 @@ SCENARIO = ROOT / "configs/scenarios/arducopter-maneuvering.toml"
 ENCLOSE = [sys.executable, "-m", "companion.cli"]
 
 
-def free_port(kind=socket.SOCK_STREAM) -> int:
-    s = socket.socket(socket.AF_INET, kind)
-    s.bind(("127.0.0.1", 0))
-    port = s.getsockname()[1]
-    s.close()
-    return port
 
 
 def test_trajectory_is_deterministic_and_accurate():

@@ -14,11 +14,12 @@ from __future__ import annotations
 import json
 import os
 import signal
-import socket
 import subprocess
 import sys
 import time
 from pathlib import Path
+
+from sim.loopback import free_port, wait_tcp_listening
 
 ROOT = Path(__file__).resolve().parents[2]
 PROFILES = ("arducopter", "arduplane", "px4")
@@ -35,28 +36,10 @@ def register(sub) -> None:
     p.set_defaults(func=run)
 
 
-def _free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
-def _listening(port: int) -> bool:
-    # Probing by connecting would count as the fake's first client and start its clock.
-    try:
-        rows = Path("/proc/net/tcp").read_text().splitlines()[1:]
-    except OSError:
-        return True
-    return any(r.split()[3] == "0A" and int(r.split()[1].split(":")[1], 16) == port for r in rows)
 
 
-def _wait_listening(port: int, timeout_s: float) -> bool:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if _listening(port):
-            return True
-        time.sleep(0.05)
-    return False
 
 
 def run(args) -> int:
@@ -72,7 +55,7 @@ def run(args) -> int:
     out = Path(args.out or f"enclose-demo-{args.profile}")
     out.mkdir(parents=True, exist_ok=True)
     duration = args.duration or scenario.run.duration_s
-    vehicle_port, target_port = _free_port(), _free_port()
+    vehicle_port, target_port = free_port(), free_port()
     enclose = [sys.executable, "-m", "companion.cli"]
     o = scenario.origin
     commands = {
@@ -102,7 +85,7 @@ def run(args) -> int:
             files += [stdout, stderr]
             procs[name] = subprocess.Popen(commands[name], stdout=stdout, stderr=stderr, cwd=ROOT, env=env,
                                            start_new_session=True)
-            if name == "fake-autopilot" and not _wait_listening(vehicle_port, 10.0):
+            if name == "fake-autopilot" and not wait_tcp_listening(vehicle_port, 10.0):
                 raise UserError(f"the fake autopilot did not start; see {out / 'fake-autopilot.err'}")
         try:
             procs["fake-autopilot"].wait(wall_limit)

@@ -14,27 +14,20 @@ import argparse
 import os
 import shutil
 import signal
-import socket
 import subprocess
 import sys
 import tempfile
-import time
 from pathlib import Path
+
+from sim.loopback import free_port, wait_tcp_listening
 
 ROOT = Path(__file__).resolve().parents[2]
 GOLDEN = Path(__file__).resolve().parent / "golden"
 KEEP = ("companion.tlog", "config.toml", "run.json", "guidance.csv")
 
 
-def _free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
-def _listening(port: int) -> bool:
-    rows = Path("/proc/net/tcp").read_text().splitlines()[1:]
-    return any(r.split()[3] == "0A" and int(r.split()[1].split(":")[1], 16) == port for r in rows)
 
 
 def main() -> int:
@@ -44,7 +37,7 @@ def main() -> int:
                     help="simulated seconds per wall second (default 5)")
     args = ap.parse_args()
     tmp = Path(tempfile.mkdtemp(prefix="enclose-golden-"))
-    port = _free_port()
+    port = free_port()
     enclose = [sys.executable, "-m", "companion.cli"]
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     scenario = ROOT / "configs" / "scenarios" / "arducopter-maneuvering.toml"
@@ -58,11 +51,8 @@ def main() -> int:
             cwd=ROOT, env=env, stdout=subprocess.DEVNULL, stderr=open(tmp / "fake.err", "w"),
             start_new_session=True)
         procs.append(fake)
-        deadline = time.monotonic() + 10.0
-        while not _listening(port):
-            if time.monotonic() > deadline:
-                raise SystemExit(f"the fake autopilot did not start; see {tmp / 'fake.err'}")
-            time.sleep(0.05)
+        if not wait_tcp_listening(port, 10.0):
+            raise SystemExit(f"the fake autopilot did not start; see {tmp / 'fake.err'}")
         companion = subprocess.Popen(enclose + [
             "run", "--config", str(config), "--connect", f"tcp:127.0.0.1:{port}", "--engage", "--quiet",
             "--log-dir", str(tmp / "record")],

@@ -23,16 +23,14 @@ from pathlib import Path
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
+from sim.loopback import free_port, wait_tcp_listening
+
 ROOT = Path(__file__).resolve().parents[2]
 ENCLOSE = [sys.executable, "-m", "companion.cli"]
 SCENARIOS = ROOT / "configs" / "scenarios"
 COMPANION_CONFIGS = ROOT / "configs" / "companion"
 
 
-def free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 @dataclass
@@ -291,27 +289,11 @@ def replay_record(folder: Path) -> dict | None:
     return json.loads(out.getvalue())
 
 
-def _listening(port: int) -> bool:
-    """True if something listens on TCP 127.0.0.1:port (from /proc: connecting would count as a client)."""
-    try:
-        lines = Path("/proc/net/tcp").read_text().splitlines()[1:]
-    except OSError:
-        return True
-    for line in lines:
-        fields = line.split()
-        local, state = fields[1], fields[3]
-        if state == "0A" and int(local.split(":")[1], 16) == port:
-            return True
-    return False
 
 
 def _wait_for_port(port: int, timeout_s: float) -> None:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if _listening(port):
-            return
-        time.sleep(0.05)
-    raise AssertionError(f"nothing listening on 127.0.0.1:{port} after {timeout_s} s")
+    if not wait_tcp_listening(port, timeout_s):
+        raise AssertionError(f"nothing listening on 127.0.0.1:{port} after {timeout_s} s")
 
 
 def statustexts(capture: Capture) -> list[tuple[float | None, str]]:
