@@ -57,8 +57,7 @@ def test_that_the_singularity_guard_keeps_the_command_finite_at_zero_look_angle(
 
 @pytest.mark.parametrize("field", ["range_m", "los_rate_rad_s", "range_rate_m_s"])
 def test_that_non_finite_telemetry_is_refused(field):
-    rel = dataclasses.replace(relative_state_from_polar(90.0, 0.2, 1.5, 0.3, 40.0, 20.0),
-                              **{field: float("nan")})
+    rel = relative_state_from_polar(90.0, 0.2, 1.5, 0.3, 40.0, 20.0)._replace(**{field: float("nan")})
     with pytest.raises(GuidanceError, match="non-finite"):
         EnclosingLaw().step(0.001, rel, REF75)
 

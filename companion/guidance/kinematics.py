@@ -21,15 +21,14 @@ still target and ``rdot = -v_P``.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from typing import NamedTuple
 
 from companion.guidance.angles import wrap_angle
 
 __all__ = ["PlanarState", "RelativeState", "relative_state", "relative_state_from_polar"]
 
 
-@dataclass(frozen=True, slots=True)
-class PlanarState:
+class PlanarState(NamedTuple):
     """A constant-speed planar vehicle: position (m), speed (m/s), heading (rad, CCW from +x)."""
 
     x_m: float
@@ -38,8 +37,7 @@ class PlanarState:
     heading_rad: float
 
 
-@dataclass(frozen=True, slots=True)
-class RelativeState:
+class RelativeState(NamedTuple):
     """Relative polar state of the engagement, paper [engdyn].
 
     Attributes
@@ -85,27 +83,14 @@ def relative_state_from_polar(
     aspect = wrap_angle(target_heading_rad - los_angle_rad)
     rdot = target_speed_m_s * math.cos(aspect) - pursuer_speed_m_s * math.cos(sigma)
     r_thetadot = target_speed_m_s * math.sin(aspect) - pursuer_speed_m_s * math.sin(sigma)
-    return RelativeState(
-        range_m=range_m,
-        los_angle_rad=los_angle_rad,
-        look_angle_rad=sigma,
-        target_aspect_rad=aspect,
-        range_rate_m_s=rdot,
-        los_rate_rad_s=r_thetadot / range_m,
-        pursuer_speed_m_s=pursuer_speed_m_s,
-        target_speed_m_s=target_speed_m_s,
-    )
+    return RelativeState(range_m, los_angle_rad, sigma, aspect, rdot, r_thetadot / range_m,
+                         pursuer_speed_m_s, target_speed_m_s)
 
 
 def relative_state(pursuer: PlanarState, target: PlanarState) -> RelativeState:
     """Relative polar state of ``target`` seen from ``pursuer``, paper [engdyn]."""
     dx = target.x_m - pursuer.x_m
     dy = target.y_m - pursuer.y_m
-    return relative_state_from_polar(
-        range_m=math.hypot(dx, dy),
-        los_angle_rad=math.atan2(dy, dx),
-        pursuer_heading_rad=pursuer.heading_rad,
-        target_heading_rad=target.heading_rad,
-        pursuer_speed_m_s=pursuer.speed_m_s,
-        target_speed_m_s=target.speed_m_s,
-    )
+    # range, LOS angle, pursuer heading, target heading, pursuer speed, target speed
+    return relative_state_from_polar(math.hypot(dx, dy), math.atan2(dy, dx), pursuer.heading_rad,
+                                     target.heading_rad, pursuer.speed_m_s, target.speed_m_s)

@@ -14,6 +14,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from fractions import Fraction
+from typing import NamedTuple
 
 __all__ = ["SinusoidTerm", "SumOfSinusoids", "ReferenceSample", "Reference", "ReferenceError"]
 
@@ -125,8 +126,7 @@ def _periodic_minimum(signal: SumOfSinusoids, period: float) -> float:
     return min(values[best], float(refined.fun))
 
 
-@dataclass(frozen=True, slots=True)
-class ReferenceSample:
+class ReferenceSample(NamedTuple):
     """``r_d`` (m), ``r_d'`` (m/s) and ``r_d''`` (m/s^2) at one instant."""
 
     r_d_m: float

@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, NamedTuple
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
@@ -35,8 +35,7 @@ MAV_COMP_ID_ONBOARD_COMPUTER = mavlink2.MAV_COMP_ID_ONBOARD_COMPUTER
 _UINT16_UNKNOWN = 65535  # GLOBAL_POSITION_INT.hdg: "If unknown, set to: UINT16_MAX"
 
 
-@dataclass(frozen=True, slots=True)
-class Received:
+class Received(NamedTuple):
     """One decoded message and where/when it arrived.
 
     Attributes
@@ -56,8 +55,7 @@ class Received:
     link: str = "vehicle"
 
 
-@dataclass(frozen=True, slots=True)
-class VehicleFix:
+class VehicleFix(NamedTuple):
     """GLOBAL_POSITION_INT in SI units.
 
     ``velocity_ned_m_s`` is (north, east, down); ``heading_ned_rad`` is the
@@ -75,8 +73,7 @@ class VehicleFix:
     heading_ned_rad: float | None
 
 
-@dataclass(frozen=True, slots=True)
-class Heartbeat:
+class Heartbeat(NamedTuple):
     system_id: int
     component_id: int
     mav_type: int
@@ -89,8 +86,7 @@ class Heartbeat:
         return bool(self.base_mode & mavlink2.MAV_MODE_FLAG_SAFETY_ARMED)
 
 
-@dataclass(frozen=True, slots=True)
-class CommandAck:
+class CommandAck(NamedTuple):
     command: int
     result: int
 

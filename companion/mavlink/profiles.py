@@ -37,8 +37,7 @@ combinations it flies), ArduPlane ``mode_guided.cpp`` / ``GCS_Mavlink.cpp``
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
-from typing import Any, ClassVar
+from typing import Any, ClassVar, NamedTuple
 
 from companion.mavlink import units
 from companion.mavlink.messages import command_int, command_long, mavlink2
@@ -94,8 +93,7 @@ MAV_CMD_GUIDED_CHANGE_HEADING = mavlink2.MAV_CMD_GUIDED_CHANGE_HEADING
 HEADING_TYPE_COURSE_OVER_GROUND = mavlink2.HEADING_TYPE_COURSE_OVER_GROUND  # 0
 
 
-@dataclass(frozen=True, slots=True)
-class GuidanceSetpoint:
+class GuidanceSetpoint(NamedTuple):
     """What the companion wants the vehicle to do now, in guidance-frame terms.
 
     ===========================  ======  ===========================================================

@@ -31,7 +31,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, NamedTuple
 
 from companion.guidance.kinematics import PlanarState
 from companion.mavlink import units
@@ -99,8 +99,7 @@ class TargetSourceConfig:
             raise ValueError(f"reset_gap_s must be > 0, got {self.reset_gap_s!r}")
 
 
-@dataclass(frozen=True, slots=True)
-class TargetFix:
+class TargetFix(NamedTuple):
     """One target position (and velocity if the source gave a valid one), guidance frame."""
 
     t_s: float
@@ -109,8 +108,7 @@ class TargetFix:
     velocity_m_s: tuple[float, float] | None
 
 
-@dataclass(frozen=True, slots=True)
-class _Geo:
+class _Geo(NamedTuple):
     lat_deg: float
     lon_deg: float
     alt_m: float
