@@ -58,7 +58,7 @@ import csv
 import math
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, TextIO
 
@@ -384,14 +384,18 @@ def load_companion_config(path: str | Path) -> CompanionConfig:
 # Pure decision logic (time passed in)
 # ====================================================================================================
 
-@dataclass
+@dataclass(frozen=True, slots=True)
 class Decision:
-    """What :class:`Engagement` wants done at one instant."""
+    """What :class:`Engagement` wants done at one instant (immutable: most instants share :data:`NOTHING`)."""
 
     request_mode: bool = False
     prestream: bool = False
-    messages: list[str] = field(default_factory=list)
+    messages: tuple[str, ...] = ()
     reset_law: bool = False
+
+
+NOTHING = Decision()
+_PRESTREAM = Decision(prestream=True)
 
 
 class Engagement:
@@ -431,7 +435,6 @@ class Engagement:
 
     def on_mode(self, in_guided: bool, t_s: float, *, stale: bool = False, mode_name: str = "") -> Decision:
         """A HEARTBEAT showed the vehicle in (or out of) the guided mode at vehicle time ``t_s``."""
-        d = Decision()
         was, self.in_guided, self.mode_known = self.in_guided, in_guided, True
         if in_guided and not was:
             if self.state in ("requested", "prestream", "waiting", "pilot", "gave_up"):
@@ -440,43 +443,40 @@ class Engagement:
                 self.state = "engaged"
                 self._t_engaged = t_s
                 self.attempts = 0
-                d.reset_law = True
-                d.messages.append(f"{self.label} on ({by}): guidance engaged")
+                return Decision(reset_law=True, messages=(f"{self.label} on ({by}): guidance engaged",))
         elif was and not in_guided:
             if self.state == "engaged":
+                other = mode_name or "another mode"
                 early = (self._self_requested and self._t_engaged is not None
                          and t_s - self._t_engaged < self.confirm_s)
                 if stale or self._lost_while_stale:
                     self.state = "waiting"
                     self._lost_while_stale = True
-                    d.messages.append(f"left {self.label} for {mode_name or 'another mode'} while data is "
-                                      "stale: guidance stopped")
-                elif early and self.engage:
+                    return Decision(messages=(f"left {self.label} for {other} while data is stale: "
+                                              "guidance stopped",))
+                if early and self.engage:
                     self.state = "waiting"
                     self._t_request = t_s  # retry after retry_s
-                    d.messages.append(f"{self.label} dropped to {mode_name or 'another mode'} "
-                                      f"{t_s - self._t_engaged:.1f} s after our request (vehicle still "
-                                      "initialising?): requesting it again")
-                else:
-                    self.state = "pilot"
-                    d.messages.append(f"pilot selected {mode_name or 'another mode'}: guidance stopped; "
-                                      f"waiting for {self.label}")
-        return d
+                    after = t_s - self._t_engaged
+                    return Decision(messages=(f"{self.label} dropped to {other} {after:.1f} s after our "
+                                              "request (vehicle still initialising?): requesting it again",))
+                self.state = "pilot"
+                return Decision(messages=(f"pilot selected {other}: guidance stopped; waiting for "
+                                          f"{self.label}",))
+        return NOTHING
 
     def on_ack(self, accepted: bool, t_s: float) -> Decision:
-        d = Decision()
         if self.state == "requested" and not accepted:
-            d.messages.append(f"{self.label} request refused; retrying in {self.retry_s:g} s")
-        return d
+            return Decision(messages=(f"{self.label} request refused; retrying in {self.retry_s:g} s",))
+        return NOTHING
 
     def relinquish(self, t_s: float) -> Decision:
         """The companion itself sent the safe mode (stale data): stop now; not the pilot's doing."""
-        d = Decision()
         if self.state in ("engaged", "requested", "prestream"):
             self.state = "waiting"
             self._lost_while_stale = True
             self._self_requested = False
-        return d
+        return NOTHING
 
     def on_fresh_again(self) -> None:
         """Data became fresh after a stale period: a mode lost meanwhile may be taken back."""
@@ -486,60 +486,57 @@ class Engagement:
 
     def decide(self, t_s: float, data_fresh: bool) -> Decision:
         """Periodic decision at vehicle time ``t_s`` (call on every position update)."""
-        d = Decision()
-        if self.state == "waiting" and self.in_guided and self._resume and data_fresh:
+        state = self.state
+        if state == "engaged":
+            return NOTHING  # the common case: nothing to decide while the companion flies
+        if state == "waiting" and self.in_guided and self._resume and data_fresh:
             # After our own safe command the vehicle is still (or again) in the guided mode.
             self._resume = False
             self.state = "engaged"
             self._t_engaged = t_s
             self._self_requested = True
-            d.reset_law = True
-            d.messages.append(f"still in {self.label}: guidance engaged again")
-            return d
+            return Decision(reset_law=True, messages=(f"still in {self.label}: guidance engaged again",))
         if not self.engage or not data_fresh or not self.mode_known:
-            if self.state == "prestream" and not data_fresh:
+            if state == "prestream" and not data_fresh:
                 self.state = "waiting"
                 self._t_stream = None
-            return d
-        if self.state == "waiting" and not self.in_guided:
+            return NOTHING
+        if state == "waiting" and not self.in_guided:
             self._resume = False
             if self._lost_while_stale:
-                return d
+                return NOTHING
             if self._t_request is not None and t_s - self._t_request < self.retry_s:
-                return d
+                return NOTHING
             if self.stream_before_s > 0.0:
                 self.state = "prestream"
                 self._t_stream = t_s
-                d.prestream = True
-                d.messages.append(f"streaming setpoints {self.stream_before_s:g} s before requesting "
-                                  f"{self.label}")
-                return d
-            return self._request(t_s, d)
-        if self.state == "prestream":
-            d.prestream = True
+                return Decision(prestream=True, messages=(
+                    f"streaming setpoints {self.stream_before_s:g} s before requesting {self.label}",))
+            return self._request(t_s, prestream=False)
+        if state == "prestream":
             if t_s - self._t_stream >= self.stream_before_s:
-                return self._request(t_s, d)
-            return d
-        if self.state == "requested":
-            if self.stream_before_s > 0.0:
-                d.prestream = True  # PX4 needs the stream to continue until OFFBOARD shows
+                return self._request(t_s, prestream=True)
+            return _PRESTREAM
+        if state == "requested":
+            prestream = self.stream_before_s > 0.0  # PX4 needs the stream to continue until OFFBOARD shows
             if t_s - self._t_request >= self.retry_s:
-                return self._request(t_s, d)
-        return d
+                return self._request(t_s, prestream=prestream)
+            return _PRESTREAM if prestream else NOTHING
+        return NOTHING
 
-    def _request(self, t_s: float, d: Decision) -> Decision:
+    def _request(self, t_s: float, *, prestream: bool) -> Decision:
         if self.attempts >= self.max_attempts:
             if self.state != "gave_up":
                 self.state = "gave_up"
-                d.messages.append(f"{self.label} not confirmed after {self.attempts} requests: giving up; "
-                                  "select it by hand")
-            return d
+                return Decision(prestream=prestream, messages=(
+                    f"{self.label} not confirmed after {self.attempts} requests: giving up; "
+                    "select it by hand",))
+            return _PRESTREAM if prestream else NOTHING
         self.attempts += 1
         self.state = "requested"
         self._t_request = t_s
-        d.request_mode = True
-        d.messages.append(f"requesting {self.label} (attempt {self.attempts})")
-        return d
+        return Decision(request_mode=True, prestream=prestream,
+                        messages=(f"requesting {self.label} (attempt {self.attempts})",))
 
 
 class StaleMonitor:
@@ -552,23 +549,23 @@ class StaleMonitor:
         self.limit_s = limit_s
         self.vehicle_stale = True
         self.target_stale = True
+        self.fresh = False  # neither is stale (kept, not derived: it is read at every message)
         self._ever_fresh = False
-
-    @property
-    def fresh(self) -> bool:
-        return not (self.vehicle_stale or self.target_stale)
 
     def update(self, t_now_s: float, vehicle_age_s: float, target_age_s: float) -> tuple[list[str], bool]:
         """New state from the ages of both data; returns (messages, became_fresh)."""
+        v_stale, t_stale = vehicle_age_s > self.limit_s, target_age_s > self.limit_s
+        if v_stale == self.vehicle_stale and t_stale == self.target_stale:
+            return [], False
         messages: list[str] = []
         was_fresh = self.fresh
-        v_stale, t_stale = vehicle_age_s > self.limit_s, target_age_s > self.limit_s
         if self._ever_fresh:
             if v_stale and not self.vehicle_stale:
                 messages.append(f"vehicle position stale ({vehicle_age_s:.1f} s): guidance stopped")
             if t_stale and not self.target_stale:
                 messages.append(f"target stale ({target_age_s:.1f} s): guidance stopped")
         self.vehicle_stale, self.target_stale = v_stale, t_stale
+        self.fresh = not (v_stale or t_stale)
         became_fresh = self.fresh and not was_fresh
         if became_fresh:
             messages.append("data fresh again: guidance resumes" if self._ever_fresh
@@ -617,15 +614,12 @@ def _climb_rate(vehicle: VehicleConfig, altitude_ref_m: float | None, altitude_m
 
 @dataclass
 class _Status:
-    t_boot_s: float = 0.0
-    range_m: float = math.nan
-    rho_m: float = math.nan
-    a_p_m_s2: float = math.nan
-    turn_rate_deg_s: float = math.nan
     positions: int = 0
     targets: int = 0
     setpoints: int = 0
     window_t0: float | None = None
+    # (range, rho, a_P, commanded speed) of the last guidance step, kept from window to window.
+    last_step: tuple[float, float, float, float] | None = None
 
 
 class Companion:
@@ -685,6 +679,7 @@ class Companion:
         self.altitude_ref_m: float | None = None
         self._law_started = False
         self._heartbeat = HeartbeatPacer(1.0)
+        self._tick_due = -math.inf  # host time before which tick() has nothing to do (see tick)
         self._interval_acked: dict[int, bool] = {}
         self._next_interval_request = 0.0
         self._interval_attempts = 0
@@ -701,11 +696,14 @@ class Companion:
         self.events: list[tuple[float, str]] = []
         self.rows: list[tuple] = []
         self.keep_rows = False
+        self._vehicle_ids = (config.link.vehicle_system_id, config.link.vehicle_component_id)
+        # The encodings of these profiles command the configured speed; the others fly their own.
+        self._commands_speed = self.profile.name in ("arducopter", "px4")
 
     # ------------------------------------------------------------------ messages
     @property
     def vehicle_ids(self) -> tuple[int, int]:
-        return self.config.link.vehicle_system_id, self.config.link.vehicle_component_id
+        return self._vehicle_ids
 
     def _say(self, text: str, severity: int = SEVERITY_NOTICE) -> None:
         t = self.clock.at(self.host_clock(), capped=True)
@@ -727,8 +725,7 @@ class Companion:
             src = (msg.get_srcSystem(), msg.get_srcComponent())
         except AttributeError:
             return
-        from_vehicle = src == self.vehicle_ids and received.link == "vehicle"
-        if from_vehicle:
+        if src == self._vehicle_ids and received.link == "vehicle":
             t_boot = time_boot_s(msg)
             if t_boot is not None:
                 self.clock.observe(t_boot, received.receipt_s)
@@ -767,6 +764,7 @@ class Companion:
         first = self.custom_mode is None
         self.custom_mode, self.armed = hb.custom_mode, hb.armed
         if first:
+            self._tick_due = -math.inf  # the stream-rate requests may start now
             self._say(f"autopilot found: system {hb.system_id}, {self.profile.mode_name(hb.custom_mode)}, "
                       f"{'armed' if hb.armed else 'disarmed'}", SEVERITY_INFO)
             if hb.autopilot != self.profile.autopilot:
@@ -866,6 +864,8 @@ class Companion:
     def _freshness(self, t: float, vehicle_age_s: float, target_age_s: float) -> None:
         was_fresh = self.stale.fresh
         messages, became_fresh = self.stale.update(t, vehicle_age_s, target_age_s)
+        if not messages:
+            return  # no transition (every transition reports itself)
         for text in messages:
             self._say(text, SEVERITY_WARNING if "stale" in text else SEVERITY_NOTICE)
         if was_fresh and not self.stale.fresh and self.engagement.commanding \
@@ -918,7 +918,7 @@ class Companion:
             time_boot_ms=int(round(t * 1000)),
             course_rad=course_cmd,
             measured_course_rad=course,
-            speed_m_s=command_speed if self.profile.name in ("arducopter", "px4") else speed,
+            speed_m_s=command_speed if self._commands_speed else speed,
             lateral_accel_m_s2=a_p,
             climb_rate_m_s=_climb_rate(v, self.altitude_ref_m, fix.relative_alt_m),
             heading_ned_rad=fix.heading_ned_rad if fix.heading_ned_rad is not None
@@ -928,11 +928,9 @@ class Companion:
             self._send(message)
         sent = self.host_clock()
         self.setpoints_sent += 1
-        self._status_window.setpoints += 1
-        self._status_window.range_m, self._status_window.rho_m = rel.range_m, cmd.range_error
-        self._status_window.a_p_m_s2 = a_p
-        self._status_window.turn_rate_deg_s = math.degrees(
-            units.lateral_accel_to_ned_yaw_rate(a_p, sp.speed_m_s))
+        window = self._status_window
+        window.setpoints += 1
+        window.last_step = (rel.range_m, cmd.range_error, a_p, sp.speed_m_s)
         if self.latencies is not None:
             self.latencies.append((received.receipt_s, sent))
         row = (t, east, north, course, speed, target.x_m, target.y_m, target.heading_rad,
@@ -953,33 +951,45 @@ class Companion:
 
     # ------------------------------------------------------------------ host-time housekeeping
     def tick(self, host_now_s: float) -> None:
-        """Heartbeat, stream-rate requests, staleness without messages, the status line."""
+        """Heartbeat, stream-rate requests, staleness without messages, the status line.
+
+        Called after every batch of messages; it returns at once while nothing can be due: before
+        ``_tick_due`` (the earliest heartbeat, stream-rate request or status line) and while the last
+        position is younger than the stale limit.
+        """
+        receipt = self._last_fix_receipt
+        if host_now_s < self._tick_due and (receipt is None or host_now_s - receipt <= self.stale.limit_s):
+            return
         if self._heartbeat.due(host_now_s):
             self._send_all(heartbeat_message())
-        if self.custom_mode is not None and self._interval_attempts < 5 and not self._interval_acked \
-                and host_now_s >= self._next_interval_request:
+        interval_pending = self.custom_mode is not None and self._interval_attempts < 5 \
+            and not self._interval_acked
+        if interval_pending and host_now_s >= self._next_interval_request:
             self._interval_attempts += 1
             self._next_interval_request = host_now_s + 1.0
             lk = self.config.link
             # GLOBAL_POSITION_INT drives the loop; HEARTBEAT faster than 1 Hz lets a pilot's mode change be
             # seen within a control period.
-            self._send(set_message_interval(*self.vehicle_ids, mavlink2.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
+            self._send(set_message_interval(*self._vehicle_ids, mavlink2.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
                                             lk.position_rate_hz))
-            self._send(set_message_interval(*self.vehicle_ids, mavlink2.MAVLINK_MSG_ID_HEARTBEAT,
+            self._send(set_message_interval(*self._vehicle_ids, mavlink2.MAVLINK_MSG_ID_HEARTBEAT,
                                             lk.heartbeat_rate_hz))
-        t_now = self.clock.at(host_now_s, capped=True)
-        if self.last_fix_t is not None and self.stale.fresh and self._last_fix_receipt is not None:
+        if self.last_fix_t is not None and self.stale.fresh and receipt is not None:
             # Staleness is decided in vehicle time at every position update. Only a silent link, where no
             # vehicle time arrives at all, is decided here, by the host time since the last position
             # (at the autopilot's real-time rate; an autopilot running faster than real time is thus
             # declared silent later in its own time, never earlier).
-            silent_s = host_now_s - self._last_fix_receipt
+            silent_s = host_now_s - receipt
             if silent_s > self.stale.limit_s:
                 target_age = self.tracker.age_s(self.last_fix_t) + silent_s
                 self._freshness(self.last_fix_t + silent_s, silent_s, target_age)
         if host_now_s >= self._next_status:
             self._next_status = host_now_s + self.config.status_period_s
-            self._status(self.status_line(t_now))
+            self._status(self.status_line(self.clock.at(host_now_s, capped=True)))
+        due = min(self._heartbeat.next_s, self._next_status)
+        if interval_pending:
+            due = min(due, self._next_interval_request)
+        self._tick_due = due
 
     def status_line(self, t_now: float | None) -> str:
         w = self._status_window
@@ -989,16 +999,14 @@ class Companion:
         state = self.engagement.state
         if not self.stale.fresh and self.last_fix_t is not None:
             state += ",stale"
+        range_m, rho_m, a_p, speed = w.last_step if w.last_step is not None else (math.nan,) * 4
+        turn_rate = math.degrees(units.lateral_accel_to_ned_yaw_rate(a_p, speed)) if speed > 0 else math.nan
         line = (f"t {t_now if t_now is not None else 0.0:8.2f} s | {mode:<9} {state:<14} | "
-                f"r {w.range_m:7.1f} m  rho {w.rho_m:+7.2f} m  a_P {w.a_p_m_s2:+6.2f} m/s^2  "
-                f"yaw rate {w.turn_rate_deg_s:+6.1f} deg/s | "
+                f"r {range_m:7.1f} m  rho {rho_m:+7.2f} m  a_P {a_p:+6.2f} m/s^2  "
+                f"yaw rate {turn_rate:+6.1f} deg/s | "
                 f"pos {rate(w.positions)} Hz  tgt {rate(w.targets)} Hz  sp {rate(w.setpoints)} Hz")
-        self._status_window = _Status(window_t0=t_now, range_m=w.range_m, rho_m=w.rho_m, a_p_m_s2=w.a_p_m_s2,
-                                      turn_rate_deg_s=w.turn_rate_deg_s)
-        if not self.engagement.commanding:
-            nan = math.nan
-            sw = self._status_window
-            sw.range_m = sw.rho_m = sw.a_p_m_s2 = sw.turn_rate_deg_s = nan
+        self._status_window = _Status(window_t0=t_now,
+                                      last_step=w.last_step if self.engagement.commanding else None)
         return line
 
 

@@ -33,7 +33,7 @@ from typing import Any, TextIO
 
 import numpy as np
 
-from companion.app import CSV_COLUMNS, Companion, CompanionConfig, Decision, run_loop
+from companion.app import CSV_COLUMNS, NOTHING, Companion, CompanionConfig, Decision, run_loop
 from companion.logs import LogFormatError, TlogStats, probe_tlog, read_tlog
 from companion.mavlink.messages import Received, mavlink2
 from companion.metrics import compute_metrics
@@ -189,19 +189,19 @@ class AlwaysEngaged:
         return True
 
     def on_mode(self, in_guided: bool, t_s: float, *, stale: bool = False, mode_name: str = "") -> Decision:
-        return Decision()
+        return NOTHING
 
     def on_ack(self, accepted: bool, t_s: float) -> Decision:
-        return Decision()
+        return NOTHING
 
     def relinquish(self, t_s: float) -> Decision:
-        return Decision()
+        return NOTHING
 
     def on_fresh_again(self) -> None:
         pass
 
     def decide(self, t_s: float, data_fresh: bool) -> Decision:
-        return Decision()
+        return NOTHING
 
 
 # ----------------------------------------------------------------------------------------------------
@@ -305,21 +305,25 @@ def _setpoint_key(msg_type: str, time_boot_ms: int | None, counters: dict) -> tu
     return base + (k,)
 
 
-def _field_values(msg: Any) -> list[float]:
-    out: list[float] = []
-    for name in msg.get_fieldnames():
-        v = getattr(msg, name)
-        if isinstance(v, (list, tuple)):
-            out.extend(float(x) for x in v)
-        elif isinstance(v, (int, float)):
-            out.append(float(v))
-    return out
-
-
 def _payload(frame: bytes) -> bytes:
     """The payload of a MAVLink 1 or 2 frame (the encoded fields; header, CRC and signature excluded)."""
     start = 10 if frame[0] == 0xFD else 6
     return bytes(frame[start:start + frame[1]])
+
+
+def _wire_payload(message: Any) -> bytes:
+    """Every field of a pymavlink message packed in wire order, as its ``pack`` does before framing.
+
+    MAVLink 2 senders strip trailing zero bytes from this; :func:`compare_setpoints` pads them back.
+    """
+    values: list[Any] = []
+    for name, array_length in zip(message.ordered_fieldnames, message.array_lengths):
+        value = getattr(message, name)
+        if array_length and not isinstance(value, (bytes, str)):
+            values.extend(value)
+        else:
+            values.append(value.encode() if isinstance(value, str) else value)
+    return message.unpacker.pack(*values)
 
 
 @dataclass
@@ -338,51 +342,50 @@ class SetpointComparison:
 
 
 class SetpointCapture:
-    """What the replayed companion would have sent, encoded as on the wire (kept as frames)."""
+    """What the replayed companion would have sent: the setpoint messages, kept (encoded when compared)."""
 
-    def __init__(self, own_ids: tuple[int, int]) -> None:
-        self.encoder = mavlink2.MAVLink(None, srcSystem=own_ids[0], srcComponent=own_ids[1])
-        self.frames: list[tuple[str, int | None, bytes]] = []
+    def __init__(self) -> None:
+        self.messages: list[Any] = []
 
     def __call__(self, message: Any) -> None:
-        msg_type = message.get_type()
-        if msg_type in SETPOINT_TYPES:
-            self.frames.append((msg_type, getattr(message, "time_boot_ms", None), message.pack(self.encoder)))
+        if message.msgname in SETPOINT_TYPES:
+            self.messages.append(message)
 
 
-def compare_setpoints(recorded: list[Any],
-                      recomputed: list[tuple[str, int | None, bytes]]) -> SetpointComparison:
+def compare_setpoints(recorded: list[Any], recomputed: list[Any]) -> SetpointComparison:
     """Pair setpoints by (type, time_boot_ms, occurrence) and compare their encoded fields.
 
-    Equal payload bytes are equal float32/integer fields (bit-exact); otherwise both are decoded and every
-    numeric field compared with the relative difference of :data:`REL_DIFF_FLOOR`.
+    ``recorded``: the decoded setpoints of the log; ``recomputed``: the messages the replayed companion
+    would have sent. Equal payload bytes are equal float32/integer fields (bit-exact); otherwise every
+    numeric field is compared with the relative difference of :data:`REL_DIFF_FLOOR`.
     """
     cmp = SetpointComparison(recorded=len(recorded), recomputed=len(recomputed))
-    ours: dict[tuple, bytes] = {}
+    ours: dict[tuple, Any] = {}
     counters: dict = {}
-    for msg_type, boot_ms, frame in recomputed:
-        ours[_setpoint_key(msg_type, boot_ms, counters)] = frame
+    for m in recomputed:
+        ours[_setpoint_key(m.msgname, getattr(m, "time_boot_ms", None), counters)] = m
     counters = {}
-    parser = mavlink2.MAVLink(None)
     worst = -1.0
     for m in recorded:
-        frame = ours.get(_setpoint_key(m.get_type(), getattr(m, "time_boot_ms", None), counters))
-        if frame is None:
+        mine = ours.get(_setpoint_key(m.msgname, getattr(m, "time_boot_ms", None), counters))
+        if mine is None:
             continue
         cmp.matched += 1
-        if _payload(m.get_msgbuf()) == _payload(frame):
+        unpacker = mine.unpacker
+        theirs = _payload(m.get_msgbuf())
+        theirs += bytes(max(0, unpacker.size - len(theirs)))  # MAVLink 2 truncation of trailing zeros
+        own = _wire_payload(mine)
+        if theirs == own:
             cmp.bit_exact += 1
             diff = 0.0
         else:
-            a, b = _field_values(m), _field_values(parser.decode(bytearray(frame)))
-            if len(a) != len(b):
-                diff = math.inf
-            else:
-                diff = max(abs(y - x) / max(abs(x), REL_DIFF_FLOOR) for x, y in zip(a, b))
+            a, b = unpacker.unpack(theirs[:unpacker.size]), unpacker.unpack(own)
+            diff = max(abs(float(y) - float(x)) / max(abs(float(x)), REL_DIFF_FLOOR)
+                       for x, y in zip(a, b) if isinstance(x, (int, float)))
         if diff > worst:
             worst = diff
             if diff > 0:
-                cmp.worst = f"{m.get_type()} at time_boot_ms {getattr(m, 'time_boot_ms', '-')}"
+                cmp.worst = f"{m.msgname} at time_boot_ms {getattr(m, 'time_boot_ms', '-')}"
     if recorded and cmp.matched:
         cmp.max_rel_diff = worst
     return cmp
@@ -506,7 +509,7 @@ def replay(path: str | os.PathLike, config: CompanionConfig, *, engaged: str = "
     source = LogSource(entries, own, _link_rule(config),
                        progress=(lambda: progress(stats.bytes_read / size)) if progress and fmt == "tlog"
                        else None)
-    capture = SetpointCapture(own)
+    capture = SetpointCapture()
     companion = Companion(config, capture, send_all=lambda m: None, csv_file=csv_file,
                           host_clock=lambda: source.now_s)
     companion.keep_rows = True
@@ -530,8 +533,8 @@ def replay(path: str | os.PathLike, config: CompanionConfig, *, engaged: str = "
     segments = [(a, b) for a, b in zip(bounds, bounds[1:]) if b > a]
     if progress is not None:
         progress(1.0)
-    recorded = [m for _, m in source.sent if m.get_type() in SETPOINT_TYPES]
-    comparison = compare_setpoints(recorded, capture.frames)
+    recorded = [m for _, m in source.sent if m.msgname in SETPOINT_TYPES]
+    comparison = compare_setpoints(recorded, capture.messages)
     target_found = companion.tracker.accepted > 0
     if not target_found:
         notes.append(f"no target in this log for [target] kind = {config.target.kind!r}"

@@ -504,6 +504,11 @@ class HeartbeatPacer:
         self.period_s = period_s
         self._next = float("-inf")
 
+    @property
+    def next_s(self) -> float:
+        """Host time of the next beat (-inf before the first)."""
+        return self._next
+
     def due(self, now_s: float) -> bool:
         if now_s >= self._next:
             late = now_s - self._next > self.period_s  # first beat, or the loop was held up: restart the grid
