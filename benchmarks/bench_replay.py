@@ -10,10 +10,11 @@ process:
 * replay: :func:`companion.replay.replay` with the run's own configuration (read the log, rebuild the
   states, step the law at every vehicle update, compare the setpoints);
 * baseline: ``mavutil.mavlink_connection(log)`` and ``recv_match()`` until the end, nothing else;
-* for the breakdown, the reader alone: :func:`companion.logs.read_tlog` over the types replay decodes
-  (every frame CRC-checked), without the companion;
+* for the breakdown, the reader alone: :func:`companion.logs.scan_tlog` (every frame length- and
+  CRC-checked, nothing decoded) and :func:`companion.logs.read_tlog` over the types replay decodes;
 
-and prints the median messages per second of each (messages = records in the log) and the ratios.
+and prints the median messages per second of each (messages = records in the log), the ratios, and what
+the companion itself costs per vehicle update (replay time less reading time, per guidance step).
 """
 
 from __future__ import annotations
@@ -33,7 +34,7 @@ sys.path.insert(0, str(ROOT))
 from pymavlink import mavutil  # noqa: E402
 
 from companion.app import load_companion_config  # noqa: E402
-from companion.logs import read_tlog  # noqa: E402
+from companion.logs import read_tlog, scan_tlog  # noqa: E402
 from companion.replay import REPLAY_TYPES, replay  # noqa: E402
 from sim.loopback import free_port, wait_tcp_listening  # noqa: E402
 
@@ -96,22 +97,29 @@ def main() -> int:
         if not path.exists():
             path = record(path.parent, args.duration, args.speedup)
     config = load_companion_config(args.config or path.parent / "config.toml")
-    replay_rates, baseline_rates, reader_rates = [], [], []
+    replay_rates, baseline_rates, reader_rates, scan_rates = [], [], [], []
+    replay_s, reader_s = [], []
     result = None
     for _ in range(args.repeats):
         start = time.perf_counter()
         result = replay(path, config, engaged="log")
-        replay_rates.append(result.stats.records / (time.perf_counter() - start))
+        replay_s.append(time.perf_counter() - start)
+        replay_rates.append(result.stats.records / replay_s[-1])
         start = time.perf_counter()
         n = recv_match_loop(path)
         baseline_rates.append(n / (time.perf_counter() - start))
         start = time.perf_counter()
         for _ in read_tlog(path, REPLAY_TYPES):
             pass
-        reader_rates.append(result.stats.records / (time.perf_counter() - start))
+        reader_s.append(time.perf_counter() - start)
+        reader_rates.append(result.stats.records / reader_s[-1])
+        start = time.perf_counter()
+        scan_tlog(path)
+        scan_rates.append(result.stats.records / (time.perf_counter() - start))
     s = result.summary()
+    steps = s["guidance_steps"]
     print(f"log {path}: {path.stat().st_size / 1e6:.1f} MB, {s['messages']} messages "
-          f"({n} seen by recv_match), {s['duration_s']:.0f} s, {s['guidance_steps']} guidance steps, "
+          f"({n} seen by recv_match), {s['duration_s']:.0f} s, {steps} guidance steps, "
           f"max setpoint rel. diff {s['max_setpoint_rel_diff']}")
     r, b = statistics.median(replay_rates), statistics.median(baseline_rates)
     print(f"replay (read, rebuild the states, law at every update, compare): median {r:,.0f} messages/s "
@@ -121,6 +129,16 @@ def main() -> int:
     d = statistics.median(reader_rates)
     print(f"reader alone (read_tlog of the replay types, CRC-checked):         median {d:,.0f} messages/s "
           f"({d / b:.2f}x recv_match)")
+    sc = statistics.median(scan_rates)
+    print(f"index alone (scan_tlog: every frame checked, none decoded):        median {sc:,.0f} messages/s "
+          f"({sc / b:.2f}x recv_match)")
+    if steps:
+        companion_us = (statistics.median(replay_s) - statistics.median(reader_s)) / steps * 1e6
+        budget_us = s["messages"] / steps / (5 * b) * 1e6
+        print(f"companion per vehicle update (replay less reading, per guidance step): "
+              f"{companion_us:.1f} us; 5x recv_match leaves {budget_us:.1f} us per update for reading and "
+              f"companion together "
+              f"({s['messages'] / steps:.2f} messages per update)")
     print(f"ratio replay / recv_match: {r / b:.2f}x (target >= 5x: {'met' if r / b >= 5 else 'NOT met'})")
     return 0
 

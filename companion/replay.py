@@ -23,8 +23,10 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import functools
 import io
 import math
+import operator
 import os
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
@@ -34,7 +36,7 @@ from typing import Any, TextIO
 import numpy as np
 
 from companion.app import CSV_COLUMNS, NOTHING, Companion, CompanionConfig, Decision, run_loop
-from companion.logs import LogFormatError, TlogStats, probe_tlog, read_tlog
+from companion.logs import LogFormatError, TlogStats, probe_tlog, scan_tlog
 from companion.mavlink.messages import Received, mavlink2
 from companion.metrics import compute_metrics
 from companion.recording import host_seconds
@@ -115,61 +117,63 @@ class LogSource:
         In file order.
     own_ids : (system_id, component_id)
         The companion's identity: such entries are what it sent; they are kept in :attr:`sent`, not fed.
-    link_of : callable
-        Link name (``"vehicle"`` / ``"target"``) of a received message.
+    link_of : callable, optional
+        Link name (``"vehicle"`` / ``"target"``) of a received message; every message is on the vehicle
+        link when omitted.
     progress : callable, optional
         Called now and then with no argument (the caller reads its own position).
     """
 
     def __init__(self, entries: Iterator[Any], own_ids: tuple[int, int],
-                 link_of: Callable[[Any], str], progress: Callable[[], None] | None = None) -> None:
-        self._entries = iter(entries)
+                 link_of: Callable[[Any], str] | None = None,
+                 progress: Callable[[], None] | None = None) -> None:
         self.own_ids = own_ids
         self.link_of = link_of
         self.progress = progress
         self.now_s = 0.0
         self._now_us = -1
-        self._pending: Any = None
         self.exhausted = False
         self.sent: list[tuple[float, Any]] = []
         self.fed = 0
+        self._batches = self._batched(iter(entries))
 
     def poll(self, timeout_s: float) -> list[Received]:
         """The next batch: every record that shares one timestamp (as one live read), oldest first."""
-        out: list[Received] = []
-        own, link_of, entries = self.own_ids, self.link_of, self._entries
-        first = self._pending
-        self._pending = None
-        if first is None:
-            first = next(entries, None)
-            if first is None:
-                self.exhausted = True
-                return out
-        stamp = first.timestamp_us
-        # The companion's host clock is monotonic; a log's out-of-order record (counted by the reader) is
-        # taken as received at the latest time seen so far.
-        if stamp > self._now_us:
-            self._now_us = stamp
-            self.now_s = host_seconds(stamp)
+        batch = next(self._batches, None)
+        if batch is None:
+            self.exhausted = True
+            return []
+        self.fed += len(batch)
+        if self.progress is not None and (self.fed & 0xFFF) < len(batch):
+            self.progress()
+        return batch
+
+    def _batched(self, entries: Iterator[Any]) -> Iterator[list[Received]]:
+        own_system, own_component = self.own_ids
+        link_of, sent = self.link_of, self.sent
+        batch: list[Received] = []
+        stamp = None
         now = self.now_s
-        entry = first
-        while True:
+        for entry in entries:
+            if entry.timestamp_us != stamp:
+                if stamp is not None:
+                    yield batch
+                    batch = []
+                stamp = entry.timestamp_us
+                # The companion's host clock is monotonic; a log's out-of-order record (counted by the
+                # reader) is taken as received at the latest time seen so far.
+                if stamp > self._now_us:
+                    self._now_us = stamp
+                    self.now_s = host_seconds(stamp)
+                now = self.now_s
             msg = entry.message
             header = msg._header
-            if (header.srcSystem, header.srcComponent) == own:
-                self.sent.append((now, msg))
+            if header.srcSystem == own_system and header.srcComponent == own_component:
+                sent.append((now, msg))
             else:
-                out.append(Received(msg, now, link_of(msg)))
-            entry = next(entries, None)
-            if entry is None:
-                break
-            if entry.timestamp_us != stamp:
-                self._pending = entry
-                break
-        self.fed += len(out)
-        if self.progress is not None and (self.fed & 0xFFF) < len(out):
-            self.progress()
-        return out
+                batch.append(Received(msg, now, "vehicle" if link_of is None else link_of(msg)))
+        if stamp is not None:
+            yield batch
 
 
 class AlwaysEngaged:
@@ -316,14 +320,28 @@ def _wire_payload(message: Any) -> bytes:
 
     MAVLink 2 senders strip trailing zero bytes from this; :func:`compare_setpoints` pads them back.
     """
-    values: list[Any] = []
-    for name, array_length in zip(message.ordered_fieldnames, message.array_lengths):
-        value = getattr(message, name)
-        if array_length and not isinstance(value, (bytes, str)):
-            values.extend(value)
-        else:
-            values.append(value.encode() if isinstance(value, str) else value)
-    return message.unpacker.pack(*values)
+    return _payload_packer(type(message))(message)
+
+
+@functools.cache
+def _payload_packer(cls: type) -> Callable[[Any], bytes]:
+    fields = operator.attrgetter(*cls.ordered_fieldnames)
+    pack = cls.unpacker.pack
+    if not any(cls.array_lengths):
+        return lambda message: pack(*fields(message))
+    wire_types = [cls.fieldtypes[cls.fieldnames.index(f)] for f in cls.ordered_fieldnames]
+    arrays = [n > 0 and not t.startswith("char") for n, t in zip(cls.array_lengths, wire_types)]
+
+    def pack_with_arrays(message: Any) -> bytes:
+        values: list[Any] = []
+        for value, is_array in zip(fields(message), arrays):
+            if is_array:
+                values.extend(value)
+            else:
+                values.append(value.encode() if isinstance(value, str) else value)
+        return pack(*values)
+
+    return pack_with_arrays
 
 
 @dataclass
@@ -459,11 +477,11 @@ class ReplayResult:
         return out
 
 
-def _link_rule(config: CompanionConfig) -> Callable[[Any], str]:
+def _link_rule(config: CompanionConfig) -> Callable[[Any], str] | None:
     # A telemetry log does not say which link a frame came in on. With one link (the usual case) it is the
     # vehicle link; with a separate target link, the target's own system id marks the target link.
     if not config.link.target_connect:
-        return lambda msg: "vehicle"
+        return None
     target_sysid = config.target.system_id
 
     def link_of(msg: Any) -> str:
@@ -496,8 +514,11 @@ def replay(path: str | os.PathLike, config: CompanionConfig, *, engaged: str = "
                          "\"adsb\" and icao_address to use them")
         has_own = False
     else:
-        entries = read_tlog(path, REPLAY_TYPES, stats)
-        has_own = _holds_own_setpoints(path, own)
+        index = scan_tlog(path)
+        stats = index.stats
+        entries = index.messages(index.of_types(REPLAY_TYPES), stats)
+        from_own = (index.sysid == own[0]) & (index.compid == own[1])
+        has_own = bool(np.any(from_own & index.of_types(SETPOINT_TYPES)))
 
     mode = engaged
     if mode == "auto":
@@ -547,14 +568,3 @@ def replay(path: str | os.PathLike, config: CompanionConfig, *, engaged: str = "
                      f"{vehicle_ids[1]}) in this log")
     return ReplayResult(path, fmt, stats, config.name, mode, rows, segments, comparison, target_found, notes,
                         companion.events)
-
-
-def _holds_own_setpoints(path: Path, own: tuple[int, int]) -> bool:
-    """True if the log holds a setpoint frame from ``own`` (a quick scan of the headers only)."""
-    ids = {cls.id for cls in mavlink2.mavlink_map.values() if cls.msgname in SETPOINT_TYPES}
-    probe = TlogStats()
-    for entry in read_tlog(path, SETPOINT_TYPES, probe):
-        h = entry.message._header
-        if (h.srcSystem, h.srcComponent) == own and h.msgId in ids:
-            return True
-    return False

@@ -318,3 +318,51 @@ def test_that_a_file_that_is_not_a_log_is_refused_before_any_config_is_needed(tm
                          capture_output=True, text=True, timeout=60)
     assert out.returncode == 2 and "not a telemetry log" in out.stderr
     assert out.stderr.strip().count("\n") == 0
+
+
+# ----------------------------------------------------------------------------------------------------
+# Setpoint comparison
+# ----------------------------------------------------------------------------------------------------
+
+def _setpoints():
+    return [
+        mavlink2.MAVLink_set_position_target_local_ned_message(
+            1200, 1, 1, 1, 1031, 0.0, 0.0, 0.0, 7.25, -3.5, 0.0, 0.75, 1.5, 0.0, 0.0, -0.125),
+        mavlink2.MAVLink_set_attitude_target_message(
+            1200, 1, 1, 7, [0.96, 0.0, 0.0, -0.28], 0.0, 0.0, 0.0, 0.6),
+        mavlink2.MAVLink_command_int_message(1, 1, 0, 43002, 0, 0, 0.0, 271.5, 4.0, 0.0, 0, 0, 0.0),
+        mavlink2.MAVLink_set_position_target_global_int_message(
+            1200, 1, 1, 6, 3527, -353632610, 1491652300, 20.0, 1.0, 2.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0),
+    ]
+
+
+def test_that_a_recomputed_setpoint_packs_as_its_sender_packed_it():
+    from companion.replay import _wire_payload
+
+    sender = mavlink2.MAVLink(None, srcSystem=255, srcComponent=190)
+    for message in _setpoints():
+        frame = message.pack(sender)
+        payload = bytes(frame[10:10 + frame[1]])  # MAVLink 2 strips the trailing zero bytes
+        full = _wire_payload(message)
+        assert len(full) == message.unpacker.size
+        assert full[:len(payload)] == payload and not any(full[len(payload):]), message.get_type()
+
+
+def test_that_the_comparison_pairs_setpoints_and_measures_the_largest_difference():
+    from companion.replay import compare_setpoints
+
+    sender, parser = mavlink2.MAVLink(None, srcSystem=255, srcComponent=190), mavlink2.MAVLink(None)
+    recorded = [parser.decode(bytearray(m.pack(sender))) for m in _setpoints()]
+    same = compare_setpoints(recorded, _setpoints())
+    assert (same.recorded, same.recomputed, same.matched, same.bit_exact) == (4, 4, 4, 4)
+    assert same.max_rel_diff == 0.0
+    changed = _setpoints()
+    changed[0].vx = 7.25 * (1 + 1e-3)   # a difference float32 keeps
+    changed[2].param2 = 271.5 + 0.5     # 0.5 deg on 271.5 deg
+    cmp = compare_setpoints(recorded, changed)
+    assert (cmp.matched, cmp.bit_exact) == (4, 2)
+    assert cmp.max_rel_diff == pytest.approx(0.5 / 271.5, rel=1e-6)
+    assert "COMMAND_INT" in cmp.worst
+    # A recomputed setpoint at another vehicle time pairs with nothing.
+    changed[1].time_boot_ms = 1250
+    assert compare_setpoints(recorded, changed).matched == 3
