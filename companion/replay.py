@@ -302,11 +302,16 @@ def dataflash_messages(path: str | os.PathLike, vehicle_ids: tuple[int, int], ta
 # Setpoint comparison
 # ----------------------------------------------------------------------------------------------------
 
-def _setpoint_key(msg_type: str, time_boot_ms: int | None, counters: dict) -> tuple:
-    base = (msg_type, time_boot_ms)
-    k = counters.get(base, 0)
-    counters[base] = k + 1
-    return base + (k,)
+def _setpoint_keys(messages: list[Any]) -> list[tuple[str, int | None, int]]:
+    """(type, time_boot_ms, occurrence of that pair so far) of each message, in order."""
+    counters: dict[tuple[str, int | None], int] = {}
+    keys = []
+    for m in messages:
+        base = (m.msgname, getattr(m, "time_boot_ms", None))
+        k = counters.get(base, 0)
+        counters[base] = k + 1
+        keys.append((*base, k))
+    return keys
 
 
 def _payload(frame: bytes) -> bytes:
@@ -318,7 +323,7 @@ def _payload(frame: bytes) -> bytes:
 def _wire_payload(message: Any) -> bytes:
     """Every field of a pymavlink message packed in wire order, as its ``pack`` does before framing.
 
-    MAVLink 2 senders strip trailing zero bytes from this; :func:`compare_setpoints` pads them back.
+    MAVLink 2 senders strip trailing zero bytes from this before framing it (see :func:`compare_setpoints`).
     """
     return _payload_packer(type(message))(message)
 
@@ -378,26 +383,23 @@ def compare_setpoints(recorded: list[Any], recomputed: list[Any]) -> SetpointCom
     numeric field is compared with the relative difference of :data:`REL_DIFF_FLOOR`.
     """
     cmp = SetpointComparison(recorded=len(recorded), recomputed=len(recomputed))
-    ours: dict[tuple, Any] = {}
-    counters: dict = {}
-    for m in recomputed:
-        ours[_setpoint_key(m.msgname, getattr(m, "time_boot_ms", None), counters)] = m
-    counters = {}
+    ours = dict(zip(_setpoint_keys(recomputed), recomputed))
     worst = -1.0
-    for m in recorded:
-        mine = ours.get(_setpoint_key(m.msgname, getattr(m, "time_boot_ms", None), counters))
+    for key, m in zip(_setpoint_keys(recorded), recorded):
+        mine = ours.get(key)
         if mine is None:
             continue
         cmp.matched += 1
-        unpacker = mine.unpacker
-        theirs = _payload(m.get_msgbuf())
-        theirs += bytes(max(0, unpacker.size - len(theirs)))  # MAVLink 2 truncation of trailing zeros
         own = _wire_payload(mine)
-        if theirs == own:
+        theirs = _payload(m.get_msgbuf())
+        # MAVLink 2 senders strip the payload's trailing zero bytes: equal fields, equal stripped bytes.
+        if theirs.rstrip(b"\0") == own.rstrip(b"\0"):
             cmp.bit_exact += 1
             diff = 0.0
         else:
-            a, b = unpacker.unpack(theirs[:unpacker.size]), unpacker.unpack(own)
+            unpacker = mine.unpacker
+            theirs = (theirs + bytes(unpacker.size))[:unpacker.size]
+            a, b = unpacker.unpack(theirs), unpacker.unpack(own)
             diff = max(abs(float(y) - float(x)) / max(abs(float(x)), REL_DIFF_FLOOR)
                        for x, y in zip(a, b) if isinstance(x, (int, float)))
         if diff > worst:
