@@ -24,6 +24,7 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import functools
+import gc
 import io
 import math
 import operator
@@ -492,6 +493,24 @@ def _link_rule(config: CompanionConfig) -> Callable[[Any], str] | None:
     return link_of
 
 
+@contextlib.contextmanager
+def _collector_paused() -> Iterator[None]:
+    """Python's cyclic garbage collector off for the block, as it was afterwards.
+
+    What the replay makes per message (decoded messages, states, commands) holds no reference cycle and
+    is freed by reference counting as soon as it is used; what it keeps (the guidance rows, the setpoints
+    for the comparison) grows with the log. The collector would find nothing, yet each of its full
+    passes walks everything kept so far: on the benchmark log a third of the replay's time.
+    """
+    was_enabled = gc.isenabled()
+    gc.disable()
+    try:
+        yield
+    finally:
+        if was_enabled:
+            gc.enable()
+
+
 def replay(path: str | os.PathLike, config: CompanionConfig, *, engaged: str = "auto",
            csv_file: TextIO | None = None, progress: Callable[[float], None] | None = None) -> ReplayResult:
     """Feed a log to a :class:`Companion` built from ``config``; see the module docstring.
@@ -550,14 +569,16 @@ def replay(path: str | os.PathLike, config: CompanionConfig, *, engaged: str = "
         reset_guidance(engaging)
 
     companion._reset_guidance = on_reset
-    run_loop(companion, source, should_stop=lambda: source.exhausted, host_clock=lambda: source.now_s,
-             poll_s=0.0)
+    with _collector_paused():
+        run_loop(companion, source, should_stop=lambda: source.exhausted, host_clock=lambda: source.now_s,
+                 poll_s=0.0)
+        del companion._reset_guidance  # no cycle through the closure: the companion is freed with the result
+        if progress is not None:
+            progress(1.0)
+        recorded = [m for _, m in source.sent if m.msgname in SETPOINT_TYPES]
+        comparison = compare_setpoints(recorded, capture.messages)
     bounds = sorted(set([0] + resets + [len(rows)]))
     segments = [(a, b) for a, b in zip(bounds, bounds[1:]) if b > a]
-    if progress is not None:
-        progress(1.0)
-    recorded = [m for _, m in source.sent if m.msgname in SETPOINT_TYPES]
-    comparison = compare_setpoints(recorded, capture.messages)
     target_found = companion.tracker.accepted > 0
     if not target_found:
         notes.append(f"no target in this log for [target] kind = {config.target.kind!r}"
