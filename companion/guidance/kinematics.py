@@ -16,6 +16,10 @@ symbol             meaning
 
 Check of the convention: with ``sigma_P = 0`` the pursuer flies straight at a
 still target and ``rdot = -v_P``.
+
+The states are NamedTuples, as :class:`~companion.guidance.law.Command` is:
+immutable like a frozen dataclass, and several are built at every position
+update of the live companion, where a NamedTuple costs a third as much.
 """
 
 from __future__ import annotations
