@@ -20,10 +20,7 @@ the companion itself costs per vehicle update (replay time less reading time, pe
 from __future__ import annotations
 
 import argparse
-import os
-import signal
 import statistics
-import subprocess
 import sys
 import time
 from pathlib import Path
@@ -36,39 +33,7 @@ from pymavlink import mavutil  # noqa: E402
 from companion.app import load_companion_config  # noqa: E402
 from companion.logs import read_tlog, scan_tlog  # noqa: E402
 from companion.replay import REPLAY_TYPES, replay  # noqa: E402
-from sim.loopback import free_port, wait_tcp_listening  # noqa: E402
-
-
-def record(folder: Path, duration_s: float, speedup: float) -> Path:
-    folder.mkdir(parents=True, exist_ok=True)
-    port = free_port()
-    enclose = [sys.executable, "-m", "companion.cli"]
-    env = dict(os.environ, PYTHONUNBUFFERED="1")
-    procs = []
-    print(f"recording {duration_s:g} s of engagement at x{speedup:g} into {folder} ...", flush=True)
-    try:
-        fake = subprocess.Popen(enclose + [
-            "fake-autopilot", "--profile", "arducopter", "--listen", f"tcpin:127.0.0.1:{port}",
-            "--scenario", str(ROOT / "configs" / "scenarios" / "arducopter-maneuvering.toml"),
-            "--speedup", f"{speedup:g}", "--duration", f"{duration_s:g}"],
-            cwd=ROOT, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
-        procs.append(fake)
-        if not wait_tcp_listening(port, 10.0):
-            raise SystemExit("the fake autopilot did not start")
-        companion = subprocess.Popen(enclose + [
-            "run", "--config", str(ROOT / "configs" / "companion" / "fake-arducopter.toml"),
-            "--connect", f"tcp:127.0.0.1:{port}", "--engage", "--quiet", "--log-dir", str(folder)],
-            cwd=ROOT, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
-        procs.append(companion)
-        fake.wait(duration_s / speedup + 60.0)
-        os.killpg(companion.pid, signal.SIGINT)
-        companion.wait(10.0)
-    finally:
-        for p in procs:
-            if p.poll() is None:
-                os.killpg(p.pid, signal.SIGKILL)
-                p.wait(5.0)
-    return folder / "companion.tlog"
+from sim.loopback import record_engagement  # noqa: E402
 
 
 def recv_match_loop(path: Path) -> int:
@@ -95,7 +60,9 @@ def main() -> int:
     else:
         path = ROOT / "out" / "bench-replay" / "record" / "companion.tlog"
         if not path.exists():
-            path = record(path.parent, args.duration, args.speedup)
+            print(f"recording {args.duration:g} s of engagement at x{args.speedup:g} into {path.parent} ...",
+                  flush=True)
+            path = record_engagement(path.parent, args.duration, args.speedup)
     config = load_companion_config(args.config or path.parent / "config.toml")
     replay_rates, baseline_rates, reader_rates, scan_rates = [], [], [], []
     replay_s, reader_s = [], []

@@ -2,11 +2,17 @@
 
 from __future__ import annotations
 
+import os
+import signal
 import socket
+import subprocess
+import sys
 import time
 from pathlib import Path
 
-__all__ = ["free_port", "tcp_listening", "wait_tcp_listening"]
+__all__ = ["free_port", "tcp_listening", "wait_tcp_listening", "record_engagement"]
+
+ROOT = Path(__file__).resolve().parents[1]
 
 
 def free_port(kind: int = socket.SOCK_STREAM) -> int:
@@ -37,3 +43,55 @@ def wait_tcp_listening(port: int, timeout_s: float) -> bool:
             return True
         time.sleep(0.02)
     return False
+
+
+def record_engagement(record_dir: Path, duration_s: float, speedup: float, *,
+                      log_dir: Path | None = None) -> Path:
+    """Record one engagement: the fake ArduCopter and ``enclose run --engage`` on loopback.
+
+    The fake flies its maneuvering-target scenario for ``duration_s`` simulated seconds at ``speedup``;
+    the companion (configs/companion/fake-arducopter.toml) records into ``record_dir`` and is stopped
+    with SIGINT (a clean close of its logs) once the fake has finished. Standard error of both goes to
+    ``fake.err`` and ``companion.err`` in ``log_dir`` if given, else nowhere. Returns the companion's
+    telemetry log. Both processes are killed if anything goes wrong.
+    """
+    record_dir.mkdir(parents=True, exist_ok=True)
+    port = free_port()
+    enclose = [sys.executable, "-m", "companion.cli"]
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+
+    files = []
+
+    def stderr(name: str):
+        if log_dir is None:
+            return subprocess.DEVNULL
+        files.append(open(log_dir / f"{name}.err", "w"))
+        return files[-1]
+
+    procs: list[subprocess.Popen] = []
+    try:
+        fake = subprocess.Popen(enclose + [
+            "fake-autopilot", "--profile", "arducopter", "--listen", f"tcpin:127.0.0.1:{port}",
+            "--scenario", str(ROOT / "configs" / "scenarios" / "arducopter-maneuvering.toml"),
+            "--speedup", f"{speedup:g}", "--duration", f"{duration_s:g}"],
+            cwd=ROOT, env=env, stdout=subprocess.DEVNULL, stderr=stderr("fake"), start_new_session=True)
+        procs.append(fake)
+        if not wait_tcp_listening(port, 10.0):
+            where = f"; see {log_dir / 'fake.err'}" if log_dir is not None else ""
+            raise RuntimeError(f"the fake autopilot did not start{where}")
+        companion = subprocess.Popen(enclose + [
+            "run", "--config", str(ROOT / "configs" / "companion" / "fake-arducopter.toml"),
+            "--connect", f"tcp:127.0.0.1:{port}", "--engage", "--quiet", "--log-dir", str(record_dir)],
+            cwd=ROOT, env=env, stdout=subprocess.DEVNULL, stderr=stderr("companion"), start_new_session=True)
+        procs.append(companion)
+        fake.wait(duration_s / speedup + 60.0)
+        os.killpg(companion.pid, signal.SIGINT)
+        companion.wait(10.0)
+    finally:
+        for p in procs:
+            if p.poll() is None:
+                os.killpg(p.pid, signal.SIGKILL)
+                p.wait(5.0)
+        for f in files:
+            f.close()
+    return record_dir / "companion.tlog"

@@ -11,15 +11,12 @@ and ``run.json``, and ``guidance.csv`` (the live guidance series, which replay m
 from __future__ import annotations
 
 import argparse
-import os
 import shutil
-import signal
-import subprocess
 import sys
 import tempfile
 from pathlib import Path
 
-from sim.loopback import free_port, wait_tcp_listening
+from sim.loopback import record_engagement
 
 ROOT = Path(__file__).resolve().parents[2]
 GOLDEN = Path(__file__).resolve().parent / "golden"
@@ -37,36 +34,10 @@ def main() -> int:
                     help="simulated seconds per wall second (default 5)")
     args = ap.parse_args()
     tmp = Path(tempfile.mkdtemp(prefix="enclose-golden-"))
-    port = free_port()
-    enclose = [sys.executable, "-m", "companion.cli"]
-    env = dict(os.environ, PYTHONUNBUFFERED="1")
-    scenario = ROOT / "configs" / "scenarios" / "arducopter-maneuvering.toml"
-    config = ROOT / "configs" / "companion" / "fake-arducopter.toml"
-    procs = []
     try:
-        fake = subprocess.Popen(enclose + [
-            "fake-autopilot", "--profile", "arducopter", "--scenario", str(scenario),
-            "--listen", f"tcpin:127.0.0.1:{port}", "--speedup", f"{args.speedup:g}",
-            "--duration", f"{args.duration:g}"],
-            cwd=ROOT, env=env, stdout=subprocess.DEVNULL, stderr=open(tmp / "fake.err", "w"),
-            start_new_session=True)
-        procs.append(fake)
-        if not wait_tcp_listening(port, 10.0):
-            raise SystemExit(f"the fake autopilot did not start; see {tmp / 'fake.err'}")
-        companion = subprocess.Popen(enclose + [
-            "run", "--config", str(config), "--connect", f"tcp:127.0.0.1:{port}", "--engage", "--quiet",
-            "--log-dir", str(tmp / "record")],
-            cwd=ROOT, env=env, stdout=subprocess.DEVNULL, stderr=open(tmp / "companion.err", "w"),
-            start_new_session=True)
-        procs.append(companion)
-        fake.wait(args.duration / args.speedup + 30.0)
-        os.killpg(companion.pid, signal.SIGINT)
-        companion.wait(10.0)
-    finally:
-        for p in procs:
-            if p.poll() is None:
-                os.killpg(p.pid, signal.SIGKILL)
-                p.wait(5.0)
+        record_engagement(tmp / "record", args.duration, args.speedup, log_dir=tmp)
+    except RuntimeError as exc:
+        raise SystemExit(str(exc)) from None
     if GOLDEN.exists():
         shutil.rmtree(GOLDEN)
     GOLDEN.mkdir(parents=True)
