@@ -62,8 +62,9 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, TextIO
 
-from companion.config import ConfigError, Table, parse_law, parse_reference, read_toml
+from companion.config import ConfigError, Table, parse_estimator, parse_law, parse_reference, read_toml
 from companion.guidance.angles import wrap_angle
+from companion.guidance.estimation import UpdateResult
 from companion.guidance.kinematics import PlanarState, relative_state
 from companion.guidance.law import EnclosingLaw, GuidanceError, LawParams
 from companion.guidance.reference import Reference
@@ -89,7 +90,7 @@ from companion.mavlink.profiles import (
     get_profile,
 )
 from companion.mavlink.targets import _MESSAGE_OF_KIND as TARGET_MESSAGE_TYPES  # the one type each kind reads
-from companion.mavlink.targets import TARGET_KINDS, TargetSourceConfig, TargetTracker, VehicleClock
+from companion.mavlink.targets import TARGET_KINDS, TargetFix, TargetSourceConfig, TargetTracker, VehicleClock
 
 __all__ = [
     "LinkConfig", "VehicleConfig", "EngageConfig", "StaleConfig", "CompanionConfig",
@@ -109,6 +110,9 @@ CSV_COLUMNS = (
     # Appended (older readers index by name): the vehicle clock of the step, the rest of the relative
     # state, and the profile-independent setpoint that was encoded and sent.
     "time_boot_ms", "los_angle", "range_rate", "sp_speed", "sp_climb_rate", "sp_heading_ned",
+    # The target estimate the law ran on (target_x, ... above): its velocity, age (s since the last
+    # accepted fix), position 1-sigma and the count of fixes its gate rejected; and the last fix received.
+    "target_vx", "target_vy", "target_age", "target_sigma", "target_rejected", "target_fix_x", "target_fix_y",
 )
 
 _RECEIPT_COLUMN, _SENT_COLUMN = CSV_COLUMNS.index("receipt_s"), CSV_COLUMNS.index("sent_s")
@@ -282,6 +286,8 @@ def _parse_target(t: Table) -> TargetSourceConfig:
         link=t.string("link", d.link, choices=("any", "vehicle", "target")),
         filter_theta=t.number("filter_theta", d.filter_theta, positive=True),
         reset_gap_s=t.number("reset_gap_s", d.reset_gap_s, positive=True),
+        latency_s=t.number("latency_s", d.latency_s, minimum=0.0),
+        estimator=parse_estimator(t.table("estimator", required=False)),
     )
     t.done()
     try:
@@ -659,6 +665,7 @@ class Companion:
         self.reference = config.reference
         self.clock = VehicleClock()
         self.tracker = TargetTracker(config.target)
+        self._target_text_t = -math.inf  # vehicle time of the last STATUSTEXT about a rejected target fix
         self._target_type = TARGET_MESSAGE_TYPES[config.target.kind]
         e = config.engage
         self.engagement = Engagement(
@@ -705,11 +712,14 @@ class Companion:
     def vehicle_ids(self) -> tuple[int, int]:
         return self._vehicle_ids
 
-    def _say(self, text: str, severity: int = SEVERITY_NOTICE) -> None:
+    def _say(self, text: str, severity: int = SEVERITY_NOTICE, *, send: bool = True) -> None:
+        """An event: the log, :attr:`events` and (``send``) a STATUSTEXT to the vehicle."""
         t = self.clock.at(self.host_clock(), capped=True)
         stamp = f"[t {t:8.2f} s] " if t is not None else "[t      -   ] "
         self._log(stamp + text)
         self.events.append((t if t is not None else math.nan, text))
+        if not send:
+            return
         try:
             self._statustext_id = self._statustext_id % 65535 + 1
             for message in statustext(f"enclose: {text}", severity, self._statustext_id):
@@ -746,6 +756,34 @@ class Companion:
         fix = self.tracker.handle(received, self.clock.at(received.receipt_s))
         if fix is not None:
             self._status_window.targets += 1
+            update = self.tracker.last_update
+            if update is not None and update.outcome != "accepted":
+                self._on_target_outcome(fix, update)
+
+    def _on_target_outcome(self, fix: TargetFix, update: UpdateResult) -> None:
+        """Report what the estimator did with a fix other than accepting it (an event line each).
+
+        Rejections go out as STATUSTEXT at most once a second of vehicle time: a source sending garbage
+        at its full rate must not flood the link; the event log has every one.
+        """
+        est = self.tracker.estimator
+        outcome = update.outcome
+        if outcome == "rejected":
+            text = (f"target fix rejected: {update.distance_m:.1f} m from the estimate "
+                    f"(NIS {update.nis:.3g} > gate {update.gate:.3g}; {est.rejected} rejected, "
+                    f"{est.consecutive_rejects} in a row)")
+            send = fix.t_s - self._target_text_t >= 1.0
+            if send:
+                self._target_text_t = fix.t_s
+            self._say(text, SEVERITY_WARNING, send=send)
+        elif outcome == "reacquired":
+            self._say(f"target re-acquired: {est.params.reacquire_after} consistent fixes "
+                      f"{update.distance_m:.1f} m from the old track", SEVERITY_WARNING)
+        elif outcome == "started" and est.accepted > 1:
+            self._say("target track started again (the last one was lost or the clock went back)",
+                      SEVERITY_NOTICE)
+        elif outcome in ("late", "invalid"):
+            self._say(f"target fix dropped ({outcome})", SEVERITY_INFO, send=False)
 
     def _on_home(self, msg: Any) -> None:
         if self.frame is None and self.home is None:
@@ -895,9 +933,11 @@ class Companion:
         else:
             course = 0.0
         speed = max(ground_speed, v.min_speed_m_s)
-        target = self.tracker.state_at(t)
-        if target is None:
+        estimate = self.tracker.estimate_at(t)
+        if estimate is None:
             return
+        target = estimate.planar_state()
+        last = self.tracker.last_fix
         pursuer = PlanarState(east, north, speed, course)
         try:
             rel = relative_state(pursuer, target)
@@ -938,7 +978,8 @@ class Companion:
                rel.look_angle_rad, rel.los_rate_rad_s, a_p, cmd.nominal_accel, cmd.robust_accel,
                cmd.sliding_surface, cmd.twisting_integral, int(cmd.saturated), int(cmd.singular),
                course_cmd, received.receipt_s, sent, sp.time_boot_ms, rel.los_angle_rad, rel.range_rate_m_s,
-               sp.speed_m_s, sp.climb_rate_m_s, sp.heading_ned_rad)
+               sp.speed_m_s, sp.climb_rate_m_s, sp.heading_ned_rad, estimate.vx_m_s, estimate.vy_m_s,
+               estimate.age_s, estimate.sigma_position_m, estimate.rejected, last.x_m, last.y_m)
         if self._step_hook is not None:
             self._step_hook(row)
         if self._csv is not None:

@@ -6,7 +6,8 @@ default. Values are checked for type and range where they are read.
 
 This module owns the tables that the simulator, the fake autopilot and the
 companion share: ``[law]`` (:func:`parse_law`) and ``[reference]``
-(:func:`parse_reference`). Simulator case files are read by :mod:`sim.cases`.
+(:func:`parse_reference`), and the companion's ``[target.estimator]`` (:func:`parse_estimator`).
+Simulator case files are read by :mod:`sim.cases`.
 """
 
 from __future__ import annotations
@@ -17,10 +18,12 @@ from dataclasses import fields
 from pathlib import Path
 from typing import Any
 
+from companion.guidance.estimation import ESTIMATOR_KINDS, EstimatorParams
 from companion.guidance.law import LawParams
 from companion.guidance.reference import Reference, ReferenceError, SinusoidTerm, SumOfSinusoids
 
-__all__ = ["ConfigError", "Table", "read_toml", "parse_law", "parse_reference", "parse_terms"]
+__all__ = ["ConfigError", "Table", "read_toml", "parse_law", "parse_reference", "parse_terms",
+           "parse_estimator"]
 
 
 class ConfigError(ValueError):
@@ -170,5 +173,26 @@ def parse_law(table: Table) -> LawParams:
     table.done()
     try:
         return LawParams(**kwargs)
+    except ValueError as exc:
+        raise ConfigError(f"{table.where}: {exc}") from None
+
+
+def parse_estimator(table: Table) -> EstimatorParams:
+    """``[target.estimator]``: the keys of :class:`~companion.guidance.estimation.EstimatorParams`."""
+    d = EstimatorParams()
+    kwargs: dict[str, Any] = dict(
+        kind=table.string("kind", d.kind, choices=ESTIMATOR_KINDS),
+        accel_psd_m2_s3=table.number("accel_psd_m2_s3", d.accel_psd_m2_s3, positive=True),
+        position_noise_m=table.number("position_noise_m", d.position_noise_m, positive=True),
+        velocity_noise_m_s=table.number("velocity_noise_m_s", d.velocity_noise_m_s, positive=True),
+        initial_velocity_sigma_m_s=table.number("initial_velocity_sigma_m_s", d.initial_velocity_sigma_m_s,
+                                                positive=True),
+        gate_probability=table.number("gate_probability", d.gate_probability, positive=True),
+        reacquire_after=table.integer("reacquire_after", d.reacquire_after, minimum=2),
+        max_position_sigma_m=table.number("max_position_sigma_m", d.max_position_sigma_m, positive=True),
+    )
+    table.done()
+    try:
+        return EstimatorParams(**kwargs)
     except ValueError as exc:
         raise ConfigError(f"{table.where}: {exc}") from None

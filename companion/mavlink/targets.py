@@ -14,10 +14,18 @@ is set (common.xml FOLLOW_TARGET: "bit positions for tracker reporting
 capabilities (POS = 0, VEL = 1, ACCEL = 2, ATT + RATES = 3)"). ADSB_VEHICLE is
 used only with ADSB_FLAGS_VALID_COORDS; its course and horizontal speed only
 when both ADSB_FLAGS_VALID_HEADING and ADSB_FLAGS_VALID_VELOCITY are set.
-Where no velocity is given it is estimated from the positions by
-:class:`AlphaBetaFilter`.
+The fixes feed the target estimator (``[target.estimator]``,
+:class:`~companion.guidance.estimation.TargetFilter`: a constant-velocity Kalman
+filter with an outlier gate) and the law runs on its prediction to the vehicle's
+instant. With ``kind = "none"`` there is no filter: the last fix is extrapolated at
+its velocity, estimated from the positions by :class:`AlphaBetaFilter` where the
+source gives none.
 
-The filter is the critically damped alpha-beta (g-h) filter with discount
+Latency. A fix is stamped with the vehicle time at its receipt minus
+``latency_s``, the known transport delay of the target's link (default 0: the
+receipt time); the estimator then predicts it forward to the vehicle's instant.
+
+The alpha-beta filter is the critically damped alpha-beta (g-h) filter with discount
 factor ``theta``: ``alpha = 1 - theta^2``, ``beta = (1 - theta)^2``. It tracks
 a constant velocity without bias; for a target accelerating at ``a`` it lags,
 in steady state, by a velocity error of ``a * T * (alpha - beta/2) / beta``
@@ -33,6 +41,7 @@ import math
 from dataclasses import dataclass
 from typing import Any, NamedTuple
 
+from companion.guidance.estimation import EstimatorParams, TargetEstimate, TargetFilter, UpdateResult
 from companion.guidance.kinematics import PlanarState
 from companion.mavlink import units
 from companion.mavlink.geodesy import LocalFrame
@@ -74,7 +83,11 @@ class TargetSourceConfig:
     filter_theta : float
         Discount factor of the velocity filter, in (0, 1).
     reset_gap_s : float
-        A gap between fixes longer than this starts a new track.
+        A gap between fixes longer than this starts a new track of the alpha-beta filter.
+    latency_s : float
+        Known delay of the target's fixes (s): a fix is the target's state this long before its receipt.
+    estimator : EstimatorParams
+        The target filter (``kind = "none"``: none).
     """
 
     kind: str = "global_position_int"
@@ -83,6 +96,8 @@ class TargetSourceConfig:
     link: str = "any"
     filter_theta: float = 0.5
     reset_gap_s: float = 1.0
+    latency_s: float = 0.0
+    estimator: EstimatorParams = EstimatorParams()
 
     def __post_init__(self) -> None:
         if self.kind not in TARGET_KINDS:
@@ -97,6 +112,8 @@ class TargetSourceConfig:
             raise ValueError(f"icao_address must be a 24-bit number, got {self.icao_address!r}")
         if not self.reset_gap_s > 0.0:
             raise ValueError(f"reset_gap_s must be > 0, got {self.reset_gap_s!r}")
+        if not (math.isfinite(self.latency_s) and 0.0 <= self.latency_s <= 5.0):
+            raise ValueError(f"latency_s must be in [0, 5] s, got {self.latency_s!r}")
 
 
 class TargetFix(NamedTuple):
@@ -277,12 +294,21 @@ class TargetTracker:
     frame : LocalFrame or None
         Local frame about the fixed origin; may be set later with
         :meth:`set_frame` (fixes before that are dropped).
+
+    Attributes
+    ----------
+    estimator : TargetFilter or None
+        The target filter (None with ``[target.estimator] kind = "none"``).
+    last_update : UpdateResult or None
+        What the estimator did with the last fix.
     """
 
     def __init__(self, config: TargetSourceConfig, frame: LocalFrame | None = None) -> None:
         self.config = config
         self.frame = frame
         self.filter = AlphaBetaFilter(config.filter_theta, config.reset_gap_s)
+        self.estimator = TargetFilter(config.estimator) if config.estimator.kind != "none" else None
+        self.last_update: UpdateResult | None = None
         self.last_fix: TargetFix | None = None
         self.accepted = 0
         self.rejected = 0
@@ -291,7 +317,10 @@ class TargetTracker:
         self.frame = frame
 
     def handle(self, received: Received, t_vehicle_s: float | None) -> TargetFix | None:
-        """Consume one message; returns the new fix if it was the target's, else None."""
+        """Consume one message; returns the new fix if it was the target's, else None.
+
+        The fix is returned whether or not the estimator accepted it (see :attr:`last_update`).
+        """
         cfg = self.config
         if cfg.link != "any" and received.link != cfg.link:
             return None
@@ -307,20 +336,32 @@ class TargetTracker:
         velocity = None
         if geo.velocity_ned is not None:
             velocity = units.ned_velocity_to_guidance(*geo.velocity_ned)
-        fix = TargetFix(t_vehicle_s, east, north, velocity)
-        self.filter.update(t_vehicle_s, east, north)
+        fix = TargetFix(t_vehicle_s - cfg.latency_s, east, north, velocity)
+        if self.estimator is not None:
+            self.last_update = self.estimator.update(fix.t_s, east, north, velocity)
+        else:
+            self.filter.update(fix.t_s, east, north)
         self.last_fix = fix
         self.accepted += 1
         return fix
 
     def age_s(self, t_vehicle_s: float) -> float:
-        """Vehicle time since the last fix (inf before any)."""
+        """Vehicle time since the last fix the estimate holds (inf before any)."""
+        if self.estimator is not None:
+            last = self.estimator.last_update_s
+            return math.inf if last is None else t_vehicle_s - last
         if self.last_fix is None:
             return math.inf
         return t_vehicle_s - self.last_fix.t_s
 
-    def state_at(self, t_vehicle_s: float) -> PlanarState | None:
-        """Target state extrapolated to ``t_vehicle_s`` at its velocity; None without enough data."""
+    def estimate_at(self, t_vehicle_s: float) -> TargetEstimate | None:
+        """The target at ``t_vehicle_s``, with its age and 1-sigmas; None without enough data.
+
+        Without an estimator the last fix is extrapolated at its velocity (or the alpha-beta estimate);
+        the 1-sigmas are then unknown (nan).
+        """
+        if self.estimator is not None:
+            return self.estimator.predict(t_vehicle_s) if self.estimator.ready else None
         fix = self.last_fix
         if fix is None:
             return None
@@ -333,6 +374,10 @@ class TargetTracker:
                 return None
             t0, x0, y0, vx, vy = est
         dt = t_vehicle_s - t0
-        speed = math.hypot(vx, vy)
-        heading = math.atan2(vy, vx) if speed > 1e-6 else 0.0
-        return PlanarState(x0 + vx * dt, y0 + vy * dt, speed, heading)
+        return TargetEstimate(t_vehicle_s, x0 + vx * dt, y0 + vy * dt, vx, vy, t_vehicle_s - fix.t_s,
+                              math.nan, math.nan, 0)
+
+    def state_at(self, t_vehicle_s: float) -> PlanarState | None:
+        """Target state predicted to ``t_vehicle_s`` (see :meth:`estimate_at`); None without enough data."""
+        est = self.estimate_at(t_vehicle_s)
+        return est.planar_state() if est is not None else None
