@@ -1203,6 +1203,12 @@ class FakeAutopilot:
         self.vehicle = self._make_vehicle()
         self.target_truth = TargetTrajectory(scenario.target, self.dt)
         self.target_sample = self.target_truth.at(0.0)
+        # The published target's imperfections ([faults]): its own trajectory (queried in the past when
+        # late, so the truth's is not disturbed), its noise stream and the outlier times still to come.
+        faults = scenario.faults
+        self._published_truth = TargetTrajectory(scenario.target, self.dt) if faults.target_delay_s else None
+        self._target_noise = np.random.default_rng(faults.target_noise_seed)
+        self._outliers = list(faults.target_outliers_s)
         self.links: list[Link] = []
         self._stop = False
         self._stop_reason = ""
@@ -1714,13 +1720,25 @@ class FakeAutopilot:
     # ----- simulation -----
     def _publish_target(self) -> None:
         s = self.target_sample
-        f = self.scenario.faults.target_dropout_s
+        faults = self.scenario.faults
+        f = faults.target_dropout_s
         if f is not None and f[0] <= self.sim_time < f[1]:
             return
+        stamp_ms = self.time_boot_ms
+        if self._published_truth is not None:
+            s = self._published_truth.at(self.sim_time - faults.target_delay_s)
+            stamp_ms = max(0, int(round(s.t_s * 1000)))  # the time of the state it carries
+        if faults.target_noise_m > 0.0:
+            de, dn = faults.target_noise_m * self._target_noise.standard_normal(2)
+            s = dataclasses.replace(s, east_m=s.east_m + de, north_m=s.north_m + dn)
+        if self._outliers and self._outliers[0] <= self.sim_time + 1e-9:
+            self._outliers.pop(0)
+            s = dataclasses.replace(s, east_m=s.east_m + faults.target_outlier_m)
+            self.log(f"target outlier published at {self.sim_time:.2f} s: {faults.target_outlier_m:g} m east")
         for link in self.links:
             if link.connected:
                 for msg in encode_target_messages(
-                    link.target, self.frame, s, self.time_boot_ms, self.target_as, self.scenario.target.icao
+                    link.target, self.frame, s, stamp_ms, self.target_as, self.scenario.target.icao
                 ):
                     link.target.send(msg)
 

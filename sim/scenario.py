@@ -17,8 +17,14 @@ an unknown key is an error):
 ``[reference]``  the desired range, :func:`companion.config.parse_reference`.
 ``[run]``        ``duration_s``, ``step_s``, ``truth_rate_hz``, ``ekf_ready_s`` and the
                  default telemetry rates.
-``[faults]``     optional ``target_dropout_s = [start, end]`` and
-                 ``pilot_mode_s = [[t, "MODE"], ...]``.
+``[faults]``     optional ``target_dropout_s = [start, end]``,
+                 ``pilot_mode_s = [[t, "MODE"], ...]``, and the imperfections of the
+                 published target (internal target of the fake autopilot):
+                 ``target_delay_s`` (each message carries the state of that long ago),
+                 ``target_noise_m`` with ``target_noise_seed`` (Gaussian noise on each
+                 published east and north position) and ``target_outliers_s = [t, ...]``
+                 with ``target_outlier_m`` (the first message at or after each time is
+                 displaced that far east).
 """
 
 from __future__ import annotations
@@ -106,10 +112,16 @@ class RunConfig:
 
 @dataclass(frozen=True)
 class Faults:
-    """Injected faults: a window without target messages and pilot mode switches at given times."""
+    """Injected faults: a window without target messages, pilot mode switches at given times, and a
+    late, noisy published target with outliers (see the module docstring)."""
 
     target_dropout_s: tuple[float, float] | None = None
     pilot_mode_s: tuple[tuple[float, str], ...] = ()
+    target_delay_s: float = 0.0
+    target_noise_m: float = 0.0
+    target_noise_seed: int = 0
+    target_outliers_s: tuple[float, ...] = ()
+    target_outlier_m: float = 10_000.0
 
 
 @dataclass(frozen=True)
@@ -215,8 +227,20 @@ def _parse_faults(table: Table) -> Faults:
                 f'{table.where}.pilot_mode_s[{i}]: expected [time_s >= 0, "MODE"], got {item!r}'
             )
         switches.append((float(item[0]), item[1].upper()))
+    delay = table.number("target_delay_s", 0.0, minimum=0.0)
+    noise = table.number("target_noise_m", 0.0, minimum=0.0)
+    seed = table.integer("target_noise_seed", 0, minimum=0)
+    raw = table.raw("target_outliers_s", [])
+    if not isinstance(raw, list) or not all(
+        isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v) and v >= 0 for v in raw
+    ):
+        raise ConfigError(f"{table.where}.target_outliers_s: expected a list of times >= 0, got {raw!r}")
+    outlier_m = table.number("target_outlier_m", 10_000.0)
     table.done()
-    return Faults(dropout, tuple(sorted(switches)))
+    if delay > 5.0:
+        raise ConfigError(f"{table.where}.target_delay_s: at most 5 s, got {delay}")
+    return Faults(dropout, tuple(sorted(switches)), delay, noise, seed,
+                  tuple(sorted(float(v) for v in raw)), outlier_m)
 
 
 def parse_scenario(root: Table, name: str) -> Scenario:
