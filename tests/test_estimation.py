@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import math
+import re
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -249,3 +251,17 @@ def test_that_bad_estimator_parameters_are_one_clear_error(table, message):
     with pytest.raises(ConfigError) as info:
         parse_estimator(Table(table, "cfg.toml.target.estimator"))
     assert message in str(info.value) and "target.estimator" in str(info.value)
+
+
+def test_that_bad_target_latency_in_a_companion_config_is_one_clear_error(tmp_path):
+    from companion.app import load_companion_config
+
+    configs = Path(__file__).resolve().parents[1] / "configs" / "companion"
+    text = (configs / "fake-arducopter.toml").read_text()
+    for line, message in (("latency_s = -0.2", "latency_s: must be >= 0.0"),
+                          ("latency_s = 9.0", "latency_s must be in [0, 5] s"),
+                          ('[target.estimator]\nkind = "kalman"', "kind: must be one of cv, none")):
+        path = tmp_path / "bad.toml"
+        path.write_text(text.replace('link = "any"\n', f'link = "any"\n{line}\n', 1))
+        with pytest.raises(ConfigError, match=re.escape(message)):
+            load_companion_config(path)

@@ -142,3 +142,26 @@ def test_tracker_listens_only_on_its_link():
     tr = TargetTracker(TargetSourceConfig("global_position_int", system_id=2, link="target"), FRAME)
     assert tr.handle(Received(gpi(0, 0), 0.0, "vehicle"), 1.0) is None
     assert tr.handle(Received(gpi(0, 0), 0.0, "target"), 1.0) is not None
+
+
+def test_tracker_stamps_a_fix_latency_s_before_its_receipt_and_predicts_it_forward():
+    cfg = TargetSourceConfig("global_position_int", system_id=2, latency_s=0.3)
+    tr = TargetTracker(cfg, FRAME)
+    fix = tr.handle(Received(gpi(10.0, 20.0, vn=0.0, ve=2.0), 0.0, "vehicle"), t_vehicle_s=7.0)
+    assert fix.t_s == pytest.approx(6.7)
+    assert tr.age_s(7.0) == pytest.approx(0.3)  # the newest information is 0.3 s old on arrival
+    s = tr.state_at(7.0)
+    assert (s.x_m, s.y_m) == pytest.approx((10.6, 20.0), abs=0.02)  # moved on by 2 m/s x 0.3 s
+    with pytest.raises(ValueError, match="latency_s"):
+        TargetSourceConfig(latency_s=-0.1)
+
+
+def test_tracker_age_counts_only_fixes_the_estimator_accepted():
+    tr = TargetTracker(TargetSourceConfig("global_position_int", system_id=2), FRAME)
+    for k in range(10):
+        tr.handle(Received(gpi(0.2 * k, 0.0, ve=2.0), 0.0, "vehicle"), t_vehicle_s=0.1 * k)
+    assert tr.age_s(0.9) == pytest.approx(0.0)
+    tr.handle(Received(gpi(5_000.0, 0.0, ve=2.0), 0.0, "vehicle"), t_vehicle_s=1.0)
+    assert tr.last_update.outcome == "rejected" and tr.last_fix.x_m == pytest.approx(5_000.0, abs=0.1)
+    assert tr.age_s(1.0) == pytest.approx(0.1)
+    assert tr.state_at(1.0).x_m == pytest.approx(2.0, abs=0.05)
