@@ -4,6 +4,7 @@ Data path (one road)::
 
     Received message --(messages.py, units.py)--> VehicleFix / target fix
         --(geodesy.py: LocalFrame about a fixed origin)--> PlanarState of both vehicles
+          (the target's: guidance.estimation.TargetFilter, predicted to the vehicle's time)
         --(guidance.kinematics.relative_state)--> RelativeState
         --(guidance.law.EnclosingLaw.step(dt, rel, r_d(t)))--> Command (a_P)
         --(CourseCommand, profiles.py)--> setpoint message --> autopilot
@@ -11,7 +12,9 @@ Data path (one road)::
 Time. The law is stepped once per vehicle position update (GLOBAL_POSITION_INT
 of the autopilot) with ``dt`` the difference of consecutive ``time_boot_ms``;
 ``r_d`` is evaluated at the vehicle's boot time; target fixes are stamped with
-the vehicle time at receipt (:class:`~companion.mavlink.targets.VehicleClock`).
+the vehicle time at receipt (:class:`~companion.mavlink.targets.VehicleClock`)
+less ``[target] latency_s``, and the target estimator predicts them to the
+vehicle's time; the stale check uses the age of its newest accepted fix.
 The host clock only paces the 1 Hz HEARTBEAT, the status line and command
 retries, so an autopilot running faster than real time needs nothing special.
 

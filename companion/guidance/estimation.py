@@ -299,7 +299,10 @@ class TargetFilter:
                velocity: tuple[float, float] | None) -> tuple[_Axis, _Axis, float, float]:
         """The track updated with the measurement (not stored), its NIS and the position distance."""
         q, dt = self.params.accel_psd_m2_s3, t_s - track.t_s
-        px, py = _predict_axis(track.x, dt, q), _predict_axis(track.y, dt, q)
+        return self._correct(_predict_axis(track.x, dt, q), _predict_axis(track.y, dt, q), x_m, y_m, velocity)
+
+    def _correct(self, px: _Axis, py: _Axis, x_m: float, y_m: float,
+                 velocity: tuple[float, float] | None) -> tuple[_Axis, _Axis, float, float]:
         vx, vy = velocity if velocity is not None else (None, None)
         distance = math.hypot(x_m - px[0], y_m - py[0])
         nx, nis_x = _update_axis(px, x_m, vx, self._r_p, self._r_v)
@@ -309,8 +312,13 @@ class TargetFilter:
     def update(self, t_s: float, x_m: float, y_m: float,
                velocity_m_s: tuple[float, float] | None = None) -> UpdateResult:
         nan = math.nan
-        values = (t_s, x_m, y_m) + (tuple(velocity_m_s) if velocity_m_s is not None else ())
-        if not all(isinstance(v, int | float) and math.isfinite(v) for v in values):
+        isfinite = math.isfinite
+        try:
+            finite = isfinite(t_s) and isfinite(x_m) and isfinite(y_m) and (
+                velocity_m_s is None or (isfinite(velocity_m_s[0]) and isfinite(velocity_m_s[1])))
+        except (TypeError, IndexError):
+            finite = False
+        if not finite:
             self.invalid += 1
             return UpdateResult("invalid", nan, nan, nan)
         track = self._track
@@ -320,10 +328,9 @@ class TargetFilter:
                 return UpdateResult("late", nan, nan, nan)
             track = None  # the clock went back: a new time base
         if track is not None:
-            dt = t_s - track.t_s
-            var = max(_predict_axis(track.x, dt, self.params.accel_psd_m2_s3)[2],
-                      _predict_axis(track.y, dt, self.params.accel_psd_m2_s3)[2])
-            if var > self._max_var:
+            q, dt = self.params.accel_psd_m2_s3, t_s - track.t_s
+            px, py = _predict_axis(track.x, dt, q), _predict_axis(track.y, dt, q)
+            if max(px[2], py[2]) > self._max_var:
                 track = None  # lost: nothing left to gate against
                 self.restarts += 1
         if track is None:
@@ -333,7 +340,7 @@ class TargetFilter:
             self.accepted += 1
             return UpdateResult("started", nan, nan, nan)
         gate = self._gate[4 if velocity_m_s is not None else 2]
-        nx, ny, nis, distance = self._trial(track, t_s, x_m, y_m, velocity_m_s)
+        nx, ny, nis, distance = self._correct(px, py, x_m, y_m, velocity_m_s)
         if nis <= gate:
             track.t_s, track.x, track.y = t_s, nx, ny
             track.updates += 1
