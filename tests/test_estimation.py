@@ -202,7 +202,7 @@ def test_that_a_late_fix_is_dropped_and_a_clock_that_went_back_restarts_the_trac
     assert f.predict(t) == state and f.late == 1
     assert f.update(t, 10.0 + 3.0 * t, 20.0 - t).outcome == "accepted"  # the same instant is not late
     result = f.update(t - CLOCK_BACK_S - 0.5, 1.0, 2.0, (0.0, 0.0))  # autopilot reboot: a new time base
-    assert result.outcome == "started" and f.last_update_s == t - CLOCK_BACK_S - 0.5
+    assert result.outcome == "started" and f.last_update_s == t - CLOCK_BACK_S - 0.5 and f.restarts == 1
 
 
 @pytest.mark.parametrize("bad", [

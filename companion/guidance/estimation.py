@@ -94,7 +94,7 @@ class EstimatorParams:
     initial_velocity_sigma_m_s : float
         Velocity 1-sigma of a new track started from a fix without velocity (a bound on the speed).
     gate_probability : float
-        Probability mass inside the chi-square gate, in (0, 1).
+        Probability mass inside the chi-square gate, in [0.5, 1).
     reacquire_after : int
         Consecutive mutually consistent rejected fixes that replace the track (>= 2).
     max_position_sigma_m : float
@@ -252,7 +252,8 @@ class TargetFilter:
     ``update(t_s, x_m, y_m, velocity_m_s)`` consumes one measurement (velocity ``(vx, vy)`` or None)
     and returns an :class:`UpdateResult`; ``predict(t_s)`` returns the :class:`TargetEstimate` at any
     time (None before the first measurement). Counters: :attr:`accepted`, :attr:`rejected` (gate),
-    :attr:`late`, :attr:`invalid`, :attr:`reacquisitions`, :attr:`restarts`.
+    :attr:`late`, :attr:`invalid`, :attr:`reacquisitions`, :attr:`restarts` (a lost track or a clock
+    that went back), :attr:`consecutive_rejects`.
     """
 
     def __init__(self, params: EstimatorParams = EstimatorParams()) -> None:
@@ -311,6 +312,7 @@ class TargetFilter:
 
     def update(self, t_s: float, x_m: float, y_m: float,
                velocity_m_s: tuple[float, float] | None = None) -> UpdateResult:
+        """Consume the measurement of time ``t_s`` (position, m; velocity, m/s, or None)."""
         nan = math.nan
         isfinite = math.isfinite
         try:
@@ -327,6 +329,7 @@ class TargetFilter:
                 self.late += 1
                 return UpdateResult("late", nan, nan, nan)
             track = None  # the clock went back: a new time base
+            self.restarts += 1
         if track is not None:
             q, dt = self.params.accel_psd_m2_s3, t_s - track.t_s
             px, py = _predict_axis(track.x, dt, q), _predict_axis(track.y, dt, q)
