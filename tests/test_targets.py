@@ -165,3 +165,11 @@ def test_tracker_age_counts_only_fixes_the_estimator_accepted():
     assert tr.last_update.outcome == "rejected" and tr.last_fix.x_m == pytest.approx(5_000.0, abs=0.1)
     assert tr.age_s(1.0) == pytest.approx(0.1)
     assert tr.state_at(1.0).x_m == pytest.approx(2.0, abs=0.05)
+
+
+def test_tracker_reset_forgets_the_estimate():
+    tr = TargetTracker(TargetSourceConfig("global_position_int", system_id=2), FRAME)
+    tr.handle(Received(gpi(1.0, 2.0, ve=2.0), 0.0, "vehicle"), t_vehicle_s=50.0)
+    assert tr.state_at(50.0) is not None
+    tr.reset()
+    assert tr.state_at(0.1) is None and tr.age_s(0.1) == math.inf and tr.last_update is None

@@ -316,6 +316,14 @@ class TargetTracker:
     def set_frame(self, frame: LocalFrame) -> None:
         self.frame = frame
 
+    def reset(self) -> None:
+        """Forget the track (the vehicle clock its fixes are stamped with went back)."""
+        self.filter.reset()
+        if self.estimator is not None:
+            self.estimator.reset()
+        self.last_update = None
+        self.last_fix = None
+
     def handle(self, received: Received, t_vehicle_s: float | None) -> TargetFix | None:
         """Consume one message; returns the new fix if it was the target's, else None.
 
