@@ -8,13 +8,14 @@ extrapolated at its velocity). Metrics are the fake's ground truth (settle: |rho
 RMS |rho| over t >= 20 s). A second run injects one fix 10 km away: it must be rejected (an event line),
 and the range the law sees must not jump.
 
-Bounds come from six runs on a two-core machine shared with other work (load average 9-11;
+Bounds come from seven runs on a two-core machine shared with other work (load average 9-11;
 docs/companion.md, "Target estimator"). The estimate's own error against the true target was
 0.361-0.374 m RMS with the estimator and 1.43-1.45 m without it, in every run: asserted as <= 0.5 m and
-at most half of the error without it. The law's enclosure with the estimator: truth RMS |rho| 0.41-0.46 m
-and settle 22.9-43.1 s in five runs; in the sixth the law fell into the saturated limit cycle of the
+at most half of the error without it. The law's enclosure with the estimator: truth RMS |rho| 0.40-0.46 m
+and settle 22.9-43.1 s in six runs; in the seventh the law fell into the saturated limit cycle of the
 shipped ArduCopter gains (RMS 1.52 m, settle 62.1 s), which it also enters at times on the exact 10 Hz
-target with or without the estimator (and without the estimator here in two runs of six, RMS 3.1 m).
+target with or without the estimator (and without the estimator here in three runs of seven, RMS 2.9-3.1
+m).
 Asserted from that spread: settle <= 80 s, RMS <= 2.0 m. The run without the estimator is printed, not
 asserted.
 
