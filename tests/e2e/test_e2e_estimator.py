@@ -14,10 +14,9 @@ docs/companion.md, "Target estimator"). The estimate's own error against the tru
 at most half of the error without it. The law's enclosure with the estimator: truth RMS |rho| 0.40-0.46 m
 and settle 22.9-43.1 s in six runs; in the seventh the law fell into the saturated limit cycle of the
 shipped ArduCopter gains (RMS 1.52 m, settle 62.1 s), which it also enters at times on the exact 10 Hz
-target with or without the estimator (and without the estimator here in three runs of seven, RMS 2.9-3.1
-m).
-Asserted from that spread: settle <= 80 s, RMS <= 2.0 m. The run without the estimator is printed, not
-asserted.
+target with or without the estimator (and without the estimator here in three runs of seven, RMS
+2.9-3.1 m). Asserted from that spread: settle <= 80 s, RMS <= 2.0 m. The run without the estimator is
+printed, not asserted.
 
 The outlier run asserts what the estimator owns (the rejection, the range, the estimate against the true
 target) and prints the enclosure, for the same reason.
