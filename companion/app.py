@@ -55,6 +55,7 @@ The decision logic (:class:`Engagement`, :class:`StaleMonitor`,
 from __future__ import annotations
 
 import csv
+import dataclasses
 import math
 import time
 from collections.abc import Callable
@@ -90,6 +91,7 @@ from companion.mavlink.profiles import (
 )
 from companion.mavlink.targets import _MESSAGE_OF_KIND as TARGET_MESSAGE_TYPES  # the one type each kind reads
 from companion.mavlink.targets import TARGET_KINDS, TargetSourceConfig, TargetTracker, VehicleClock
+from companion.mavlink.trust import FixGate, IntervalRequests, RateWatch, SequenceOrder, StepPacer
 
 __all__ = [
     "LinkConfig", "VehicleConfig", "EngageConfig", "StaleConfig", "CompanionConfig",
@@ -129,6 +131,10 @@ class LinkConfig:
     vehicle_component_id: int = 1
     position_rate_hz: float = 20.0
     heartbeat_rate_hz: float = 10.0
+    # MAVLink 2 signing secrets (32 bytes; see companion.mavlink.trust), relative to the configuration's
+    # folder; empty: that link is not signed.
+    signing_key_file: str = ""
+    target_signing_key_file: str = ""
 
 
 @dataclass(frozen=True)
@@ -146,6 +152,14 @@ class VehicleConfig:
     lateral_accel_limit_m_s2: float = 9.8
     cruise_thrust: float = 0.6
     pitch_trim_deg: float = 0.0
+    # A vehicle fix is implausible (rejected, counted) if it is farther from the last accepted one than
+    # plausible_speed_m_s x dt + plausible_margin_m, or reports a faster speed; 0: 3 x speed_m_s.
+    plausible_speed_m_s: float = 0.0
+    plausible_margin_m: float = 10.0
+
+    @property
+    def max_plausible_speed_m_s(self) -> float:
+        return self.plausible_speed_m_s if self.plausible_speed_m_s > 0 else 3.0 * self.speed_m_s
 
 
 @dataclass(frozen=True)
@@ -230,6 +244,8 @@ def _parse_link(t: Table) -> LinkConfig:
         vehicle_component_id=t.integer("vehicle_component_id", d.vehicle_component_id, minimum=1),
         position_rate_hz=t.number("position_rate_hz", d.position_rate_hz, positive=True),
         heartbeat_rate_hz=t.number("heartbeat_rate_hz", d.heartbeat_rate_hz, positive=True),
+        signing_key_file=t.string("signing_key_file", d.signing_key_file),
+        target_signing_key_file=t.string("target_signing_key_file", d.target_signing_key_file),
     )
     t.done()
     for key in ("system_id", "component_id", "vehicle_system_id", "vehicle_component_id"):
@@ -262,6 +278,8 @@ def _parse_vehicle(t: Table) -> VehicleConfig:
                                           positive=True),
         cruise_thrust=t.number("cruise_thrust", d.cruise_thrust, minimum=0.0),
         pitch_trim_deg=t.number("pitch_trim_deg", d.pitch_trim_deg),
+        plausible_speed_m_s=t.number("plausible_speed_m_s", d.plausible_speed_m_s, minimum=0.0),
+        plausible_margin_m=t.number("plausible_margin_m", d.plausible_margin_m, minimum=0.0),
     )
     t.done()
     if cfg.max_course_lead_deg > 90.0:
@@ -270,6 +288,9 @@ def _parse_vehicle(t: Table) -> VehicleConfig:
         raise ConfigError(f"{t.where}.cruise_thrust: normalised thrust is 0..1, got {cfg.cruise_thrust}")
     if abs(cfg.pitch_trim_deg) > 30.0:
         raise ConfigError(f"{t.where}.pitch_trim_deg: |pitch| at most 30 deg, got {cfg.pitch_trim_deg}")
+    if cfg.plausible_speed_m_s and cfg.plausible_speed_m_s < cfg.speed_m_s:
+        raise ConfigError(f"{t.where}.plausible_speed_m_s: below the commanded speed {cfg.speed_m_s} m/s, "
+                          f"got {cfg.plausible_speed_m_s}")
     return cfg
 
 
@@ -376,8 +397,17 @@ def parse_companion_config(root: Table, name: str) -> CompanionConfig:
 
 
 def load_companion_config(path: str | Path) -> CompanionConfig:
-    """Read and validate a companion configuration (``configs/companion/*.toml``)."""
-    return parse_companion_config(read_toml(path), Path(path).stem)
+    """Read and validate a companion configuration (``configs/companion/*.toml``).
+
+    Key file paths are taken relative to the configuration's folder (the keys are read when the links
+    are opened, :func:`companion.mavlink.trust.read_signing_key`).
+    """
+    config = parse_companion_config(read_toml(path), Path(path).stem)
+    link = config.link
+    names = ("signing_key_file", "target_signing_key_file")
+    keys = {k: str(Path(path).parent / getattr(link, k)) for k in names
+            if getattr(link, k) and not Path(getattr(link, k)).is_absolute()}
+    return dataclasses.replace(config, link=dataclasses.replace(link, **keys)) if keys else config
 
 
 # ====================================================================================================
@@ -438,8 +468,12 @@ class Engagement:
         was, self.in_guided, self.mode_known = self.in_guided, in_guided, True
         if in_guided and not was:
             if self.state in ("requested", "prestream", "waiting", "pilot", "gave_up"):
-                by = "on our request" if self.state == "requested" else "by the pilot"
-                self._self_requested = self.state == "requested"
+                # A mode that comes on within confirm_s of our last request is ours, whatever state a lost
+                # or late HEARTBEAT left us in (ArduCopter's start-up drop, seen out of order).
+                since = t_s - self._t_request if self._t_request is not None else math.inf
+                ours = self.state == "requested" or (self.engage and 0.0 <= since < self.confirm_s)
+                by = "on our request" if ours else "by the pilot"
+                self._self_requested = ours
                 self.state = "engaged"
                 self._t_engaged = t_s
                 self.attempts = 0
@@ -477,6 +511,15 @@ class Engagement:
             self._lost_while_stale = True
             self._self_requested = False
         return NOTHING
+
+    def on_time_reset(self, t_s: float) -> None:
+        """The vehicle's clock went back to ``t_s`` (reboot, time_boot_ms wrap): drop the old instants."""
+        self._t_request = t_s - self.retry_s if self.state == "requested" else None
+        self._t_engaged = None
+        if self._t_stream is not None:
+            self._t_stream = None
+            if self.state == "prestream":
+                self.state = "waiting"
 
     def on_fresh_again(self) -> None:
         """Data became fresh after a stale period: a mode lost meanwhile may be taken back."""
@@ -641,13 +684,17 @@ class Companion:
     step_hook : callable, optional
         Called with the :data:`CSV_COLUMNS` row of every guidance step, after its setpoint was sent
         (the recorder's live NAMED_VALUE_FLOAT).
+    link_counts : callable, optional
+        The links' drop counters (bad, junk, unsigned, badsig, impostor), shown with the companion's own
+        (:meth:`counts`).
     """
 
     def __init__(self, config: CompanionConfig, send: Callable[[Any], None], *,
                  send_all: Callable[[Any], None] | None = None, log: Callable[[str], None] | None = None,
                  status: Callable[[str], None] | None = None, csv_file: TextIO | None = None,
                  record_latency: bool = False, host_clock: Callable[[], float] = time.monotonic,
-                 step_hook: Callable[[tuple], None] | None = None) -> None:
+                 step_hook: Callable[[tuple], None] | None = None,
+                 link_counts: Callable[[], dict[str, int]] | None = None) -> None:
         self.config = config
         self.profile = config.make_profile()
         self._send = send
@@ -680,9 +727,19 @@ class Companion:
         self._law_started = False
         self._heartbeat = HeartbeatPacer(1.0)
         self._tick_due = -math.inf  # host time before which tick() has nothing to do (see tick)
-        self._interval_acked: dict[int, bool] = {}
-        self._next_interval_request = 0.0
-        self._interval_attempts = 0
+        lk = config.link
+        self.intervals = IntervalRequests(retry_s=1.0, max_attempts=10)
+        self._pacer = StepPacer(lk.position_rate_hz)
+        self._last_step_t: float | None = None
+        self.rate_watch = RateWatch(lk.position_rate_hz)
+        v = config.vehicle
+        self._gate = FixGate(v.max_plausible_speed_m_s, v.plausible_margin_m)
+        self._hb_order = SequenceOrder()
+        self._last_hb: tuple[int, bytes] | None = None
+        self._link_counts = link_counts
+        # What the companion itself refused (the links count their own drops).
+        self._counts = {"fix": 0, "hb": 0, "dup": 0}
+        self._reject_streak_t: float | None = None
         self._next_arm_request = 0.0
         self._next_status = 0.0
         self._status_window = _Status()
@@ -726,6 +783,17 @@ class Companion:
         except AttributeError:
             return
         if src == self._vehicle_ids and received.link == "vehicle":
+            order = self._hb_order.position(msg.get_seq(), received.receipt_s)
+            if mtype == "HEARTBEAT":
+                # Only the newest HEARTBEAT tells the mode: an older one (overtaken) or the same frame again
+                # (a duplicate) is counted and ignored. Equal numbers on different frames mean a sender
+                # that does not count its frames: taken as they come.
+                last = self._last_hb
+                frame = bytes(msg.get_msgbuf())
+                if last is not None and (order < last[0] or (order == last[0] and frame == last[1])):
+                    self._counts["hb"] += 1
+                    return
+                self._last_hb = (order, frame)
             t_boot = time_boot_s(msg)
             if t_boot is not None:
                 self.clock.observe(t_boot, received.receipt_s)
@@ -743,9 +811,16 @@ class Companion:
                 return
         if mtype != self._target_type:
             return  # not the target's kind: the tracker would ignore it (and not count it as rejected)
+        foreign = self.tracker.foreign
         fix = self.tracker.handle(received, self.clock.at(received.receipt_s))
         if fix is not None:
             self._status_window.targets += 1
+        elif self.tracker.foreign == 1 and foreign == 0:
+            link, system, component = self.tracker.source
+            msg = received.message
+            self._say(f"target messages from system {msg.get_srcSystem()} component {msg.get_srcComponent()} "
+                      f"on the {received.link} link ignored: the target is locked to system {system} "
+                      f"component {component} on the {link} link", SEVERITY_WARNING)
 
     def _on_home(self, msg: Any) -> None:
         if self.frame is None and self.home is None:
@@ -765,6 +840,12 @@ class Companion:
         self.custom_mode, self.armed = hb.custom_mode, hb.armed
         if first:
             self._tick_due = -math.inf  # the stream-rate requests may start now
+            lk = self.config.link
+            # GLOBAL_POSITION_INT drives the loop; HEARTBEAT faster than 1 Hz lets a pilot's mode change be
+            # seen within a control period. One request at a time (IntervalRequests).
+            self.intervals.add(mavlink2.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, lk.position_rate_hz,
+                               "GLOBAL_POSITION_INT")
+            self.intervals.add(mavlink2.MAVLINK_MSG_ID_HEARTBEAT, lk.heartbeat_rate_hz, "HEARTBEAT")
             self._say(f"autopilot found: system {hb.system_id}, {self.profile.mode_name(hb.custom_mode)}, "
                       f"{'armed' if hb.armed else 'disarmed'}", SEVERITY_INFO)
             if hb.autopilot != self.profile.autopilot:
@@ -783,8 +864,11 @@ class Companion:
         ack = decode_command_ack(received.message)
         if ack is None:
             return
-        if ack.command == mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL and ack.accepted:
-            self._interval_acked[ack.command] = True
+        if ack.command == mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL:
+            note = self.intervals.on_ack(ack.accepted, self.host_clock())
+            self._tick_due = -math.inf  # the next request may go now
+            if note:
+                self._say(note, SEVERITY_WARNING)
         if ack.command == mavlink2.MAV_CMD_DO_SET_MODE:
             t = self.clock.at(received.receipt_s) or 0.0
             self._apply(self.engagement.on_ack(ack.accepted, t), t)
@@ -808,6 +892,7 @@ class Companion:
         self.law.reset()
         self.course.reset()
         self._law_started = False
+        self._last_step_t = None
         self.altitude_ref_m = self.last_fix.relative_alt_m if self.last_fix is not None else None
         if engaging or self.engagement.commanding:
             for m in self.profile.engage_messages(*self.vehicle_ids, self.config.vehicle.speed_m_s):
@@ -822,13 +907,15 @@ class Companion:
         if self.last_fix_t is not None and t <= self.last_fix_t:
             if t < self.last_fix_t - 1.0:
                 self._say("vehicle time went back (autopilot reboot?): restarting guidance", SEVERITY_WARNING)
-                self.last_fix_t = None
-                self._reset_guidance()
+                self._on_time_reset(t)
             else:
+                self._counts["dup"] += 1
                 return  # duplicate or out-of-order position: no new information
-        dt = t - self.last_fix_t if self.last_fix_t is not None else 0.0
-        vehicle_age = dt if self.last_fix_t is not None else 0.0
+        if not self._plausible(fix, t):
+            return
+        vehicle_age = t - self.last_fix_t if self.last_fix_t is not None else 0.0
         self.last_fix, self.last_fix_t = fix, t
+        self._watch_rate(t)
         self._last_fix_receipt = received.receipt_s
         self._status_window.positions += 1
         if self.frame is None:
@@ -845,6 +932,9 @@ class Companion:
 
         d = self.engagement.decide(t, self.stale.fresh)
         self._apply(d, t)
+        # The law (and PX4's pre-stream) steps at most at position_rate_hz whatever arrives.
+        if not self._pacer.due(t):
+            return
         if d.prestream and self.engagement.state in ("prestream", "requested"):
             hold = getattr(self.profile, "hold_velocity", None)
             if hold is not None:
@@ -859,7 +949,88 @@ class Companion:
 
         if not (self.engagement.commanding and self.stale.fresh):
             return
+        dt = t - self._last_step_t if self._last_step_t is not None else 0.0
+        self._last_step_t = t
         self._guidance_step(received, fix, t, dt)
+
+    def _on_time_reset(self, t: float) -> None:
+        """The vehicle clock went back: everything stamped with the old clock is forgotten."""
+        self.last_fix_t = None
+        self._last_step_t = None
+        self._reject_streak_t = None
+        self._pacer.reset()
+        self.rate_watch.reset()
+        self.tracker.reset()
+        self.engagement.on_time_reset(t)
+        self._reset_guidance()
+
+    def _plausible(self, fix, t: float) -> bool:
+        """The vehicle fix gate (see :class:`~companion.mavlink.trust.FixGate`); rejected fixes are counted.
+
+        A run of rejections longer than the stale limit is a real jump (an EKF reset, a wrong first
+        fix): the next fix starts a new track, the stale data having already stopped guidance.
+        """
+        last = self.last_fix
+        if last is None or self.last_fix_t is None or self.frame is None:
+            return True
+        east, north, _ = self.frame.to_local(fix.lat_deg, fix.lon_deg, fix.alt_msl_m)
+        east0, north0, _ = self.frame.to_local(last.lat_deg, last.lon_deg, last.alt_msl_m)
+        distance = math.hypot(east - east0, north - north0)
+        speed = math.hypot(fix.velocity_ned_m_s[0], fix.velocity_ned_m_s[1])
+        if self._gate.plausible(t - self.last_fix_t, distance, speed):
+            self._reject_streak_t = None
+            return True
+        if self._reject_streak_t is None:
+            self._reject_streak_t = t
+        if t - self._reject_streak_t > self.stale.limit_s and speed <= self._gate.max_speed_m_s:
+            self._say(f"vehicle position moved {distance:.0f} m and stayed there: taken as a new track",
+                      SEVERITY_WARNING)
+            self._reject_streak_t = None
+            self._reset_guidance()
+            return True
+        self._counts["fix"] += 1
+        if self._counts["fix"] == 1:
+            self._say(f"implausible vehicle fix rejected: {distance:.0f} m in {t - self.last_fix_t:.2f} s, "
+                      f"reported {speed:.1f} m/s (bound {self._gate.max_speed_m_s:g} m/s + "
+                      f"{self._gate.margin_m:g} m); further ones are counted", SEVERITY_WARNING)
+        return False
+
+    def _watch_rate(self, t: float) -> None:
+        if self.intervals.pending:
+            return  # the requested rate is not in force yet
+        was_low = self.rate_watch.low
+        low = self.rate_watch.update(t)
+        if low is None:
+            return
+        requested = self.config.link.position_rate_hz
+        if low:
+            if not was_low:
+                self._say(f"position rate {self.rate_watch.rate_hz:.1f} Hz, below 70 % of the "
+                          f"{requested:g} Hz requested: asking again", SEVERITY_WARNING)
+            self.intervals.again(mavlink2.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, requested,
+                                 "GLOBAL_POSITION_INT")
+            self._tick_due = -math.inf
+        elif was_low:
+            self._say(f"position rate back to {self.rate_watch.rate_hz:.1f} Hz", SEVERITY_NOTICE)
+
+    def report(self, text: str, severity: int = SEVERITY_WARNING) -> None:
+        """An event from outside the loop (a link's trust decision): logged and sent as STATUSTEXT."""
+        self._say(text, severity)
+
+    def counts(self) -> dict[str, int]:
+        """Every drop counter: the links' (bad, junk, unsigned, badsig, impostor) and the companion's own
+        (fix: implausible vehicle fixes, hb: duplicate or out-of-order heartbeats, dup: duplicate or
+        out-of-order positions, tgt: target messages refused by the target path)."""
+        out = dict.fromkeys(("bad", "junk", "unsigned", "badsig", "impostor"), 0)
+        if self._link_counts is not None:
+            out.update(self._link_counts())
+        out.update(self._counts)
+        out["tgt"] = self.tracker.rejected + getattr(self.tracker, "foreign", 0)
+        return out
+
+    def summary(self) -> str:
+        """One line of every counter, for the exit summary."""
+        return "dropped: " + ", ".join(f"{k} {v}" for k, v in self.counts().items())
 
     def _freshness(self, t: float, vehicle_age_s: float, target_age_s: float) -> None:
         was_fresh = self.stale.fresh
@@ -962,18 +1133,13 @@ class Companion:
             return
         if self._heartbeat.due(host_now_s):
             self._send_all(heartbeat_message())
-        interval_pending = self.custom_mode is not None and self._interval_attempts < 5 \
-            and not self._interval_acked
-        if interval_pending and host_now_s >= self._next_interval_request:
-            self._interval_attempts += 1
-            self._next_interval_request = host_now_s + 1.0
-            lk = self.config.link
-            # GLOBAL_POSITION_INT drives the loop; HEARTBEAT faster than 1 Hz lets a pilot's mode change be
-            # seen within a control period.
-            self._send(set_message_interval(*self._vehicle_ids, mavlink2.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
-                                            lk.position_rate_hz))
-            self._send(set_message_interval(*self._vehicle_ids, mavlink2.MAVLINK_MSG_ID_HEARTBEAT,
-                                            lk.heartbeat_rate_hz))
+        interval_pending = self.custom_mode is not None and self.intervals.pending
+        if interval_pending:
+            request, note = self.intervals.due(host_now_s)
+            if note:
+                self._say(note, SEVERITY_WARNING)
+            if request is not None:
+                self._send(set_message_interval(*self._vehicle_ids, request.message_id, request.rate_hz))
         if self.last_fix_t is not None and self.stale.fresh and receipt is not None:
             # Staleness is decided in vehicle time at every position update. Only a silent link, where no
             # vehicle time arrives at all, is decided here, by the host time since the last position
@@ -988,7 +1154,7 @@ class Companion:
             self._status(self.status_line(self.clock.at(host_now_s, capped=True)))
         due = min(self._heartbeat.next_s, self._next_status)
         if interval_pending:
-            due = min(due, self._next_interval_request)
+            due = min(due, self.intervals.next_s)
         self._tick_due = due
 
     def status_line(self, t_now: float | None) -> str:
@@ -1005,6 +1171,11 @@ class Companion:
                 f"r {range_m:7.1f} m  rho {rho_m:+7.2f} m  a_P {a_p:+6.2f} m/s^2  "
                 f"yaw rate {turn_rate:+6.1f} deg/s | "
                 f"pos {rate(w.positions)} Hz  tgt {rate(w.targets)} Hz  sp {rate(w.setpoints)} Hz")
+        if self.rate_watch.low:
+            line += " RATE LOW"
+        dropped = [f"{k} {v}" for k, v in self.counts().items() if v]
+        if dropped:
+            line += " | dropped " + " ".join(dropped)
         self._status_window = _Status(window_t0=t_now,
                                       last_step=w.last_step if self.engagement.commanding else None)
         return line

@@ -165,6 +165,8 @@ class Recorder:
         if self._period_s is None or self.send is None:
             return
         t_s = row[0]
+        if t_s < self._next_publish_s - self._period_s:
+            self._next_publish_s = float("-inf")  # the vehicle's clock went back (reboot, wrap): a new grid
         if t_s < self._next_publish_s:
             return
         # Keep to the grid unless the loop fell behind by more than a period (e.g. after a pause).

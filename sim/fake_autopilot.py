@@ -68,6 +68,7 @@ from companion.guidance.kinematics import PlanarState, relative_state  # noqa: E
 from companion.logs import TlogWriter  # noqa: E402
 from companion.mavlink import units  # noqa: E402
 from companion.mavlink.geodesy import LocalFrame  # noqa: E402
+from companion.mavlink.trust import SignedParser, enable_signing, signing_timestamp  # noqa: E402
 from companion.metrics import compute_metrics  # noqa: E402
 from sim.scenario import Scenario, TargetSample, TargetTrajectory  # noqa: E402
 from sim.vehicles import CopterModel, PlaneModel  # noqa: E402
@@ -249,8 +250,9 @@ class Link:
 
     MAX_BACKLOG = 1 << 20  # bytes queued for a slow TCP peer before dropping (like a full serial buffer)
 
-    def __init__(self, url: str, index: int) -> None:
+    def __init__(self, url: str, index: int, signing_key: bytes | None = None) -> None:
         self.url = url
+        self.signing_key = signing_key
         self.index = index
         self.kind, host, port = parse_listen_url(url)
         self.client: socket.socket | None = None
@@ -269,10 +271,14 @@ class Link:
             self.sock.bind((host, 0))
             self.peer = (host, port)
         self.sock.setblocking(False)
-        self.rx = mavlink.MAVLink(None)
-        self.rx.robust_parsing = True
+        self.rx = self._parser()
         self.vehicle = mavlink.MAVLink(self, srcSystem=VEHICLE_SYSID, srcComponent=VEHICLE_COMPID)
         self.target = mavlink.MAVLink(self, srcSystem=TARGET_SYSID, srcComponent=TARGET_COMPID)
+        if signing_key is not None:
+            # MAVLink 2 signing as ArduPilot does it with a key set: everything sent is signed, unsigned or
+            # wrongly signed frames are dropped.
+            enable_signing(self.vehicle, signing_key, index)
+            enable_signing(self.target, signing_key, index)
         self.streams: dict[int, list[float]] = {}  # msg id -> [interval_s, next_due_s]
         self.on_connect: Callable[[Link], None] | None = None
         self.seen: set[tuple[int, int]] = set()
@@ -296,8 +302,14 @@ class Link:
                 pass
         self.client = None
         self._out.clear()
-        self.rx = mavlink.MAVLink(None)
-        self.rx.robust_parsing = True
+        self.rx = self._parser()
+
+    def _parser(self) -> mavlink.MAVLink:
+        rx = SignedParser(None)
+        rx.robust_parsing = True
+        if self.signing_key is not None:
+            enable_signing(rx, self.signing_key, self.index)
+        return rx
 
     def read(self, fileobj: socket.socket) -> list:
         """Read what is available on ``fileobj``; returns the parsed messages."""
@@ -366,6 +378,11 @@ class Link:
         self.write(buf)
 
     def flush(self) -> None:
+        if self.signing_key is not None:
+            # Signing timestamps follow the wall clock, never going back (MAVLink signing).
+            now = signing_timestamp()
+            for mav in (self.vehicle, self.target):
+                mav.signing.timestamp = max(mav.signing.timestamp, now)
         if self.kind != "tcpin" or self.client is None or not self._out:
             return
         try:
@@ -1145,6 +1162,9 @@ class FakeAutopilot:
     log_dir : path or None
         Record the run there: ``fake-<profile>.tlog`` (every frame sent and received on every link)
         and ``truth.csv`` (the true states at ``run.truth_rate_hz``, see :data:`TRUTH_COLUMNS`).
+    signing_key : bytes or None
+        MAVLink 2 signing secret (32 bytes) for every link: frames sent are signed, frames received
+        unsigned or signed with another key are dropped.
     """
 
     def __init__(
@@ -1162,6 +1182,7 @@ class FakeAutopilot:
         wait_for_client: bool = True,
         log_stream: TextIO | None = None,
         log_dir: str | os.PathLike | None = None,
+        signing_key: bytes | None = None,
     ) -> None:
         if profile not in PROFILES:
             raise ConfigError(f"unknown profile {profile!r}; choose one of {', '.join(PROFILES)}")
@@ -1234,7 +1255,7 @@ class FakeAutopilot:
         self._csv_flushed = 0.0
         try:
             for i, url in enumerate(listen):
-                link = Link(url, i)
+                link = Link(url, i, signing_key)
                 link.on_connect = self._on_connect
                 self.links.append(link)
         except OSError as exc:

@@ -37,6 +37,12 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink  # noqa: E402
 from companion.config import ConfigError  # noqa: E402
 from companion.mavlink import units  # noqa: E402
 from companion.mavlink.geodesy import GeodeticPoint, LocalFrame  # noqa: E402
+from companion.mavlink.trust import (  # noqa: E402
+    SignedParser,
+    enable_signing,
+    read_signing_key,
+    signing_timestamp,
+)
 from sim.fake_autopilot import encode_target_messages  # noqa: E402
 from sim.scenario import Scenario, TargetTrajectory, load_scenario  # noqa: E402
 
@@ -73,6 +79,7 @@ class EmitterParams:
     speedup: float = 1.0
     duration_s: float | None = None
     clock_offset_s: float = 0.0
+    signing_key: bytes | None = None
 
     def __post_init__(self) -> None:
         if not 1 <= self.sysid <= 255:
@@ -118,7 +125,7 @@ class ClientLink:
 
     RECONNECT_S = 1.0
 
-    def __init__(self, url: str, sysid: int) -> None:
+    def __init__(self, url: str, sysid: int, signing_key: bytes | None = None) -> None:
         parts = url.split(":")
         if len(parts) != 3 or parts[0] not in ("tcp", "udpout", "udpin", "udp"):
             raise ConfigError(
@@ -134,9 +141,11 @@ class ClientLink:
         self.peer: tuple[str, int] | None = None
         self._next_try = 0.0
         self._out = bytearray()
-        self.rx = mavlink.MAVLink(None)
-        self.rx.robust_parsing = True
+        self.signing_key = signing_key
+        self.rx = self._parser()
         self.mav = mavlink.MAVLink(self, srcSystem=sysid, srcComponent=1)
+        if signing_key is not None:
+            enable_signing(self.mav, signing_key, 0)
         if self.kind == "udpin":
             self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
             self.sock.bind(self.addr)
@@ -165,8 +174,14 @@ class ClientLink:
         s.setblocking(False)
         s.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
         self.sock = s
-        self.rx = mavlink.MAVLink(None)
-        self.rx.robust_parsing = True
+        self.rx = self._parser()
+
+    def _parser(self) -> mavlink.MAVLink:
+        rx = SignedParser(None)
+        rx.robust_parsing = True
+        if self.signing_key is not None:
+            enable_signing(rx, self.signing_key, 0)
+        return rx
 
     MAX_BACKLOG = 1 << 16  # bytes queued for a slow TCP peer; beyond that whole frames are dropped
 
@@ -179,6 +194,9 @@ class ClientLink:
     def write(self, buf: bytes) -> None:
         if self.sock is None:
             return
+        if self.signing_key is not None:
+            # the next frame's signing timestamp follows the wall clock (MAVLink signing)
+            self.mav.signing.timestamp = max(self.mav.signing.timestamp, signing_timestamp())
         if self.kind == "tcp":
             # Whole frames only: a frame that does not fit is dropped (as a radio link would drop it), and
             # a partly sent one is finished first, so the peer never sees a cut frame.
@@ -255,7 +273,7 @@ class TargetEmitter:
             print(f"[target] {text}", file=sys.stderr, flush=True)
 
     def run(self) -> int:
-        self.conn = conn = ClientLink(self.p.connect, self.p.sysid)
+        self.conn = conn = ClientLink(self.p.connect, self.p.sysid, self.p.signing_key)
         clock = AutopilotClock(self.p.speedup, time.monotonic())
         period = 1.0 / self.p.rate_hz
         next_pub = 0.0
@@ -327,6 +345,7 @@ def main_from_args(args) -> int:
         speedup=args.speedup,
         duration_s=args.duration,
         clock_offset_s=args.clock_offset,
+        signing_key=read_signing_key(args.signing_key, "--signing-key") if args.signing_key else None,
     )
     emitter = TargetEmitter(scenario, params, verbose=args.verbose)
 

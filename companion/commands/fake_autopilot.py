@@ -59,6 +59,12 @@ def register(sub) -> None:
         action="store_true",
         help="start the simulated clock at once instead of at the first client connection",
     )
+    p.add_argument(
+        "--signing-key",
+        metavar="FILE",
+        help="MAVLink 2 signing key file (32 bytes, owner-readable only): sign every frame sent and drop "
+        "every frame received unsigned or signed with another key, on every link",
+    )
     p.add_argument("-v", "--verbose", action="store_true", help="log events and a status line to stderr")
     p.add_argument(
         "--status-every",
@@ -78,6 +84,11 @@ def run(args) -> int:
     if not args.status_every > 0:
         raise UserError(f"--status-every must be positive, got {args.status_every}")
     scenario = load_scenario(args.scenario)
+    key = None
+    if args.signing_key:
+        from companion.mavlink.trust import read_signing_key
+
+        key = read_signing_key(args.signing_key, "--signing-key")
     ap = FakeAutopilot(
         args.profile,
         scenario,
@@ -90,6 +101,7 @@ def run(args) -> int:
         status_every_s=args.status_every,
         wait_for_client=not args.no_wait,
         log_dir=args.log_dir,
+        signing_key=key,
     )
     install_signal_handlers(ap)
     print(

@@ -53,6 +53,7 @@ def run(args) -> int:
     from companion.commands import UserError
     from companion.mavlink.link import LinkError, LinkSet, MavLink
     from companion.mavlink.messages import heartbeat_message
+    from companion.mavlink.trust import read_signing_key
     from companion.recording import RecordClock, Recorder, RecordingSource, engagement_folder
 
     config = load_companion_config(args.config)
@@ -66,6 +67,11 @@ def run(args) -> int:
     config = dataclasses.replace(config, link=link_cfg, engage=engage)
     if args.duration is not None and not args.duration > 0:
         raise UserError(f"--duration must be positive, got {args.duration}")
+    # Keys are read before anything is opened: a missing or open-to-all key file is a one-line error.
+    vehicle_key = (read_signing_key(link_cfg.signing_key_file, "[link] signing_key_file")
+                   if link_cfg.signing_key_file else None)
+    target_key = (read_signing_key(link_cfg.target_signing_key_file, "[link] target_signing_key_file")
+                  if link_cfg.target_signing_key_file else None)
 
     stop = {"flag": False, "signal": None}
 
@@ -114,12 +120,16 @@ def run(args) -> int:
     links = None
     try:
         try:
-            ids = dict(system_id=link_cfg.system_id, component_id=link_cfg.component_id,
-                       peer_system_id=link_cfg.vehicle_system_id)
-            vehicle = MavLink(link_cfg.connect, name="vehicle", **ids)
+            ids = dict(system_id=link_cfg.system_id, component_id=link_cfg.component_id)
+            vehicle = MavLink(link_cfg.connect, name="vehicle", peer_system_id=link_cfg.vehicle_system_id,
+                              peer_component_id=link_cfg.vehicle_component_id, signing_key=vehicle_key,
+                              signing_link_id=0, **ids)
             target = None
             if link_cfg.target_connect:
-                target = MavLink(link_cfg.target_connect, name="target", **ids)
+                # The target's own link answers (our HEARTBEAT) only the target's pinned address.
+                target = MavLink(link_cfg.target_connect, name="target",
+                                 peer_system_id=config.target.system_id, pin_by_heartbeat=False,
+                                 signing_key=target_key, signing_link_id=1, **ids)
         except LinkError as exc:
             raise UserError(str(exc)) from None
         links = LinkSet(vehicle, target)
@@ -140,12 +150,16 @@ def run(args) -> int:
         recorder.send = send
         companion = Companion(config, send, send_all=send_all, log=log, status=status, csv_file=csv_file,
                               record_latency=bool(args.latency), host_clock=clock,
-                              step_hook=recorder.publish if lc.named_value_hz > 0 else None)
+                              step_hook=recorder.publish if lc.named_value_hz > 0 else None,
+                              link_counts=lambda: _link_counts(links.links))
+        for link in links.links:
+            link.on_event = companion.report
         if recorder.paths:
             log("enclose run: recording " + ", ".join(str(p) for p in recorder.paths))
         log(f"enclose run: {config.name}, profile {config.vehicle.profile} ({config.vehicle.control_mode}), "
             f"autopilot {link_cfg.connect}" + (f", target {link_cfg.target_connect}" if target else "")
-            + (", engage" if engage.engage else ", waiting for the pilot") + (", arm" if engage.arm else ""))
+            + (", engage" if engage.engage else ", waiting for the pilot") + (", arm" if engage.arm else "")
+            + "".join(f", {link.name} link signed" for link in links.links if link.signed))
         deadline = time.monotonic() + args.duration if args.duration else None
         # The loop allocates many short-lived message objects; move what exists now out of the collector's
         # way and collect the young generation less often, so a collection does not land between a
@@ -157,7 +171,8 @@ def run(args) -> int:
                  should_stop=lambda: stop["flag"] or (deadline is not None and time.monotonic() >= deadline))
         reason = {signal.SIGINT: "interrupted (SIGINT)", signal.SIGTERM: "terminated (SIGTERM)"}.get(
             stop["signal"], "duration reached")
-        log(f"enclose run: {reason}; {companion.setpoints_sent} guidance setpoints sent; stopping")
+        log(f"enclose run: {reason}; {companion.setpoints_sent} guidance setpoints sent; "
+            f"{companion.summary()}; stopping")
         if args.latency and companion.latencies is not None:
             with open(args.latency, "w", encoding="utf-8") as fh:
                 json.dump(companion.latencies, fh)
@@ -166,3 +181,12 @@ def run(args) -> int:
             links.close()
         recorder.close()
     return 0
+
+
+def _link_counts(links) -> dict[str, int]:
+    """The drop counters of every link, summed."""
+    total: dict[str, int] = {}
+    for link in links:
+        for key, n in link.counts.items():
+            total[key] = total.get(key, 0) + n
+    return total

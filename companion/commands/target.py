@@ -51,6 +51,9 @@ def register(sub) -> None:
         help="publish the target S simulated seconds ahead of the autopilot's clock (negative: behind), "
         "as a target with a wrong clock or a late link would (default 0)",
     )
+    p.add_argument("--signing-key", metavar="FILE",
+                   help="MAVLink 2 signing key file (32 bytes, owner-readable only): sign what is sent, "
+                   "drop what arrives unsigned or signed with another key")
     p.add_argument("-v", "--verbose", action="store_true")
     p.set_defaults(func=run)
 

@@ -20,10 +20,22 @@ socket: it reads :class:`~companion.mavlink.messages.Received` items from a
 through :meth:`MavLink.send`. A recorded log can later be another
 ``MessageSource`` with the receipt times it recorded.
 
-Routing rule for a listening UDP link: datagrams may arrive from several
-peers (autopilot, target emitter, a ground station); what the companion sends
-goes only to the address the *autopilot* (``peer_system_id``, component 1)
-last sent from, never to whoever sent the last packet.
+Trust on a listening UDP link: datagrams may arrive from several peers
+(autopilot, target emitter, a ground station). Every MAVLink identity (system,
+component) is pinned to the first address it was heard from; the autopilot's
+(``peer_system_id``, ``peer_component_id``) only by its first valid HEARTBEAT,
+and nothing it claims to send is passed on before that. A frame claiming a
+pinned identity from another address is an impostor's: dropped, counted and
+reported once per address. What the companion sends goes only to the pinned
+autopilot address. Each datagram is parsed on its own (MAVLink over UDP puts
+whole frames in a datagram), so a garbage datagram cannot swallow the next
+one's frames; frames of unknown message ids are counted as junk and dropped.
+
+Signing (``signing_key``): MAVLink 2 signing with a 32-byte secret
+(:mod:`companion.mavlink.trust`). Every frame sent is signed; a received frame
+that is unsigned, wrongly signed or replayed (timestamp not newer than its
+stream's last) is dropped and counted. Dropped frames are not passed on, so the
+telemetry log, which records what the link passed on, does not hold them.
 """
 
 from __future__ import annotations
@@ -43,6 +55,7 @@ from companion.mavlink.messages import (
     heartbeat_message,
     mavlink2,
 )
+from companion.mavlink.trust import SignedParser, enable_signing, signing_timestamp
 
 __all__ = [
     "LinkError", "ConnectionSpec", "parse_connection", "MessageSource", "MavLink", "LinkSet",
@@ -132,7 +145,6 @@ class _UdpTransport:
     def __init__(self, spec: ConnectionSpec) -> None:
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.listening = spec.kind == "udpin"
-        self.last_peer: Any = None
         if self.listening:
             self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
             try:
@@ -158,12 +170,12 @@ class _UdpTransport:
             except ConnectionRefusedError:
                 # udpout to a port nobody listens on yet: ICMP unreachable, keep trying.
                 break
-            self.last_peer = addr
             out.append((data, addr))
         return out
 
     def write(self, data: bytes, peer: Any = None) -> None:
-        dest = self.destination if self.destination is not None else (peer or self.last_peer)
+        # A listening link answers only the pinned peer it is given, never whoever sent the last datagram.
+        dest = self.destination if self.destination is not None else peer
         if dest is None:
             return  # a listening link that has heard nobody cannot send yet
         try:
@@ -382,26 +394,54 @@ class MavLink:
         Label put on every :class:`Received` (``"vehicle"``, ``"target"``).
     system_id, component_id : int
         Our own MAVLink identity (component 191 = MAV_COMP_ID_ONBOARD_COMPUTER).
-    peer_system_id : int
-        The autopilot's system id, for routing on a listening UDP link.
+    peer_system_id, peer_component_id : int
+        The peer's identity (the autopilot's on the vehicle link): what we send goes to its pinned
+        address on a listening UDP link (see the module docstring).
+    pin_by_heartbeat : bool
+        Pin the peer by its first HEARTBEAT only (an autopilot); else by its first frame (a target).
+    signing_key : bytes or None
+        MAVLink 2 signing secret (32 bytes): sign everything sent, accept only frames signed with it.
+    signing_link_id : int
+        The link id put in our signatures (MAVLink signing: one per link of a system).
     clock : callable
         Monotonic host clock for receipt times (s).
+    on_event : callable, optional
+        Receives one line per new kind of trouble (an impostor's address, the first unsigned frame...).
     """
+
+    COUNTERS = ("bad", "junk", "unsigned", "badsig", "impostor")
 
     def __init__(self, url: str, *, name: str = "vehicle", system_id: int = 1,
                  component_id: int = MAV_COMP_ID_ONBOARD_COMPUTER, peer_system_id: int = 1,
-                 connect_timeout_s: float = 10.0, clock: Callable[[], float] = time.monotonic) -> None:
+                 peer_component_id: int = MAV_COMP_ID_AUTOPILOT1, signing_key: bytes | None = None,
+                 signing_link_id: int = 0, connect_timeout_s: float = 10.0,
+                 clock: Callable[[], float] = time.monotonic,
+                 on_event: Callable[[str], None] | None = None, pin_by_heartbeat: bool = True) -> None:
         self.spec = parse_connection(url)
         self.name = name
         self.peer_system_id = peer_system_id
+        self.peer_ids = (peer_system_id, peer_component_id)
+        self.pin_by_heartbeat = pin_by_heartbeat
         self.clock = clock
+        self.on_event = on_event
         self._transport = _open_transport(self.spec, connect_timeout_s)
+        self._datagrams = self.spec.kind in ("udpin", "udpout")
+        self._pinning = self.spec.kind == "udpin"
+        self._pins: dict[tuple[int, int], Any] = {}
+        self._reported: set[tuple[str, Any]] = set()
         self._autopilot_peer: Any = None
-        self.mav = mavlink2.MAVLink(_Writer(self), srcSystem=system_id, srcComponent=component_id)
+        self.mav = SignedParser(_Writer(self), srcSystem=system_id, srcComponent=component_id)
         self.mav.robust_parsing = True
+        self.signed = signing_key is not None
+        if signing_key is not None:
+            enable_signing(self.mav, signing_key, signing_link_id)
         self.bytes_sent = 0
         self.messages_received = 0
-        self.bad_messages = 0
+        self.counts = dict.fromkeys(self.COUNTERS, 0)
+
+    @property
+    def bad_messages(self) -> int:
+        return self.counts["bad"]
 
     def fds(self) -> list[int]:
         fds = getattr(self._transport, "fds", None)
@@ -410,23 +450,68 @@ class MavLink:
         fd = self._transport.fileno()
         return [fd] if fd >= 0 else []
 
+    def _report(self, kind: str, key: Any, text: str) -> None:
+        if (kind, key) in self._reported or len(self._reported) > 1000:
+            return
+        self._reported.add((kind, key))
+        if self.on_event is not None:
+            self.on_event(f"{self.name} link: {text}")
+
+    def _drop_bad(self, msg: Any) -> None:
+        reason = getattr(msg, "reason", "")
+        if reason == "Invalid signature":
+            data = bytes(getattr(msg, "data", b""))
+            signed = len(data) > 2 and data[0] == 0xFD and data[2] & mavlink2.MAVLINK_IFLAG_SIGNED
+            kind = "badsig" if signed else "unsigned"
+            self.counts[kind] += 1
+            self._report(kind, None, "frames signed with another key (or replayed) dropped" if signed
+                         else "unsigned frames dropped (signing is on)")
+        else:
+            self.counts["bad"] += 1
+
+    def _admit(self, msg: Any, addr: Any) -> bool:
+        """The pinning rule of a listening UDP link (see the module docstring)."""
+        src = (msg.get_srcSystem(), msg.get_srcComponent())
+        pinned = self._pins.get(src)
+        if pinned is None:
+            if src == self.peer_ids and self.pin_by_heartbeat and msg.get_type() != "HEARTBEAT":
+                return False  # the autopilot is pinned by its HEARTBEAT only
+            self._pins[src] = addr
+            if src == self.peer_ids:
+                self._autopilot_peer = addr
+            return True
+        if pinned == addr:
+            return True
+        self.counts["impostor"] += 1
+        self._report("impostor", (src, addr), f"{addr[0]}:{addr[1]} claims system {src[0]} component "
+                     f"{src[1]}, pinned to {pinned[0]}:{pinned[1]}: ignored, never answered")
+        return False
+
     def read(self) -> list[Received]:
-        """Everything available now, decoded (bad frames dropped and counted)."""
+        """Everything available now, decoded (bad, junk, unsigned and impostors' frames dropped, counted)."""
         out: list[Received] = []
+        mav = self.mav
         for data, addr in self._transport.read():
             receipt = self.clock()
+            if self._datagrams and mav.buf_len():
+                # A datagram holds whole frames: what the last one left unfinished was a broken frame.
+                self.counts["bad"] += 1
+                mav.buf, mav.buf_index, mav.expected_length = bytearray(), 0, mavlink2.HEADER_LEN_V1 + 2
             try:
-                messages = self.mav.parse_buffer(data) or []
+                messages = mav.parse_buffer(data) or []
             except Exception:  # pymavlink raises its own MAVError on a broken frame
-                self.bad_messages += 1
+                self.counts["bad"] += 1
                 continue
             for msg in messages:
-                if msg.get_type() == "BAD_DATA":
-                    self.bad_messages += 1
+                mtype = msg.get_type()
+                if mtype == "BAD_DATA":
+                    self._drop_bad(msg)
                     continue
-                if (addr is not None and msg.get_srcSystem() == self.peer_system_id
-                        and msg.get_srcComponent() == MAV_COMP_ID_AUTOPILOT1):
-                    self._autopilot_peer = addr
+                if mtype.startswith("UNKNOWN_"):
+                    self.counts["junk"] += 1
+                    continue
+                if self._pinning and addr is not None and not self._admit(msg, addr):
+                    continue
                 self.messages_received += 1
                 out.append(Received(msg, receipt, self.name))
         return out
@@ -440,7 +525,10 @@ class MavLink:
         return self.read()
 
     def send(self, message: Any) -> None:
-        """Pack (MAVLink 2, our system/component, next sequence number) and write."""
+        """Pack (MAVLink 2, our system/component, next sequence number; signed if a key is set) and write."""
+        if self.signed:
+            # The signing timestamp must never go back and should follow the wall clock (MAVLink signing).
+            self.mav.signing.timestamp = max(self.mav.signing.timestamp, signing_timestamp())
         self.mav.send(message)
 
     def close(self) -> None:

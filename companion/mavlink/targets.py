@@ -286,9 +286,18 @@ class TargetTracker:
         self.last_fix: TargetFix | None = None
         self.accepted = 0
         self.rejected = 0
+        # The source is locked to the (link, system, component) of the first accepted fix: the same
+        # target (or ICAO address) from anywhere else is counted and ignored.
+        self.source: tuple[str, int, int] | None = None
+        self.foreign = 0
 
     def set_frame(self, frame: LocalFrame) -> None:
         self.frame = frame
+
+    def reset(self) -> None:
+        """Forget the track (the vehicle clock its fixes are stamped with went back)."""
+        self.filter.reset()
+        self.last_fix = None
 
     def handle(self, received: Received, t_vehicle_s: float | None) -> TargetFix | None:
         """Consume one message; returns the new fix if it was the target's, else None."""
@@ -302,6 +311,13 @@ class TargetTracker:
                 self.rejected += 1
             return None
         if self.frame is None or t_vehicle_s is None:
+            return None
+        msg = received.message
+        source = (received.link, msg.get_srcSystem(), msg.get_srcComponent())
+        if self.source is None:
+            self.source = source
+        elif source != self.source:
+            self.foreign += 1
             return None
         east, north, _ = self.frame.to_local(geo.lat_deg, geo.lon_deg, geo.alt_m)
         velocity = None
