@@ -152,25 +152,28 @@ class SequenceOrder:
 class StepPacer:
     """At most one law step per period of vehicle time, on a fixed grid (so the mean rate never exceeds it).
 
-    A position is stepped when it is no earlier than a quarter period before the next grid instant (the
-    autopilot's own scheduling jitters its stamps); a loop that fell a period behind restarts the grid.
+    A position is stepped when it is no earlier than half a period before the next grid instant and a
+    quarter period after the last step (the autopilot's own scheduling jitters its stamps); a loop that
+    fell a period behind restarts the grid. Over any span ``T`` at most ``T / period + 1`` steps are taken.
     """
 
-    __slots__ = ("period_s", "_due")
+    __slots__ = ("period_s", "_due", "_last")
 
     def __init__(self, rate_hz: float) -> None:
         self.period_s = 1.0 / rate_hz
         self._due: float | None = None
+        self._last = -math.inf
 
     def reset(self) -> None:
-        self._due = None
+        self._due, self._last = None, -math.inf
 
     def due(self, t_s: float) -> bool:
-        due = self._due
-        if due is not None and t_s < due - 0.25 * self.period_s:
+        due, period = self._due, self.period_s
+        if due is not None and (t_s < due - 0.5 * period or t_s - self._last < 0.25 * period):
             return False
-        late = due is None or t_s - due >= self.period_s
-        self._due = t_s + self.period_s if late else due + self.period_s
+        late = due is None or t_s - due >= period
+        self._due = t_s + period if late else due + period
+        self._last = t_s
         return True
 
 
