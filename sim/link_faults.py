@@ -45,7 +45,7 @@ class Faults:
     duplicate: float = 0.0
     reorder: float = 0.0     # held back until the next datagram or two have gone
     delay_s: float = 0.0     # uniform extra delay in [0, delay_s] of wall time
-    jump_m: float = 0.0      # forge a copy of each vehicle position moved this far (every other one east/west)
+    jump_m: float = 0.0      # forge a copy of each vehicle position this far east or west (alternately)
     flood: int = 0           # forge this many extra positions between two real ones (same place, new stamps)
     seed: int = 0
 
@@ -215,9 +215,10 @@ class HostileSender:
             return bytes(junk)
         t_ms = int(t_s * 1000)
         if self.kind == "autopilot" and k % 10 == 0:
-            msg = mavlink.MAVLink_heartbeat_message(mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA,
-                                                    mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | 128,
-                                                    self.guided_mode, mavlink.MAV_STATE_ACTIVE, 3)
+            msg = mavlink.MAVLink_heartbeat_message(
+                mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA,
+                mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | mavlink.MAV_MODE_FLAG_SAFETY_ARMED,
+                self.guided_mode, mavlink.MAV_STATE_ACTIVE, 3)
         else:
             p = self.frame.to_geodetic(0.0, self.offset_m, 20.0)
             msg = mavlink.MAVLink_global_position_int_message(
@@ -334,11 +335,13 @@ def run_probe(out_dir, *, faults: Faults = Faults(), hostile: tuple[dict, ...] =
     try:
         start("companion", enclose + [
             "run", "--config", config, "--connect", f"udpin:127.0.0.1:{companion_port}", "--quiet",
-            "--log-dir", str(out / "record"), "--csv", str(out / "guidance.csv"), "--log", str(out / "events.log")])
+            "--log-dir", str(out / "record"), "--csv", str(out / "guidance.csv"),
+            "--log", str(out / "events.log")])
         deadline = time.monotonic() + 20.0
         while time.monotonic() < deadline and not (out / "events.log").exists():
             time.sleep(0.05)  # the companion listens once it has opened its record
-        fake_args = ["fake-autopilot", "--profile", "arducopter", "--listen", f"udpout:127.0.0.1:{proxy.port}",
+        fake_args = ["fake-autopilot", "--profile", "arducopter",
+                     "--listen", f"udpout:127.0.0.1:{proxy.port}",
                      "--scenario", str(scenario), "--speedup", f"{speedup:g}", "--report", str(report)]
         if duration_s is not None:
             fake_args += ["--duration", f"{duration_s:g}"]
@@ -356,7 +359,8 @@ def run_probe(out_dir, *, faults: Faults = Faults(), hostile: tuple[dict, ...] =
         try:
             fake.wait(wall_timeout_s)
         except subprocess.TimeoutExpired:
-            raise RuntimeError(f"the fake autopilot did not finish within {wall_timeout_s:g} s; see {out}") from None
+            raise RuntimeError(
+                f"the fake autopilot did not finish within {wall_timeout_s:g} s; see {out}") from None
         for s in senders:
             s.close()
         os.killpg(procs[0].pid, signal.SIGINT)

@@ -1,8 +1,7 @@
-"""Link trust: key files, signing, pinned peers, junk, sequence order, the law's pace, the fix gate, intervals."""
+"""Link trust: key files, signing, pinned peers, junk, sequence order, the law's pace, fix gate, intervals."""
 
 from __future__ import annotations
 
-import dataclasses
 import os
 import socket
 import time
@@ -23,7 +22,7 @@ from companion.mavlink.trust import (
     enable_signing,
     read_signing_key,
 )
-from companion.recording import Recorder, RecordClock
+from companion.recording import RecordClock, Recorder
 
 KEY = bytes(range(32))
 OTHER_KEY = bytes(range(100, 132))
@@ -35,7 +34,7 @@ def _write(path, data: bytes, mode: int = 0o600):
     return path
 
 
-# ----------------------------------------------------------------------------------------------- key files
+# ----------------------------------------------------------------------------------------------- keys
 def test_a_key_file_holds_32_raw_bytes_or_64_hex_digits(tmp_path):
     assert read_signing_key(_write(tmp_path / "raw", KEY)) == KEY
     assert read_signing_key(_write(tmp_path / "hex", (KEY.hex() + "\n").encode())) == KEY
@@ -55,7 +54,7 @@ def test_a_bad_key_file_is_one_config_error(tmp_path, data, mode, words):
         read_signing_key(tmp_path)
 
 
-# ----------------------------------------------------------------------------------------------- signing
+# -------------------------------------------------------------------------------------------- signing
 def _signed_sender(key: bytes, system: int = 1, link_id: int = 0) -> mavlink2.MAVLink:
     mav = mavlink2.MAVLink(None, srcSystem=system, srcComponent=1)
     enable_signing(mav, key, link_id)
@@ -75,7 +74,7 @@ def test_a_forged_frame_with_a_future_timestamp_does_not_lock_out_the_real_sende
     ours.robust_parsing = True
     assert [m.get_type() for m in ours.parse_buffer(forged)] == ["BAD_DATA"]
     assert [m.get_type() for m in ours.parse_buffer(genuine)] == ["HEARTBEAT"]
-    assert [m.get_type() for m in ours.parse_buffer(genuine)] == ["BAD_DATA"]  # the same frame again: a replay
+    assert [m.get_type() for m in ours.parse_buffer(genuine)] == ["BAD_DATA"]  # the same frame again: replay
 
     # pymavlink's own check records the forged timestamp before checking the signature
     plain = mavlink2.MAVLink(None)
@@ -181,7 +180,7 @@ def test_garbage_datagrams_are_counted_and_do_not_swallow_the_next_frame():
         sender.close()
 
 
-# ----------------------------------------------------------------------------------------------- pure parts
+# ----------------------------------------------------------------------------------------------- pure
 def test_sequence_order_sees_duplicates_and_overtaken_frames_across_the_wrap():
     order = SequenceOrder(reset_s=2.0)
     a = order.position(250, 0.0)
@@ -243,7 +242,7 @@ def test_the_rate_watch_flags_a_rate_below_70_percent():
     assert results[-1] is not True and not watch.low
 
 
-# ----------------------------------------------------------------------------------------------- the companion
+# -------------------------------------------------------------------------------------------- the companion
 class _Sequenced(World):
     """The in-process vehicle with real sequence numbers, as one autopilot sends them."""
 
@@ -324,9 +323,8 @@ def test_interval_requests_are_sent_one_at_a_time(copter_config):  # noqa: F811
     assert all(b - a >= 0.99 for (a, _), (b, _) in zip(requests, requests[1:], strict=False))
 
 
-def test_after_the_vehicle_clock_goes_back_guidance_and_named_values_recover(copter_config, tmp_path):  # noqa: F811
-    config = dataclasses.replace(copter_config, log=dataclasses.replace(copter_config.log, named_value_hz=2.0))
-    world = _Sequenced(config)
+def test_after_the_vehicle_clock_goes_back_guidance_and_named_values_recover(copter_config):  # noqa: F811
+    world = _Sequenced(copter_config)
     published = []
     recorder = Recorder(None, None, None, RecordClock(), named_value_hz=2.0)
     recorder.send = published.append
