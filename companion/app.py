@@ -1025,7 +1025,7 @@ class Companion:
         if self._link_counts is not None:
             out.update(self._link_counts())
         out.update(self._counts)
-        out["tgt"] = self.tracker.rejected + getattr(self.tracker, "foreign", 0)
+        out["tgt"] = self.tracker.foreign  # the target from another source than the one it is locked to
         return out
 
     def summary(self) -> str:

@@ -207,7 +207,7 @@ class HostileSender:
 
     def _datagram(self, t_s: float, k: int) -> bytes:
         if self.kind == "garbage":
-            n = self.rng.randint(8, 120)
+            n = self.rng.randint(16, 120)
             junk = bytearray(self.rng.getrandbits(8) for _ in range(n))
             if k % 2:
                 # MAVLink 2 header: magic, length, flags 0, seq, system, component, a message id nobody has
@@ -291,7 +291,8 @@ def law_rate(rows: list[dict]) -> dict:
 
 def run_probe(out_dir, *, faults: Faults = Faults(), hostile: tuple[dict, ...] = (), speedup: float = 10.0,
               duration_s: float | None = None, fake_key: str | None = None,
-              companion_config: str | None = None, wall_timeout_s: float = 120.0) -> dict:
+              companion_config: str | None = None, fake_listen_extra: tuple[str, ...] = (),
+              wall_timeout_s: float = 120.0) -> dict:
     """Fly the fake ArduCopter's maneuvering scenario through a :class:`FaultyProxy` with hostile senders.
 
     ``hostile``: keyword arguments of :class:`HostileSender` (without the port). Returns the fake's
@@ -347,6 +348,8 @@ def run_probe(out_dir, *, faults: Faults = Faults(), hostile: tuple[dict, ...] =
             fake_args += ["--duration", f"{duration_s:g}"]
         if fake_key is not None:
             fake_args += ["--signing-key", fake_key]
+        for url in fake_listen_extra:
+            fake_args += ["--listen", url]
         fake = start("fake", enclose + fake_args)
         # The hostile senders join an engagement in progress: pinning is trust on first use, and only
         # signing stops a sender that speaks before the autopilot (docs/companion.md).

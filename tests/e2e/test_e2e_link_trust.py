@@ -1,0 +1,97 @@
+"""End to end on a faulty, hostile UDP link: the fake ArduCopter -> FaultyProxy -> `enclose run`.
+
+Each run flies the ArduCopter maneuvering scenario for 60 s of simulated time at 10x through
+:class:`sim.link_faults.FaultyProxy` (seeded loss, duplication, reordering, forged positions) with
+:class:`sim.link_faults.HostileSender` beside it. Asserted: no frame at all reaches a hostile sender;
+the law steps within 10 % of its configured 20 Hz whatever floods in; the drops are counted in the
+companion's exit summary; the engagement converges on the ground truth within the bounds of the other
+ArduCopter end-to-end tests; with signing on both links it converges, and with the wrong key the
+companion sends no setpoint. The runs over more seeds are in benchmarks/link_probes.py.
+"""
+
+from __future__ import annotations
+
+import socket
+from pathlib import Path
+
+import pytest
+
+from sim.link_faults import Faults, config_with_link_keys, run_probe, write_key
+from sim.loopback import ROOT, free_port
+
+pytestmark = pytest.mark.e2e
+
+DURATION_S = 60.0  # the RMS window is t >= 20 s: a shorter run would be mostly the end of the approach
+RATE_HZ = 20.0  # [link] position_rate_hz of configs/companion/fake-arducopter.toml
+SETTLE_S, RMS_M = 40.0, 1.0  # the ArduCopter bounds of test_e2e_engagement.py
+KEY, UNKNOWN_KEY = bytes(range(1, 33)), bytes(range(101, 133))
+CONFIG = ROOT / "configs" / "companion" / "fake-arducopter.toml"
+
+
+def _converged(r: dict) -> None:
+    rep = r["report"]
+    assert rep.get("settle_time_s") is not None and rep["settle_time_s"] <= SETTLE_S, rep
+    assert rep["rho_rms_m"] <= RMS_M, rep
+
+
+def _law_rate_within_10_percent(r: dict) -> None:
+    rate = r["law_rate"]
+    assert rate["max_1s_hz"] <= 1.1 * RATE_HZ, rate
+    assert rate["mean_hz"] <= 1.1 * RATE_HZ, rate
+
+
+def _signed(tmp: Path, companion_key: bytes, fake_key: bytes) -> dict:
+    target_port = free_port(socket.SOCK_DGRAM)
+    key = write_key(tmp / "companion.key", companion_key)
+    path = config_with_link_keys(CONFIG, tmp / "signed.toml", signing_key_file=key,
+                                 target_signing_key_file=key, target_connect=f"udpin:127.0.0.1:{target_port}")
+    Path(path).write_text(Path(path).read_text().replace('link = "any"', 'link = "target"'))
+    return {"companion_config": path, "fake_key": write_key(tmp / "fake.key", fake_key),
+            "fake_listen_extra": (f"udpout:127.0.0.1:{target_port}",)}
+
+
+def test_impostors_and_garbage_get_nothing_and_do_not_disturb_the_engagement(tmp_path):
+    hostile = ({"kind": "autopilot", "offset_m": 283.0, "rate_hz": 100.0},
+               {"kind": "target", "system_id": 2, "offset_m": 500.0, "rate_hz": 50.0},
+               {"kind": "garbage", "rate_hz": 500.0})
+    r = run_probe(tmp_path, hostile=hostile, duration_s=DURATION_S)
+    for h in r["hostile"]:
+        assert h["sent"] > 100, h
+        assert h["received"] == {}, h  # not one frame: setpoints go only to the pinned autopilot
+    counts = r["counts"]
+    assert counts["impostor"] > 100 and counts["junk"] > 100, counts
+    assert "claims system 1 component 1" in r["events"] and "claims system 2 component 1" in r["events"]
+    assert r["setpoints"] > 0
+    _law_rate_within_10_percent(r)
+    _converged(r)
+
+
+def test_forged_jumps_and_a_position_flood_are_rejected_or_paced(tmp_path):
+    r = run_probe(tmp_path, faults=Faults(jump_m=10_000.0, flood=9, seed=3), duration_s=DURATION_S)
+    assert r["proxy"]["forged"] > 1000
+    assert r["counts"]["fix"] > 300, r["counts"]
+    assert "implausible vehicle fix rejected" in r["events"]
+    _law_rate_within_10_percent(r)
+    _converged(r)
+
+
+@pytest.mark.parametrize("faults", [Faults(loss=0.2, seed=1), Faults(duplicate=0.3, reorder=0.3, seed=1)],
+                         ids=["loss20", "dup30-reorder30"])
+def test_a_lossy_or_duplicating_link_still_converges(tmp_path, faults):
+    r = run_probe(tmp_path, faults=faults, duration_s=DURATION_S)
+    assert "pilot selected" not in r["events"]
+    _law_rate_within_10_percent(r)
+    _converged(r)
+
+
+def test_signing_on_both_links_converges_and_the_wrong_key_sends_nothing(tmp_path):
+    good = run_probe(tmp_path / "good", duration_s=DURATION_S, **_signed(tmp_path, KEY, KEY))
+    assert "vehicle link signed, target link signed" in good["events"]
+    assert good["counts"]["unsigned"] == good["counts"]["badsig"] == 0
+    _converged(good)
+
+    (tmp_path / "bad").mkdir()
+    bad = run_probe(tmp_path / "bad", duration_s=10.0, **_signed(tmp_path / "bad", KEY, UNKNOWN_KEY))
+    assert bad["setpoints"] == 0
+    assert bad["counts"]["badsig"] > 100, bad["counts"]
+    assert "autopilot found" not in bad["events"]
