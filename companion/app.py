@@ -794,12 +794,12 @@ class Companion:
                     self._counts["hb"] += 1
                     return
                 self._last_hb = (order, frame)
+            if mtype == "GLOBAL_POSITION_INT":
+                self._on_position(received)  # the vehicle clock observes only the positions it accepts
+                return
             t_boot = time_boot_s(msg)
             if t_boot is not None:
                 self.clock.observe(t_boot, received.receipt_s)
-            if mtype == "GLOBAL_POSITION_INT":
-                self._on_position(received)
-                return
             if mtype == "HEARTBEAT":
                 self._on_heartbeat(received)
                 return
@@ -913,6 +913,7 @@ class Companion:
                 return  # duplicate or out-of-order position: no new information
         if not self._plausible(fix, t):
             return
+        self.clock.observe(t, received.receipt_s)
         vehicle_age = t - self.last_fix_t if self.last_fix_t is not None else 0.0
         self.last_fix, self.last_fix_t = fix, t
         self._watch_rate(t)

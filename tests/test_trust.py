@@ -338,3 +338,17 @@ def test_after_the_vehicle_clock_goes_back_guidance_and_named_values_recover(cop
     late = [r for r in world.companion.rows if 20.0 < r[0] < 30.0]
     assert late, "no guidance step after the clock went back"
     assert len(published) > before + 4 * 15
+
+
+def test_enclose_run_refuses_a_key_file_others_can_read_in_one_line(tmp_path, capsys):
+    from companion.cli import main
+    from sim.link_faults import config_with_link_keys
+    from sim.loopback import ROOT
+
+    _write(tmp_path / "open.key", KEY, 0o644)
+    config = config_with_link_keys(ROOT / "configs" / "companion" / "fake-arducopter.toml",
+                                   tmp_path / "c.toml", signing_key_file="open.key")
+    rc = main(["run", "--config", config, "--connect", "udpin:127.0.0.1:9", "--no-record", "--duration", "1"])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 2 and len(err) == 1
+    assert "signing_key_file" in err[0] and str(tmp_path / "open.key") in err[0] and "chmod 600" in err[0]

@@ -509,6 +509,7 @@ class MavLink:
                     continue
                 if mtype.startswith("UNKNOWN_"):
                     self.counts["junk"] += 1
+                    self._report("junk", None, "frames of unknown message ids dropped (junk); counted")
                     continue
                 if self._pinning and addr is not None and not self._admit(msg, addr):
                     continue
