@@ -96,7 +96,8 @@ def line(name: str, seed: int, r: dict) -> str:
     return (f"{name:<16} seed {seed}  setpoints {f(r['setpoints'], 'd'):>5}  to hostile {to_hostile} "
             f"(frames {heard})  law {f(rate['mean_hz'], '5.1f')} Hz mean, {f(rate['max_1s_hz'], '3.0f')} "
             f"busiest s  settle {f(rep.get('settle_time_s'), '5.1f')} s  "
-            f"RMS {f(rep.get('rho_rms_m'), '5.2f')} m  dropped: {dropped}")
+            f"RMS {f(rep.get('rho_rms_m'), '5.2f')} m (own view after 40 s {f(r['own_rms_m'], '4.2f')} m)  "
+            f"dropped: {dropped}")
 
 
 ALL = ("impostor", "signed-impostor", "target-impostor", "jump", "flood", "garbage", "loss", "dupreorder",

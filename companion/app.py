@@ -740,6 +740,8 @@ class Companion:
         # What the companion itself refused (the links count their own drops).
         self._counts = {"fix": 0, "hb": 0, "dup": 0}
         self._reject_streak_t: float | None = None
+        self._reports: list[tuple[str, int]] = []
+        self._last_fix_en: tuple[Any, float, float] | None = None  # the last accepted fix, east and north
         self._next_arm_request = 0.0
         self._next_status = 0.0
         self._status_window = _Status()
@@ -975,11 +977,13 @@ class Companion:
         if last is None or self.last_fix_t is None or self.frame is None:
             return True
         east, north, _ = self.frame.to_local(fix.lat_deg, fix.lon_deg, fix.alt_msl_m)
-        east0, north0, _ = self.frame.to_local(last.lat_deg, last.lon_deg, last.alt_msl_m)
-        distance = math.hypot(east - east0, north - north0)
+        if self._last_fix_en is None or self._last_fix_en[0] is not last:
+            self._last_fix_en = (last, *self.frame.to_local(last.lat_deg, last.lon_deg, last.alt_msl_m)[:2])
+        distance = math.hypot(east - self._last_fix_en[1], north - self._last_fix_en[2])
         speed = math.hypot(fix.velocity_ned_m_s[0], fix.velocity_ned_m_s[1])
         if self._gate.plausible(t - self.last_fix_t, distance, speed):
             self._reject_streak_t = None
+            self._last_fix_en = (fix, east, north)
             return True
         if self._reject_streak_t is None:
             self._reject_streak_t = t
@@ -1015,8 +1019,10 @@ class Companion:
             self._say(f"position rate back to {self.rate_watch.rate_hz:.1f} Hz", SEVERITY_NOTICE)
 
     def report(self, text: str, severity: int = SEVERITY_WARNING) -> None:
-        """An event from outside the loop (a link's trust decision): logged and sent as STATUSTEXT."""
-        self._say(text, severity)
+        """An event from outside the loop (a link's trust decision): logged and sent as STATUSTEXT at the
+        next :meth:`tick`, so that nothing is sent from inside a link's read."""
+        self._reports.append((text, severity))
+        self._tick_due = -math.inf
 
     def counts(self) -> dict[str, int]:
         """Every drop counter: the links' (bad, junk, unsigned, badsig, impostor) and the companion's own
@@ -1132,6 +1138,8 @@ class Companion:
         receipt = self._last_fix_receipt
         if host_now_s < self._tick_due and (receipt is None or host_now_s - receipt <= self.stale.limit_s):
             return
+        while self._reports:
+            self._say(*self._reports.pop(0))
         if self._heartbeat.due(host_now_s):
             self._send_all(heartbeat_message())
         interval_pending = self.custom_mode is not None and self.intervals.pending

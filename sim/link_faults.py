@@ -46,7 +46,7 @@ class Faults:
     reorder: float = 0.0     # held back until the next datagram or two have gone
     delay_s: float = 0.0     # uniform extra delay in [0, delay_s] of wall time
     jump_m: float = 0.0      # forge a copy of each vehicle position this far east or west (alternately)
-    flood: int = 0           # forge this many extra positions between two real ones (same place, new stamps)
+    flood: int = 0           # forge this many extra positions after each real one (moved along its velocity)
     seed: int = 0
 
 
@@ -111,20 +111,26 @@ class FaultyProxy:
             last, self._last_position = self._last_position, (m.time_boot_ms, m)
             if f.jump_m:
                 sign = 1.0 if (m.time_boot_ms // 50) % 2 else -1.0
-                dlon = sign * f.jump_m / (111_320.0 * math.cos(math.radians(m.lat * 1e-7)))
-                out.append(self._position(m, m.time_boot_ms + 25, m.lon + int(round(dlon * 1e7))))
+                out.append(self._position(m, m.time_boot_ms + 25, 0.0, sign * f.jump_m))
             if f.flood and last is not None:
+                # Plausible and right: the vehicle moved along its reported velocity to each new stamp.
                 gap = m.time_boot_ms - last[0]
                 for k in range(1, f.flood + 1):
-                    t_ms = m.time_boot_ms + (k * gap) // (f.flood + 1)
-                    if t_ms > m.time_boot_ms:
-                        out.append(self._position(m, t_ms, m.lon))
+                    dt_ms = (k * gap) // (f.flood + 1)
+                    if dt_ms > 0:
+                        dt_s = units.ms_to_s(dt_ms)
+                        out.append(self._position(m, m.time_boot_ms + dt_ms, units.cm_s_to_m_s(m.vx) * dt_s,
+                                                  units.cm_s_to_m_s(m.vy) * dt_s))
         self.counts["forged"] += len(out)
         return out
 
-    def _position(self, m, time_boot_ms: int, lon: int) -> bytes:
+    def _position(self, m, time_boot_ms: int, north_m: float, east_m: float) -> bytes:
+        """``m`` moved ``north_m``, ``east_m`` and stamped ``time_boot_ms``."""
+        here = GeodeticPoint(units.deg_e7_to_deg(m.lat), units.deg_e7_to_deg(m.lon), units.mm_to_m(m.alt))
+        p = LocalFrame(here).to_geodetic(east_m, north_m, 0.0)
         msg = mavlink.MAVLink_global_position_int_message(
-            time_boot_ms, m.lat, lon, m.alt, m.relative_alt, m.vx, m.vy, m.vz, m.hdg)
+            time_boot_ms, units.deg_to_deg_e7(p.lat_deg), units.deg_to_deg_e7(p.lon_deg), m.alt,
+            m.relative_alt, m.vx, m.vy, m.vz, m.hdg)
         return bytes(msg.pack(self._forger))
 
     # ----- the loop
@@ -388,12 +394,15 @@ def run_probe(out_dir, *, faults: Faults = Faults(), hostile: tuple[dict, ...] =
     rows = []
     if (out / "guidance.csv").exists():
         with open(out / "guidance.csv", newline="") as fh:
-            rows = [{"t": float(r["t"])} for r in csv.DictReader(fh)]
+            rows = [{"t": float(r["t"]), "rho": float(r["rho"])} for r in csv.DictReader(fh)]
+    late = [r["rho"] ** 2 for r in rows if r["t"] >= 40.0]
     return {
         "report": json.loads(report.read_text()) if report.exists() else {},
         "setpoints": setpoints,
         "counts": counts,
         "law_rate": law_rate(rows),
+        # the companion's own view: RMS of its rho (guidance CSV) over t >= 40 s
+        "own_rms_m": math.sqrt(sum(late) / len(late)) if late else None,
         "hostile": [{"kind": s.kind, "sent": s.sent, "received": dict(s.received),
                      "setpoints_received": s.setpoints_received} for s in senders],
         "proxy": dict(proxy.counts),

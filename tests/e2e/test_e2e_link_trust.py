@@ -88,7 +88,11 @@ def test_signing_on_both_links_converges_and_the_wrong_key_sends_nothing(tmp_pat
     good = run_probe(tmp_path / "good", duration_s=DURATION_S, **_signed(tmp_path, KEY, KEY))
     assert "vehicle link signed, target link signed" in good["events"]
     assert good["counts"]["unsigned"] == good["counts"]["badsig"] == 0
-    _converged(good)
+    # The target on a link of its own is stamped against a vehicle clock that arrives through the proxy:
+    # the bounds of the separate-target test of test_e2e_engagement.py (truth RMS < 2 m; the companion's
+    # own view < 0.5 m after 40 s).
+    rep = good["report"]
+    assert rep["rho_rms_m"] < 2.0 and good["own_rms_m"] < 0.5, (rep, good["own_rms_m"])
 
     (tmp_path / "bad").mkdir()
     bad = run_probe(tmp_path / "bad", duration_s=10.0, **_signed(tmp_path / "bad", KEY, UNKNOWN_KEY))
