@@ -1027,12 +1027,15 @@ class Companion:
     def counts(self) -> dict[str, int]:
         """Every drop counter: the links' (bad, junk, unsigned, badsig, impostor) and the companion's own
         (fix: implausible vehicle fixes, hb: duplicate or out-of-order heartbeats, dup: duplicate or
-        out-of-order positions, tgt: target messages refused by the target path)."""
+        out-of-order positions, tgt: the target from another source than the locked one, tgtfix: target
+        fixes rejected by a target estimator's gate)."""
         out = dict.fromkeys(("bad", "junk", "unsigned", "badsig", "impostor"), 0)
         if self._link_counts is not None:
             out.update(self._link_counts())
         out.update(self._counts)
         out["tgt"] = self.tracker.foreign  # the target from another source than the one it is locked to
+        estimator = getattr(self.tracker, "estimator", None)  # a target estimator's outlier gate, if any
+        out["tgtfix"] = int(getattr(estimator, "rejected", 0))
         return out
 
     def summary(self) -> str:
