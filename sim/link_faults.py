@@ -53,8 +53,10 @@ class Faults:
 class FaultyProxy:
     """UDP proxy: autopilot -> ``port`` -> companion at ``companion_port``, and the replies back."""
 
-    def __init__(self, companion_port: int, faults: Faults, vehicle_sysid: int = 1) -> None:
+    def __init__(self, companion_port: int, faults: Faults, vehicle_sysid: int = 1,
+                 speedup: float = 1.0) -> None:
         self.faults = faults
+        self.speedup = speedup  # simulated seconds per wall second: forged positions go out at their time
         self.companion = ("127.0.0.1", companion_port)
         self.vehicle_sysid = vehicle_sysid
         self.rng = random.Random(faults.seed)
@@ -100,7 +102,8 @@ class FaultyProxy:
         self._n += 1
         heapq.heappush(self._queue, (at, self._n, sock, dest, data))
 
-    def _forgeries(self, data: bytes) -> list[bytes]:
+    def _forgeries(self, data: bytes) -> list[tuple[float, bytes]]:
+        """Forged positions with their wall-clock delay after the real one they are made from."""
         f = self.faults
         if not (f.jump_m or f.flood):
             return []
@@ -111,7 +114,8 @@ class FaultyProxy:
             last, self._last_position = self._last_position, (m.time_boot_ms, m)
             if f.jump_m:
                 sign = 1.0 if (m.time_boot_ms // 50) % 2 else -1.0
-                out.append(self._position(m, m.time_boot_ms + 25, 0.0, sign * f.jump_m))
+                forged = self._position(m, m.time_boot_ms + 25, 0.0, sign * f.jump_m)
+                out.append((0.025 / self.speedup, forged))
             if f.flood and last is not None:
                 # Plausible and right: the vehicle moved along its reported velocity to each new stamp.
                 gap = m.time_boot_ms - last[0]
@@ -119,8 +123,9 @@ class FaultyProxy:
                     dt_ms = (k * gap) // (f.flood + 1)
                     if dt_ms > 0:
                         dt_s = units.ms_to_s(dt_ms)
-                        out.append(self._position(m, m.time_boot_ms + dt_ms, units.cm_s_to_m_s(m.vx) * dt_s,
-                                                  units.cm_s_to_m_s(m.vy) * dt_s))
+                        forged = self._position(m, m.time_boot_ms + dt_ms, units.cm_s_to_m_s(m.vx) * dt_s,
+                                                units.cm_s_to_m_s(m.vy) * dt_s)
+                        out.append((dt_s / self.speedup, forged))
         self.counts["forged"] += len(out)
         return out
 
@@ -151,8 +156,9 @@ class FaultyProxy:
                 if sock is self.up:
                     self.autopilot = addr
                     self._schedule(0, self.down, self.companion, data)
-                    for forged in self._forgeries(data):
-                        self._push(time.monotonic(), self.down, self.companion, forged)
+                    now = time.monotonic()
+                    for delay_s, forged in self._forgeries(data):
+                        self._push(now + delay_s, self.down, self.companion, forged)
                 elif self.autopilot is not None:
                     self._schedule(1, self.up, self.autopilot, data)
             now = time.monotonic()
@@ -324,7 +330,7 @@ def run_probe(out_dir, *, faults: Faults = Faults(), hostile: tuple[dict, ...] =
     enclose = [sys.executable, "-m", "companion.cli"]
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     companion_port = free_port(socket.SOCK_DGRAM)
-    proxy = FaultyProxy(companion_port, faults)
+    proxy = FaultyProxy(companion_port, faults, speedup=speedup)
     senders: list[HostileSender] = []
     procs: list[subprocess.Popen] = []
     files = []

@@ -152,9 +152,10 @@ class SequenceOrder:
 class StepPacer:
     """At most one law step per period of vehicle time, on a fixed grid (so the mean rate never exceeds it).
 
-    A position is stepped when it is no earlier than half a period before the next grid instant and a
-    quarter period after the last step (the autopilot's own scheduling jitters its stamps); a loop that
-    fell a period behind restarts the grid. Over any span ``T`` at most ``T / period + 1`` steps are taken.
+    A position is stepped when it is no earlier than half a period before the next grid instant and
+    0.6 period after the last step (the autopilot's own scheduling jitters its stamps, and two steps in
+    one burst of positions would halve the useful rate); a loop that fell a period behind restarts the
+    grid. Over any span ``T`` at most ``T / period + 1`` steps are taken.
     """
 
     __slots__ = ("period_s", "_due", "_last")
@@ -169,7 +170,7 @@ class StepPacer:
 
     def due(self, t_s: float) -> bool:
         due, period = self._due, self.period_s
-        if due is not None and (t_s < due - 0.5 * period or t_s - self._last < 0.25 * period):
+        if due is not None and (t_s < due - 0.5 * period or t_s - self._last < 0.6 * period):
             return False
         late = due is None or t_s - due >= period
         self._due = t_s + period if late else due + period
