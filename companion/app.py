@@ -1001,7 +1001,7 @@ class Companion:
         return False
 
     def _watch_rate(self, t: float) -> None:
-        if self.intervals.pending:
+        if self.intervals.queued(mavlink2.MAVLINK_MSG_ID_GLOBAL_POSITION_INT):
             return  # the requested rate is not in force yet
         was_low = self.rate_watch.low
         low = self.rate_watch.update(t)

@@ -352,3 +352,24 @@ def test_enclose_run_refuses_a_key_file_others_can_read_in_one_line(tmp_path, ca
     err = capsys.readouterr().err.strip().splitlines()
     assert rc == 2 and len(err) == 1
     assert "signing_key_file" in err[0] and str(tmp_path / "open.key") in err[0] and "chmod 600" in err[0]
+
+
+def test_the_target_is_locked_to_its_first_source(copter_config):  # noqa: F811
+    world = _Sequenced(copter_config)
+    world.run(20.0)
+    before = len(world.companion.rows)
+    for _ in range(20):  # the target's system id from another component, 500 m away
+        world.deliver(world.position_message(world.tx + 500.0, world.ty, world.tgamma, world.tv, 10.0), 2, 7)
+    world.run(25.0)
+    assert world.companion.counts()["tgt"] == 20
+    assert any("locked to system 2 component 1" in text for text in world.statustexts())
+    assert max(r[9] for r in world.companion.rows[before:]) < 60.0  # range: the impostor was never used
+
+
+def test_a_low_position_rate_is_reported_and_flagged(copter_config):  # noqa: F811
+    world = _Sequenced(copter_config)
+    world.run(20.0, period_s=0.1)  # 10 Hz against the 20 Hz requested; the requests are never ACKed
+    texts = world.statustexts()
+    assert any("not acknowledged after 10 requests" in text for text in texts)
+    assert any("position rate 10.0 Hz, below 70 % of the 20 Hz requested" in text for text in texts)
+    assert "RATE LOW" in world.companion.status_line(20.0)

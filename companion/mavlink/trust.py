@@ -233,6 +233,10 @@ class IntervalRequests:
     def pending(self) -> bool:
         return bool(self._queue)
 
+    def queued(self, message_id: int) -> bool:
+        """True while a request for ``message_id`` waits for its ACK (or its turn)."""
+        return any(r.message_id == message_id for r in self._queue)
+
     @property
     def next_s(self) -> float:
         return self._next_s if self._queue else math.inf
