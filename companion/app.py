@@ -1025,11 +1025,12 @@ class Companion:
         self._tick_due = -math.inf
 
     def counts(self) -> dict[str, int]:
-        """Every drop counter: the links' (bad, junk, unsigned, badsig, impostor) and the companion's own
-        (fix: implausible vehicle fixes, hb: duplicate or out-of-order heartbeats, dup: duplicate or
-        out-of-order positions, tgt: the target from another source than the locked one, tgtfix: target
-        fixes rejected by a target estimator's gate)."""
-        out = dict.fromkeys(("bad", "junk", "unsigned", "badsig", "impostor"), 0)
+        """Every drop counter: the links' (bad, junk, unsigned, badsig, impostor, other: another party's
+        frames on a link of one party) and the companion's own (fix: implausible vehicle fixes, hb:
+        duplicate or out-of-order heartbeats, dup: duplicate or out-of-order positions, tgt: the target
+        from another source than the locked one, tgtfix: target fixes rejected by a target estimator's
+        gate)."""
+        out = dict.fromkeys(("bad", "junk", "unsigned", "badsig", "impostor", "other"), 0)
         if self._link_counts is not None:
             out.update(self._link_counts())
         out.update(self._counts)

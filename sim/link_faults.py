@@ -404,6 +404,7 @@ def run_probe(out_dir, *, faults: Faults = Faults(), hostile: tuple[dict, ...] =
     late = [r["rho"] ** 2 for r in rows if r["t"] >= 40.0]
     return {
         "report": json.loads(report.read_text()) if report.exists() else {},
+        "replay": _replay(out / "record" / "companion.tlog"),
         "setpoints": setpoints,
         "counts": counts,
         "law_rate": law_rate(rows),
@@ -414,3 +415,22 @@ def run_probe(out_dir, *, faults: Faults = Faults(), hostile: tuple[dict, ...] =
         "proxy": dict(proxy.counts),
         "events": events,
     }
+
+
+def _replay(tlog) -> dict | None:
+    """``enclose replay --json`` of a record (None if there is none): the setpoints it reproduces."""
+    import contextlib
+    import io
+    import json
+
+    from companion.cli import main
+
+    if not tlog.exists():
+        return None
+    out = io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(io.StringIO()):
+        rc = main(["replay", str(tlog), "--json"])
+    if rc != 0:
+        return None
+    r = json.loads(out.getvalue())
+    return {k: r.get(k) for k in ("setpoints_recorded", "setpoints_matched", "max_setpoint_rel_diff")}

@@ -121,15 +121,21 @@ def run(args) -> int:
     try:
         try:
             ids = dict(system_id=link_cfg.system_id, component_id=link_cfg.component_id)
+            # With a separate target link each link carries one party (the target's system there, and not on
+            # the vehicle link when the target is taken from its own link only): a record then says by the
+            # system id which link a frame came in on, as replay assumes.
+            split = bool(link_cfg.target_connect) and config.target.kind != "adsb"
+            target_only = frozenset({config.target.system_id}) if split else None
+            vehicle_drop = target_only if split and config.target.link == "target" else frozenset()
             vehicle = MavLink(link_cfg.connect, name="vehicle", peer_system_id=link_cfg.vehicle_system_id,
                               peer_component_id=link_cfg.vehicle_component_id, signing_key=vehicle_key,
-                              signing_link_id=0, **ids)
+                              signing_link_id=0, drop_systems=vehicle_drop, **ids)
             target = None
             if link_cfg.target_connect:
                 # The target's own link answers (our HEARTBEAT) only the target's pinned address.
                 target = MavLink(link_cfg.target_connect, name="target",
                                  peer_system_id=config.target.system_id, pin_by_heartbeat=False,
-                                 signing_key=target_key, signing_link_id=1, **ids)
+                                 signing_key=target_key, signing_link_id=1, only_systems=target_only, **ids)
         except LinkError as exc:
             raise UserError(str(exc)) from None
         links = LinkSet(vehicle, target)

@@ -399,6 +399,10 @@ class MavLink:
         address on a listening UDP link (see the module docstring).
     pin_by_heartbeat : bool
         Pin the peer by its first HEARTBEAT only (an autopilot); else by its first frame (a target).
+    only_systems, drop_systems : sets of system ids
+        Pass on only frames of ``only_systems`` (if given) and none of ``drop_systems``; the others are
+        counted as ``other``. With a separate target link each link then carries one party, which is
+        what a replay assumes (a telemetry log does not say which link a frame came in on).
     signing_key : bytes or None
         MAVLink 2 signing secret (32 bytes): sign everything sent, accept only frames signed with it.
     signing_link_id : int
@@ -409,19 +413,23 @@ class MavLink:
         Receives one line per new kind of trouble (an impostor's address, the first unsigned frame...).
     """
 
-    COUNTERS = ("bad", "junk", "unsigned", "badsig", "impostor")
+    COUNTERS = ("bad", "junk", "unsigned", "badsig", "impostor", "other")
 
     def __init__(self, url: str, *, name: str = "vehicle", system_id: int = 1,
                  component_id: int = MAV_COMP_ID_ONBOARD_COMPUTER, peer_system_id: int = 1,
                  peer_component_id: int = MAV_COMP_ID_AUTOPILOT1, signing_key: bytes | None = None,
                  signing_link_id: int = 0, connect_timeout_s: float = 10.0,
                  clock: Callable[[], float] = time.monotonic,
-                 on_event: Callable[[str], None] | None = None, pin_by_heartbeat: bool = True) -> None:
+                 on_event: Callable[[str], None] | None = None, pin_by_heartbeat: bool = True,
+                 only_systems: frozenset[int] | None = None,
+                 drop_systems: frozenset[int] = frozenset()) -> None:
         self.spec = parse_connection(url)
         self.name = name
         self.peer_system_id = peer_system_id
         self.peer_ids = (peer_system_id, peer_component_id)
         self.pin_by_heartbeat = pin_by_heartbeat
+        self.only_systems = only_systems
+        self.drop_systems = drop_systems
         self.clock = clock
         self.on_event = on_event
         self._transport = _open_transport(self.spec, connect_timeout_s)
@@ -513,6 +521,12 @@ class MavLink:
                     continue
                 if self._pinning and addr is not None and not self._admit(msg, addr):
                     continue
+                if self.only_systems is not None or self.drop_systems:
+                    system = msg.get_srcSystem()
+                    if (self.only_systems is not None and system not in self.only_systems) \
+                            or system in self.drop_systems:
+                        self.counts["other"] += 1
+                        continue
                 self.messages_received += 1
                 out.append(Received(msg, receipt, self.name))
         return out

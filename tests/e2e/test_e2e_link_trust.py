@@ -4,9 +4,10 @@ Each run flies the ArduCopter maneuvering scenario for 60 s of simulated time at
 :class:`sim.link_faults.FaultyProxy` (seeded loss, duplication, reordering, forged positions) with
 :class:`sim.link_faults.HostileSender` beside it. Asserted: no frame at all reaches a hostile sender;
 the law steps within 10 % of its configured 20 Hz whatever floods in; the drops are counted in the
-companion's exit summary; the engagement converges on the ground truth within the bounds of the other
-ArduCopter end-to-end tests; with signing on both links it converges, and with the wrong key the
-companion sends no setpoint. The runs over more seeds are in benchmarks/link_probes.py.
+companion's exit summary; its record replays bit for bit; the engagement converges on the ground truth
+within the bounds of the other ArduCopter end-to-end tests; with signing on both links it converges, and
+with the wrong key the companion sends no setpoint. The runs over more seeds are in
+benchmarks/link_probes.py.
 """
 
 from __future__ import annotations
@@ -28,7 +29,14 @@ KEY, UNKNOWN_KEY = bytes(range(1, 33)), bytes(range(101, 133))
 CONFIG = ROOT / "configs" / "companion" / "fake-arducopter.toml"
 
 
+def _replayed_bit_for_bit(r: dict) -> None:
+    rp = r["replay"]
+    assert rp is not None and rp["setpoints_recorded"] == r["setpoints"] == rp["setpoints_matched"], rp
+    assert rp["setpoints_recorded"] == 0 or rp["max_setpoint_rel_diff"] <= 1e-9, rp
+
+
 def _converged(r: dict) -> None:
+    _replayed_bit_for_bit(r)
     rep = r["report"]
     assert rep.get("settle_time_s") is not None and rep["settle_time_s"] <= SETTLE_S, rep
     assert rep["rho_rms_m"] <= RMS_M, rep
@@ -93,6 +101,7 @@ def test_signing_on_both_links_converges_and_the_wrong_key_sends_nothing(tmp_pat
     # own view < 0.5 m after 40 s).
     rep = good["report"]
     assert rep["rho_rms_m"] < 2.0 and good["own_rms_m"] < 0.5, (rep, good["own_rms_m"])
+    _replayed_bit_for_bit(good)
 
     (tmp_path / "bad").mkdir()
     bad = run_probe(tmp_path / "bad", duration_s=10.0, **_signed(tmp_path / "bad", KEY, UNKNOWN_KEY))
