@@ -113,6 +113,14 @@ CSV_COLUMNS = (
 
 _RECEIPT_COLUMN, _SENT_COLUMN = CSV_COLUMNS.index("receipt_s"), CSV_COLUMNS.index("sent_s")
 
+# Accepted ranges of the physical quantities of a companion configuration: beyond them a value is a typo
+# or a unit mistake (a fixed wing at 200 m/s, 10 g of lateral acceleration, a stream at 100 Hz).
+MAX_RATE_HZ = 100.0
+MAX_SPEED_M_S = 200.0
+MAX_CLIMB_RATE_M_S = 50.0
+MAX_LATERAL_ACCEL_M_S2 = 100.0
+MAX_TIME_S = 600.0
+
 # ====================================================================================================
 # Configuration
 # ====================================================================================================
@@ -228,8 +236,10 @@ def _parse_link(t: Table) -> LinkConfig:
         component_id=t.integer("component_id", d.component_id, minimum=1),
         vehicle_system_id=t.integer("vehicle_system_id", d.vehicle_system_id, minimum=1),
         vehicle_component_id=t.integer("vehicle_component_id", d.vehicle_component_id, minimum=1),
-        position_rate_hz=t.number("position_rate_hz", d.position_rate_hz, positive=True),
-        heartbeat_rate_hz=t.number("heartbeat_rate_hz", d.heartbeat_rate_hz, positive=True),
+        position_rate_hz=t.number("position_rate_hz", d.position_rate_hz, positive=True,
+                                  maximum=MAX_RATE_HZ, unit="Hz"),
+        heartbeat_rate_hz=t.number("heartbeat_rate_hz", d.heartbeat_rate_hz, positive=True,
+                                   maximum=MAX_RATE_HZ, unit="Hz"),
     )
     t.done()
     for key in ("system_id", "component_id", "vehicle_system_id", "vehicle_component_id"):
@@ -242,8 +252,6 @@ def _parse_link(t: Table) -> LinkConfig:
                 parse_connection(url)
             except LinkError as exc:
                 raise ConfigError(f"{t.where}.{key}: {exc}") from None
-    if cfg.position_rate_hz > 200.0:
-        raise ConfigError(f"{t.where}.position_rate_hz: at most 200 Hz, got {cfg.position_rate_hz}")
     return cfg
 
 
@@ -252,14 +260,17 @@ def _parse_vehicle(t: Table) -> VehicleConfig:
     cfg = VehicleConfig(
         profile=t.string("profile", d.profile, choices=tuple(PROFILES)),
         control_mode=t.string("control_mode", d.control_mode, choices=CONTROL_MODES),
-        speed_m_s=t.number("speed_m_s", d.speed_m_s, positive=True),
-        min_speed_m_s=t.number("min_speed_m_s", d.min_speed_m_s, positive=True),
+        speed_m_s=t.number("speed_m_s", d.speed_m_s, positive=True, maximum=MAX_SPEED_M_S, unit="m/s"),
+        min_speed_m_s=t.number("min_speed_m_s", d.min_speed_m_s, positive=True, maximum=MAX_SPEED_M_S,
+                               unit="m/s"),
         max_course_lead_deg=t.number("max_course_lead_deg", d.max_course_lead_deg, positive=True),
         altitude_hold=t.boolean("altitude_hold", d.altitude_hold),
-        altitude_gain_per_s=t.number("altitude_gain_per_s", d.altitude_gain_per_s, minimum=0.0),
-        max_climb_rate_m_s=t.number("max_climb_rate_m_s", d.max_climb_rate_m_s, minimum=0.0),
+        altitude_gain_per_s=t.number("altitude_gain_per_s", d.altitude_gain_per_s, minimum=0.0,
+                                     maximum=10.0, unit="1/s"),
+        max_climb_rate_m_s=t.number("max_climb_rate_m_s", d.max_climb_rate_m_s, minimum=0.0,
+                                    maximum=MAX_CLIMB_RATE_M_S, unit="m/s"),
         lateral_accel_limit_m_s2=t.number("lateral_accel_limit_m_s2", d.lateral_accel_limit_m_s2,
-                                          positive=True),
+                                          positive=True, maximum=MAX_LATERAL_ACCEL_M_S2, unit="m/s^2"),
         cruise_thrust=t.number("cruise_thrust", d.cruise_thrust, minimum=0.0),
         pitch_trim_deg=t.number("pitch_trim_deg", d.pitch_trim_deg),
     )
@@ -281,7 +292,7 @@ def _parse_target(t: Table) -> TargetSourceConfig:
         icao_address=t.integer("icao_address", d.icao_address, minimum=0),
         link=t.string("link", d.link, choices=("any", "vehicle", "target")),
         filter_theta=t.number("filter_theta", d.filter_theta, positive=True),
-        reset_gap_s=t.number("reset_gap_s", d.reset_gap_s, positive=True),
+        reset_gap_s=t.number("reset_gap_s", d.reset_gap_s, positive=True, maximum=MAX_TIME_S, unit="s"),
     )
     t.done()
     try:
@@ -295,9 +306,9 @@ def _parse_engage(t: Table) -> EngageConfig:
     cfg = EngageConfig(
         engage=t.boolean("engage", d.engage),
         arm=t.boolean("arm", d.arm),
-        confirm_s=t.number("confirm_s", d.confirm_s, minimum=0.0),
-        retry_s=t.number("retry_s", d.retry_s, positive=True),
-        max_attempts=t.integer("max_attempts", d.max_attempts, minimum=1),
+        confirm_s=t.number("confirm_s", d.confirm_s, minimum=0.0, maximum=MAX_TIME_S, unit="s"),
+        retry_s=t.number("retry_s", d.retry_s, positive=True, maximum=MAX_TIME_S, unit="s"),
+        max_attempts=t.integer("max_attempts", d.max_attempts, minimum=1, maximum=1000),
     )
     t.done()
     return cfg
@@ -306,7 +317,7 @@ def _parse_engage(t: Table) -> EngageConfig:
 def _parse_stale(t: Table) -> StaleConfig:
     d = StaleConfig()
     cfg = StaleConfig(
-        limit_s=t.number("limit_s", d.limit_s, positive=True),
+        limit_s=t.number("limit_s", d.limit_s, positive=True, maximum=MAX_TIME_S, unit="s"),
         action=t.string("action", d.action, choices=("default", "autopilot_timeout", "safe_command")),
     )
     t.done()
@@ -316,7 +327,8 @@ def _parse_stale(t: Table) -> StaleConfig:
 def _parse_log(t: Table) -> LogConfig:
     d = LogConfig()
     cfg = LogConfig(
-        status_period_s=t.number("status_period_s", d.status_period_s, positive=True),
+        status_period_s=t.number("status_period_s", d.status_period_s, positive=True, maximum=MAX_TIME_S,
+                                 unit="s"),
         record=t.boolean("record", d.record),
         dir=t.string("dir", d.dir),
         folder=t.string("folder", d.folder),
@@ -330,8 +342,13 @@ def _parse_log(t: Table) -> LogConfig:
         if not getattr(cfg, key):
             raise ConfigError(f"{t.where}.{key}: must not be empty")
     for key in ("tlog", "csv", "events"):
-        if "/" in getattr(cfg, key):
+        if "/" in getattr(cfg, key) or "\\" in getattr(cfg, key) or getattr(cfg, key) in (".", ".."):
             raise ConfigError(f"{t.where}.{key}: a file name inside the engagement folder, not a path")
+    # The engagement folder stays inside [log] dir, whatever the start time formats to.
+    folder = Path(cfg.folder)
+    if folder.is_absolute() or ".." in folder.parts or "\\" in cfg.folder:
+        raise ConfigError(f"{t.where}.folder: {cfg.folder!r} leaves the run folder [log] dir; give a name "
+                          "(strftime pattern) inside it, without '..' or a leading '/'")
     if cfg.named_value_hz > 10.0:
         raise ConfigError(f"{t.where}.named_value_hz: at most 10 Hz (a ground-station plot), "
                           f"got {cfg.named_value_hz}")
@@ -349,7 +366,8 @@ def parse_companion_config(root: Table, name: str) -> CompanionConfig:
     origin = None
     if "origin" in root:
         o = root.table("origin")
-        origin = GeodeticPoint(o.number("lat_deg"), o.number("lon_deg"), o.number("alt_m", 0.0))
+        origin = GeodeticPoint(o.number("lat_deg"), o.number("lon_deg"),
+                               o.number("alt_m", 0.0, minimum=-1000.0, maximum=20_000.0, unit="m"))
         o.done()
         if not (-90.0 < origin.lat_deg < 90.0 and -180.0 <= origin.lon_deg <= 180.0):
             raise ConfigError(f"{o.where}: origin out of range: {origin}")

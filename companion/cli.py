@@ -30,8 +30,15 @@ SUBCOMMANDS = (
 )
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse with its usage errors on one line (the usage is one ``--help`` away)."""
+
+    def error(self, message: str):
+        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = _Parser(
         prog="enclose",
         description="Robust near-optimal target enclosing guidance (Sinha and Nanavati).",
     )
@@ -49,6 +56,11 @@ def main(argv: list[str] | None = None) -> int:
         return int(args.func(args) or 0)
     except (ConfigError, UserError) as exc:
         print(f"enclose {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+    except OSError as exc:
+        # A file or device the command was pointed at that cannot be used: the user's to fix, in one line.
+        where = f"{exc.filename}: " if exc.filename else ""
+        print(f"enclose {args.command}: error: {where}{exc.strerror or exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print(f"enclose {args.command}: interrupted", file=sys.stderr)

@@ -20,7 +20,16 @@ from typing import Any
 from companion.guidance.law import LawParams
 from companion.guidance.reference import Reference, ReferenceError, SinusoidTerm, SumOfSinusoids
 
-__all__ = ["ConfigError", "Table", "read_toml", "parse_law", "parse_reference", "parse_terms"]
+__all__ = ["ConfigError", "Table", "read_toml", "parse_law", "parse_reference", "parse_terms",
+           "R_D_MIN_M", "R_D_MAX_M", "OMEGA_MAX_RAD_S", "A_MAX_LIMIT_M_S2"]
+
+# Physical bounds of the shared tables. A value outside them is a typo or a unit mistake, never a
+# configuration to fly: the desired range of an enclosing engagement (1 m to 100 km), the frequency of a
+# reference or maneuver term (a period of 0.06 s or longer), the saturation limit of the law (about 100 g).
+R_D_MIN_M = 1.0
+R_D_MAX_M = 100_000.0
+OMEGA_MAX_RAD_S = 100.0
+A_MAX_LIMIT_M_S2 = 1000.0
 
 
 class ConfigError(ValueError):
@@ -49,17 +58,28 @@ class Table:
         return default
 
     def number(self, key: str, default: float | None = None, *, required: bool = False,
-               minimum: float | None = None, positive: bool = False) -> float:
+               minimum: float | None = None, positive: bool = False, maximum: float | None = None,
+               unit: str = "") -> float:
+        """A finite number; ``positive``: > 0; ``minimum`` / ``maximum``: inclusive bounds (in ``unit``)."""
         value = self._get(key, default, required or default is None)
         if isinstance(value, bool) or not isinstance(value, int | float):
             raise ConfigError(f"{self.where}.{key}: expected a number, got {value!r}")
-        value = float(value)
-        if not math.isfinite(value):
-            raise ConfigError(f"{self.where}.{key}: must be finite, got {value!r}")
-        if positive and not value > 0:
-            raise ConfigError(f"{self.where}.{key}: must be > 0, got {value!r}")
-        if minimum is not None and value < minimum:
-            raise ConfigError(f"{self.where}.{key}: must be >= {minimum}, got {value!r}")
+        try:
+            value = float(value)
+        except OverflowError:  # a TOML integer beyond the range of a double
+            value = math.inf
+        low_ok = (value > 0 if positive else True) and (minimum is None or value >= minimum)
+        if not math.isfinite(value) or not low_ok or (maximum is not None and value > maximum):
+            bounds = []
+            if positive and (minimum is None or minimum <= 0):
+                bounds.append("> 0")
+            elif minimum is not None:
+                bounds.append(f">= {minimum:g}")
+            if maximum is not None:
+                bounds.append(f"<= {maximum:g}")
+            accepted = " and ".join(bounds) if bounds else "finite"
+            suffix = f" {unit}" if unit and bounds else ""
+            raise ConfigError(f"{self.where}.{key}: must be {accepted}{suffix}, got {value!r}")
         return value
 
     def string(self, key: str, default: str | None = None, *, choices: tuple[str, ...] = ()) -> str:
@@ -76,12 +96,15 @@ class Table:
             raise ConfigError(f"{self.where}.{key}: expected true or false, got {value!r}")
         return value
 
-    def integer(self, key: str, default: int | None = None, *, minimum: int | None = None) -> int:
+    def integer(self, key: str, default: int | None = None, *, minimum: int | None = None,
+                maximum: int | None = None) -> int:
         value = self._get(key, default, default is None)
         if isinstance(value, bool) or not isinstance(value, int):
             raise ConfigError(f"{self.where}.{key}: expected an integer, got {value!r}")
         if minimum is not None and value < minimum:
             raise ConfigError(f"{self.where}.{key}: must be >= {minimum}, got {value!r}")
+        if maximum is not None and value > maximum:
+            raise ConfigError(f"{self.where}.{key}: must be <= {maximum}, got {value!r}")
         return value
 
     def numbers(self, key: str, length: int, default: tuple[float, ...] | None = None) -> tuple[float, ...]:
@@ -119,23 +142,41 @@ class Table:
 
 
 def read_toml(path: str | Path) -> Table:
+    """The top table of a TOML file; every way the file can be unusable is a :class:`ConfigError`."""
     path = Path(path)
     try:
         with path.open("rb") as fh:
             data = tomllib.load(fh)
     except FileNotFoundError:
         raise ConfigError(f"{path}: no such configuration file") from None
+    except IsADirectoryError:
+        raise ConfigError(f"{path}: is a folder, not a configuration file") from None
+    except UnicodeDecodeError as exc:
+        raise ConfigError(f"{path}: not a text file in UTF-8 (byte {exc.start}); TOML files are UTF-8") \
+            from None
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"{path}: not valid TOML: {exc}") from None
+    except OSError as exc:
+        raise ConfigError(f"{path}: cannot read the configuration: {exc.strerror or exc}") from None
+    except RecursionError:
+        raise ConfigError(f"{path}: not valid TOML: nested too deeply") from None
     return Table(data, str(path))
 
 
-def parse_terms(table: Table, sin_key: str, cos_key: str) -> tuple[SinusoidTerm, ...]:
+def parse_terms(table: Table, sin_key: str, cos_key: str, *, max_coeff: float | None = None,
+                unit: str = "") -> tuple[SinusoidTerm, ...]:
+    """``terms = [{omega_rad_s, SIN_KEY, COS_KEY}, ...]``.
+
+    ``|omega| <= OMEGA_MAX_RAD_S``; ``|coefficient| <= max_coeff`` when given.
+    """
     terms = []
+    low = -max_coeff if max_coeff is not None else None
     for term in table.tables("terms"):
         terms.append(
             SinusoidTerm(
-                term.number("omega_rad_s"), term.number(sin_key, 0.0), term.number(cos_key, 0.0)
+                term.number("omega_rad_s", minimum=-OMEGA_MAX_RAD_S, maximum=OMEGA_MAX_RAD_S, unit="rad/s"),
+                term.number(sin_key, 0.0, minimum=low, maximum=max_coeff, unit=unit),
+                term.number(cos_key, 0.0, minimum=low, maximum=max_coeff, unit=unit),
             )
         )
         term.done()
@@ -143,9 +184,22 @@ def parse_terms(table: Table, sin_key: str, cos_key: str) -> tuple[SinusoidTerm,
 
 
 def parse_reference(table: Table) -> Reference:
-    """``[reference]``: ``r_d(t) = constant_m + sum of terms`` (``omega_rad_s``, ``sin_m``, ``cos_m``)."""
-    signal = SumOfSinusoids(table.number("constant_m", positive=True), parse_terms(table, "sin_m", "cos_m"))
+    """``[reference]``: ``r_d(t) = constant_m + sum of terms`` (``omega_rad_s``, ``sin_m``, ``cos_m``).
+
+    ``r_d`` stays within :data:`R_D_MIN_M` .. :data:`R_D_MAX_M` at all times.
+    """
+    constant = table.number("constant_m", minimum=R_D_MIN_M, maximum=R_D_MAX_M, unit="m")
+    terms = parse_terms(table, "sin_m", "cos_m", max_coeff=R_D_MAX_M, unit="m")
     table.done()
+    signal = SumOfSinusoids(constant, terms)
+    peak = constant + sum(t.amplitude for t in terms)
+    if peak > R_D_MAX_M:
+        raise ConfigError(f"{table.where}: r_d reaches {peak:g} m (constant_m + the amplitudes of the "
+                          f"terms); the accepted range is {R_D_MIN_M:g} m to {R_D_MAX_M:g} m")
+    lowest = signal.infimum()
+    if not lowest >= R_D_MIN_M:
+        raise ConfigError(f"{table.where}: r_d falls to {lowest:.6g} m (constant_m minus the amplitudes of "
+                          f"the terms); the accepted range is {R_D_MIN_M:g} m to {R_D_MAX_M:g} m")
     try:
         return Reference(signal)
     except ReferenceError as exc:
@@ -165,6 +219,9 @@ def parse_law(table: Table) -> LawParams:
         default = getattr(defaults, f.name)
         if isinstance(default, str):
             kwargs[f.name] = table.string(f.name, default)
+        elif f.name == "a_max_m_s2":
+            kwargs[f.name] = table.number(f.name, default, positive=True, maximum=A_MAX_LIMIT_M_S2,
+                                          unit="m/s^2")
         else:
             kwargs[f.name] = table.number(f.name, default)
     table.done()

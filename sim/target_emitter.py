@@ -129,6 +129,10 @@ class ClientLink:
         except ValueError:
             raise ConfigError(f"--connect {url!r}: port must be an integer") from None
         self.kind = "udpin" if parts[0] == "udp" else parts[0]
+        try:  # a name that does not resolve now will not later: say so instead of retrying for ever
+            socket.getaddrinfo(self.addr[0], self.addr[1])
+        except (socket.gaierror, OverflowError) as exc:
+            raise ConfigError(f"--connect {url!r}: cannot resolve {self.addr[0]!r}: {exc}") from None
         self.url = url
         self.sock: socket.socket | None = None
         self.peer: tuple[str, int] | None = None
@@ -139,7 +143,11 @@ class ClientLink:
         self.mav = mavlink.MAVLink(self, srcSystem=sysid, srcComponent=1)
         if self.kind == "udpin":
             self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-            self.sock.bind(self.addr)
+            try:
+                self.sock.bind(self.addr)
+            except OSError as exc:
+                self.sock.close()
+                raise ConfigError(f"--connect {url!r}: cannot listen: {exc.strerror or exc}") from None
         elif self.kind == "udpout":
             self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
             self.peer = self.addr
@@ -255,7 +263,9 @@ class TargetEmitter:
             print(f"[target] {text}", file=sys.stderr, flush=True)
 
     def run(self) -> int:
-        self.conn = conn = ClientLink(self.p.connect, self.p.sysid)
+        if self.conn is None:
+            self.conn = ClientLink(self.p.connect, self.p.sysid)
+        conn = self.conn
         clock = AutopilotClock(self.p.speedup, time.monotonic())
         period = 1.0 / self.p.rate_hz
         next_pub = 0.0
@@ -329,6 +339,7 @@ def main_from_args(args) -> int:
         clock_offset_s=args.clock_offset,
     )
     emitter = TargetEmitter(scenario, params, verbose=args.verbose)
+    emitter.conn = ClientLink(params.connect, params.sysid)  # a bad --connect is refused before anything runs
 
     def handler(_signum, _frame):
         emitter.stop()

@@ -59,7 +59,7 @@ def test_that_a_minimal_case_uses_documented_defaults(tmp_path):
         (("[sim]", "[sim]\nstep = 1"), r"\[?sim: unknown key\(s\) 'step'"),
         (("kind = \"paper\"", "kind = \"zigzag\""), "maneuver.kind: must be one of"),
         (("constant_m = 75.0", "constant_m = 10.0\nterms = [{ omega_rad_s = 1.0, cos_m = 15.0 }]"),
-         "must stay positive"),
+         "r_d falls to -5 m"),
         (("pursuer_speed_m_s = 40.0", "pursuer_speed_m_s = \"fast\""), "expected a number"),
         (("target_speed_m_s = 20.0", "target_speed_m_s = 50.0"), "v_P > v_T"),
         (("duration_s = 60.0", "duration_s = 60.0\ncontrol_period_s = 0.0015"), "integer multiple"),
@@ -86,3 +86,48 @@ def test_that_missing_and_malformed_files_are_reported(tmp_path):
         load_case(tmp_path / "nope.toml")
     with pytest.raises(ConfigError, match="not valid TOML"):
         load_case(_write(tmp_path, "[engagement\n"))
+
+
+@pytest.mark.parametrize(
+    "reference, message",
+    [
+        ({"constant_m": 1e-300}, r"constant_m: must be >= 1 and <= 100000 m, got 1e-300"),
+        ({"constant_m": 1e300}, r"constant_m: must be >= 1 and <= 100000 m, got 1e\+300"),
+        ({"constant_m": 0.5}, r"constant_m: must be >= 1"),
+        ({"constant_m": float("nan")}, r"constant_m: must be >= 1"),
+        ({"constant_m": 10**400}, r"constant_m: must be >= 1"),
+        ({"constant_m": 99_990.0, "terms": [{"omega_rad_s": 1.0, "sin_m": 20.0}]}, r"r_d reaches 100010 m"),
+        ({"constant_m": 20.0, "terms": [{"omega_rad_s": 1.0, "cos_m": 19.5}]}, r"r_d falls to 0.5 m"),
+        ({"constant_m": 50.0, "terms": [{"omega_rad_s": 1e6, "cos_m": 1.0}]}, r"omega_rad_s: must be >= -1"),
+    ],
+)
+def test_that_the_desired_range_is_kept_within_1_m_and_100_km(reference, message):
+    from companion.config import Table, parse_reference
+
+    with pytest.raises(ConfigError, match=message):
+        parse_reference(Table(reference, "reference"))
+
+
+def test_that_the_bounds_of_the_desired_range_are_accepted():
+    from companion.config import Table, parse_reference
+
+    assert parse_reference(Table({"constant_m": 1.0}, "reference")).minimum_m == 1.0
+    wide = parse_reference(Table({"constant_m": 50_000.0, "terms": [{"omega_rad_s": 0.1, "sin_m": 49_999.0}]},
+                                 "reference"))
+    assert wide.minimum_m == pytest.approx(1.0)
+
+
+@pytest.mark.parametrize("folder", ["../../../x", "/tmp/x", "runs/../../x", "a/../.."])
+def test_that_the_record_folder_cannot_leave_the_run_folder(folder):
+    from companion.app import _parse_log
+    from companion.config import Table
+
+    with pytest.raises(ConfigError, match="log.folder: .* leaves the run folder"):
+        _parse_log(Table({"folder": folder}, "log"))
+
+
+def test_that_a_record_folder_with_subfolders_is_accepted():
+    from companion.app import _parse_log
+    from companion.config import Table
+
+    assert _parse_log(Table({"folder": "%Y/%m/%dT%H-%M-%S"}, "log")).folder == "%Y/%m/%dT%H-%M-%S"

@@ -43,17 +43,18 @@ def register(sub) -> None:
 
 
 def run(args) -> int:
-    from companion.commands import UserError
+    from companion.commands import UserError, output_folder
     from companion.commands.sim import format_metrics_table
     from sim.scenario import load_scenario
 
     if not args.speedup > 0:
         raise UserError(f"--speedup must be positive, got {args.speedup}")
+    if args.duration is not None and not args.duration > 0:
+        raise UserError(f"--duration must be positive, got {args.duration}")
     scenario_path = ROOT / "configs" / "scenarios" / f"{args.profile}-maneuvering.toml"
     config_path = ROOT / "configs" / "companion" / f"fake-{args.profile}.toml"
     scenario = load_scenario(scenario_path)
-    out = Path(args.out or f"enclose-demo-{args.profile}")
-    out.mkdir(parents=True, exist_ok=True)
+    out = output_folder(args.out or f"enclose-demo-{args.profile}", "--out")
     duration = args.duration or scenario.run.duration_s
     vehicle_port, target_port = free_port(), free_port()
     enclose = [sys.executable, "-m", "companion.cli"]

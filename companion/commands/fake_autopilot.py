@@ -71,12 +71,16 @@ def register(sub) -> None:
 
 
 def run(args) -> int:
-    from companion.commands import UserError
+    from companion.commands import UserError, output_file, output_folder
     from sim.fake_autopilot import FakeAutopilot, install_signal_handlers, write_report
     from sim.scenario import load_scenario
 
     if not args.status_every > 0:
         raise UserError(f"--status-every must be positive, got {args.status_every}")
+    if args.report:
+        output_file(args.report, "--report")
+    if args.log_dir:
+        output_folder(args.log_dir, "--log-dir")
     scenario = load_scenario(args.scenario)
     ap = FakeAutopilot(
         args.profile,

@@ -50,7 +50,7 @@ def _config(args):
         path = beside
     else:
         raise UserError(f"no config.toml beside {log}: give the companion configuration with --config FILE")
-    if not path.is_file():
+    if not path.exists():
         raise UserError(f"--config {path}: no such file")
     config = load_companion_config(path)
     # The run's command-line choices (--engage, --arm) are part of what the companion did.
@@ -112,7 +112,7 @@ def format_summary(summary: dict, config_path: Path) -> str:
 
 
 def run(args) -> int:
-    from companion.commands import UserError
+    from companion.commands import UserError, output_file, output_folder
     from companion.logs import LogFormatError
     from companion.progress import ProgressBar
     from companion.replay import check_log, replay
@@ -122,6 +122,10 @@ def run(args) -> int:
     except LogFormatError as exc:
         raise UserError(str(exc)) from None
     config, config_path = _config(args)
+    if args.plot:
+        output_folder(args.plot, "--plot")
+    if args.csv:
+        output_file(args.csv, "--csv")
     csv_file = None
     try:
         if args.csv:

@@ -18,6 +18,7 @@ from __future__ import annotations
 import dataclasses
 import gc
 import json
+import math
 import signal
 import sys
 import time
@@ -49,11 +50,9 @@ def register(sub) -> None:
 
 
 def run(args) -> int:
-    from companion.app import Companion, load_companion_config, run_loop
-    from companion.commands import UserError
+    from companion.app import load_companion_config
+    from companion.commands import UserError, output_file, output_folder
     from companion.mavlink.link import LinkError, LinkSet, MavLink
-    from companion.mavlink.messages import heartbeat_message
-    from companion.recording import RecordClock, Recorder, RecordingSource, engagement_folder
 
     config = load_companion_config(args.config)
     link_cfg = config.link
@@ -64,8 +63,14 @@ def run(args) -> int:
     engage = dataclasses.replace(config.engage, engage=config.engage.engage or args.engage,
                                  arm=config.engage.arm or args.arm)
     config = dataclasses.replace(config, link=link_cfg, engage=engage)
-    if args.duration is not None and not args.duration > 0:
-        raise UserError(f"--duration must be positive, got {args.duration}")
+    if args.duration is not None and not (args.duration > 0 and math.isfinite(args.duration)):
+        raise UserError(f"--duration must be a positive number of seconds, got {args.duration}")
+    # Every output is checked before the links open, so a mistake never ends a run at its exit.
+    for option in ("latency", "csv", "log"):
+        if getattr(args, option):
+            output_file(getattr(args, option), f"--{option}")
+    if args.log_dir and not args.no_record:
+        output_folder(args.log_dir, "--log-dir", create=False)
 
     stop = {"flag": False, "signal": None}
 
@@ -75,12 +80,42 @@ def run(args) -> int:
     signal.signal(signal.SIGINT, on_signal)
     signal.signal(signal.SIGTERM, on_signal)
 
+    # The links open first: a link that cannot be opened leaves nothing behind (no empty record folder).
+    try:
+        ids = dict(system_id=link_cfg.system_id, component_id=link_cfg.component_id,
+                   peer_system_id=link_cfg.vehicle_system_id)
+        vehicle = MavLink(link_cfg.connect, name="vehicle", **ids)
+    except LinkError as exc:
+        raise UserError(str(exc)) from None
+    target = None
+    if link_cfg.target_connect:
+        try:
+            target = MavLink(link_cfg.target_connect, name="target", **ids)
+        except LinkError as exc:
+            vehicle.close()
+            raise UserError(str(exc)) from None
+    links = LinkSet(vehicle, target)
+    try:
+        return _run(args, config, links, stop)
+    finally:
+        links.close()
+
+
+def _run(args, config, links, stop) -> int:
+    from companion.app import Companion, run_loop
+    from companion.commands import UserError, output_folder
+    from companion.mavlink.messages import heartbeat_message
+    from companion.recording import RecordClock, Recorder, RecordingSource, engagement_folder
+
+    link_cfg, engage = config.link, config.engage
+    target = links.target
     clock = RecordClock()
     lc = config.log
     record = lc.record and not args.no_record
     folder = None
     if record:
         folder = Path(args.log_dir) if args.log_dir else engagement_folder(lc.dir, lc.folder, clock())
+        output_folder(folder, "--log-dir" if args.log_dir else "[log] dir")
     tlog_path = folder / lc.tlog if folder is not None else None
     csv_path = args.csv or (folder / lc.csv if folder is not None else None)
     events_path = args.log or (folder / lc.events if folder is not None else None)
@@ -111,18 +146,7 @@ def run(args) -> int:
             print(line, flush=True)
         recorder.event(line)
 
-    links = None
     try:
-        try:
-            ids = dict(system_id=link_cfg.system_id, component_id=link_cfg.component_id,
-                       peer_system_id=link_cfg.vehicle_system_id)
-            vehicle = MavLink(link_cfg.connect, name="vehicle", **ids)
-            target = None
-            if link_cfg.target_connect:
-                target = MavLink(link_cfg.target_connect, name="target", **ids)
-        except LinkError as exc:
-            raise UserError(str(exc)) from None
-        links = LinkSet(vehicle, target)
         for link in links.links:
             link.clock = clock  # receipt times on the record clock: replay sees the same numbers
 
@@ -162,7 +186,5 @@ def run(args) -> int:
             with open(args.latency, "w", encoding="utf-8") as fh:
                 json.dump(companion.latencies, fh)
     finally:
-        if links is not None:
-            links.close()
         recorder.close()
     return 0

@@ -49,8 +49,13 @@ def metrics_with_wall_time(metrics: Metrics, wall_time_s: float) -> dict[str, fl
 
 
 def run(args) -> int:
-    from companion.commands import UserError
+    from companion.commands import UserError, output_file, output_folder
     from sim.engagement import simulate
+
+    if args.plot:
+        output_folder(args.plot, "--plot")
+    if args.csv:
+        output_file(args.csv, "--csv")
 
     case = load_case(args.config)
     if args.dt is not None or args.duration is not None:

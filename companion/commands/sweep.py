@@ -172,7 +172,7 @@ def _plots(out: Path, runs) -> list[Path]:
 
 
 def run(args) -> int:
-    from companion.commands import UserError
+    from companion.commands import UserError, output_folder
     from sim.sweep import load_sweep, run_sweep, summarise
 
     if args.n < 1:
@@ -181,6 +181,8 @@ def run(args) -> int:
         raise UserError(f"--seed must be non-negative, got {args.seed}")
     laws = list(dict.fromkeys(args.law)) if args.law else list(LAW_NAMES)
     sweep = load_sweep(args.config)
+    if args.out:
+        output_folder(args.out, "--out")
     start = time.perf_counter()
     drawn, runs = run_sweep(sweep, args.n, args.seed, laws, progress=ProgressBar(f"sweep {sweep.name}"))
     wall = time.perf_counter() - start

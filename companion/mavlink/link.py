@@ -142,7 +142,11 @@ class _UdpTransport:
                 raise LinkError(f"{spec}: cannot listen: {exc}") from None
             self.destination = None
         else:
-            self.destination = (socket.gethostbyname(spec.host), spec.port)
+            try:
+                self.destination = (socket.gethostbyname(spec.host), spec.port)
+            except OSError as exc:  # socket.gaierror: the name does not resolve
+                self.sock.close()
+                raise LinkError(f"{spec}: cannot resolve host {spec.host!r}: {exc.strerror or exc}") from None
         self.sock.setblocking(False)
 
     def fileno(self) -> int:
@@ -193,6 +197,10 @@ class _TcpClientTransport:
         raise LinkError(f"{spec}: cannot connect within {connect_timeout_s:g} s: {last_error}")
 
     def _connect(self) -> None:
+        try:
+            socket.getaddrinfo(self.spec.host, self.spec.port, type=socket.SOCK_STREAM)
+        except socket.gaierror as exc:  # a name that does not resolve will not resolve on a retry either
+            raise LinkError(f"{self.spec}: cannot resolve host {self.spec.host!r}: {exc.strerror}") from None
         sock = socket.create_connection((self.spec.host, self.spec.port), timeout=2.0)
         sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
         sock.setblocking(False)
@@ -205,7 +213,7 @@ class _TcpClientTransport:
         if self.sock is None:
             try:
                 self._connect()
-            except OSError:
+            except (OSError, LinkError):
                 return []
         out = []
         while True:
@@ -307,11 +315,15 @@ class _SerialTransport:
         try:
             self.fd = os.open(spec.device, os.O_RDWR | os.O_NOCTTY | os.O_NONBLOCK)
         except OSError as exc:
-            raise LinkError(f"{spec}: cannot open: {exc}") from None
-        tty.setraw(self.fd)
-        attrs = termios.tcgetattr(self.fd)
-        attrs[4] = attrs[5] = speed
-        termios.tcsetattr(self.fd, termios.TCSANOW, attrs)
+            raise LinkError(f"{spec}: cannot open: {exc.strerror or exc}") from None
+        try:
+            tty.setraw(self.fd)
+            attrs = termios.tcgetattr(self.fd)
+            attrs[4] = attrs[5] = speed
+            termios.tcsetattr(self.fd, termios.TCSANOW, attrs)
+        except termios.error:
+            os.close(self.fd)
+            raise LinkError(f"{spec}: {spec.device} is not a serial port (a terminal device)") from None
 
     def fileno(self) -> int:
         return self.fd

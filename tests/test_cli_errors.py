@@ -1,0 +1,209 @@
+"""Every user mistake on the command line ends in one line naming it and exit status 2, never a traceback.
+
+The rows of the original error table run as real processes (what a user sees); the systematic sweep of
+every subcommand with a bad path or value runs in-process through :func:`companion.cli.main`.
+"""
+
+from __future__ import annotations
+
+import signal
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from companion.cli import main
+
+ROOT = Path(__file__).resolve().parents[1]
+COPTER = ROOT / "configs" / "companion" / "fake-arducopter.toml"
+SCENARIO = ROOT / "configs" / "scenarios" / "arducopter-maneuvering.toml"
+CASE = ROOT / "configs" / "cases" / "case1.toml"
+GOLDEN = ROOT / "tests" / "data" / "golden" / "companion.tlog"
+
+
+@pytest.fixture
+def files(tmp_path):
+    """Paths a user may get wrong: a folder, a plain file, a non-UTF-8 file, bad TOML, bad values."""
+    folder = tmp_path / "folder"
+    folder.mkdir()
+    plain = tmp_path / "plain.txt"
+    plain.write_text("not a folder\n")
+    latin1 = tmp_path / "latin1.toml"
+    latin1.write_bytes(b"description = \"caf\xe9\"\n")
+    bad_toml = tmp_path / "bad.toml"
+    bad_toml.write_text("[link\nconnect = \n")
+    text = COPTER.read_text()
+
+    def variant(name: str, old: str, new: str) -> Path:
+        assert old in text
+        path = tmp_path / name
+        path.write_text(text.replace(old, new, 1))
+        return path
+
+    return {
+        "folder": folder, "plain": plain, "latin1": latin1, "bad_toml": bad_toml,
+        "missing": tmp_path / "missing.toml",
+        "rd_tiny": variant("rd_tiny.toml", "constant_m = 35.0", "constant_m = 1e-300"),
+        "rd_huge": variant("rd_huge.toml", "constant_m = 35.0", "constant_m = 1e300"),
+        "rd_term": variant("rd_term.toml", "constant_m = 35.0",
+                           "constant_m = 35.0\nterms = [{ omega_rad_s = 1.0, sin_m = 40.0 }]"),
+        "rate0": variant("rate0.toml", "position_rate_hz = 20.0", "position_rate_hz = 0"),
+        "rate_high": variant("rate_high.toml", "position_rate_hz = 20.0", "position_rate_hz = 1000"),
+        "speed": variant("speed.toml", "speed_m_s = 8.0", "speed_m_s = 1e9"),
+        "escape": variant("escape.toml", "[reference]", '[log]\nfolder = "../../../x"\n\n[reference]'),
+        "absolute": variant("absolute.toml", "[reference]", '[log]\nfolder = "/tmp/x"\n\n[reference]'),
+    }
+
+
+def _one_line(stderr: str, code: int, *names: str) -> str:
+    lines = [line for line in stderr.splitlines() if line.strip()]
+    assert code == 2, f"exit status {code}: {stderr}"
+    assert "Traceback" not in stderr, stderr
+    assert len(lines) == 1, f"expected one line on stderr, got {lines}"
+    for name in names:
+        assert name in lines[0], f"{name!r} not named in {lines[0]!r}"
+    return lines[0]
+
+
+# ----------------------------------------------------------------------------------------------------
+# The table: real processes
+# ----------------------------------------------------------------------------------------------------
+
+TABLE = [
+    (["run", "--config", "{latin1}"], ["{latin1}", "UTF-8"]),
+    (["run", "--config", "{folder}"], ["{folder}", "folder"]),
+    (["run", "--config", str(COPTER), "--no-record", "--connect", "udpout:no-such-host.invalid:24000"],
+     ["no-such-host.invalid", "resolve"]),
+    (["run", "--config", str(COPTER), "--no-record", "--connect", "/dev/null"], ["/dev/null", "serial"]),
+    (["run", "--config", str(COPTER), "--no-record", "--connect", "udpin:127.0.0.1:9", "--latency",
+      "{folder}"], ["--latency", "folder"]),
+    (["replay", str(GOLDEN), "--plot", "{plain}"], ["--plot", "not a folder"]),
+    (["run", "--config", "{missing}"], ["{missing}", "no such"]),
+    (["run", "--config", "{bad_toml}"], ["{bad_toml}", "TOML"]),
+    (["run", "--config", "{rd_tiny}"], ["constant_m", ">= 1", "<= 100000 m"]),
+    (["run", "--config", "{rd_huge}"], ["constant_m", ">= 1", "<= 100000 m"]),
+    (["run", "--config", "{escape}"], ["folder", "../../../x"]),
+]
+
+
+@pytest.mark.parametrize("argv, names", TABLE, ids=[" ".join(a[:1] + a[-2:])[:60] for a, _ in TABLE])
+def test_each_mistake_of_the_table_is_one_line_and_exit_2(files, tmp_path, argv, names):
+    fill = {k: str(v) for k, v in files.items()}
+    argv = [a.format(**fill) for a in argv]
+    proc = subprocess.run([sys.executable, "-m", "companion.cli", *argv], cwd=tmp_path, capture_output=True,
+                          text=True, timeout=60)
+    _one_line(proc.stderr, proc.returncode, *[n.format(**fill) for n in names])
+    assert not (tmp_path / "runs").exists(), "a refused run left a record behind"
+
+
+# ----------------------------------------------------------------------------------------------------
+# Every subcommand with a bad path or value: in-process
+# ----------------------------------------------------------------------------------------------------
+
+CASES = [
+    # run
+    (["run", "--config", "{rate0}"], ["position_rate_hz", "> 0", "<= 100 Hz"]),
+    (["run", "--config", "{rate_high}"], ["position_rate_hz", "<= 100 Hz"]),
+    (["run", "--config", "{speed}"], ["speed_m_s", "<= 200 m/s"]),
+    (["run", "--config", "{rd_term}"], ["r_d falls to", "1 m to 100000 m"]),
+    (["run", "--config", "{absolute}"], ["folder", "/tmp/x"]),
+    (["run", "--config", str(COPTER), "--log-dir", "{plain}"], ["--log-dir", "not a folder"]),
+    (["run", "--config", str(COPTER), "--no-record", "--csv", "{folder}"], ["--csv", "folder"]),
+    (["run", "--config", str(COPTER), "--no-record", "--log", "{plain}/events.log"],
+     ["--log", "not a folder"]),
+    (["run", "--config", str(COPTER), "--duration", "-1"], ["--duration"]),
+    (["run", "--config", str(COPTER), "--duration", "nan"], ["--duration"]),
+    (["run", "--config", str(COPTER), "--connect", "bogus"], ["bogus"]),
+    (["run", "--config", str(COPTER), "--connect", "tcp:127.0.0.1:99999"], ["port 99999"]),
+    (["run", "--config", str(COPTER), "--no-record", "--connect", "tcp:no-such-host.invalid:5760"],
+     ["no-such-host.invalid"]),
+    (["run", "--config", str(COPTER), "--no-record", "--connect", "{folder}/tty"], ["{folder}/tty"]),
+    (["run"], ["--config"]),
+    (["run", "--config", str(COPTER), "--duration", "soon"], ["--duration", "soon"]),
+    # replay
+    (["replay", "{missing}"], ["{missing}", "no such"]),
+    (["replay", "{folder}"], ["{folder}", "folder"]),
+    (["replay", "{plain}"], ["{plain}", "not a telemetry log"]),
+    (["replay", str(GOLDEN), "--config", "{missing}"], ["--config", "no such"]),
+    (["replay", str(GOLDEN), "--config", "{folder}"], ["{folder}", "folder"]),
+    (["replay", str(GOLDEN), "--config", "{latin1}"], ["UTF-8"]),
+    (["replay", str(GOLDEN), "--config", "{rd_huge}"], ["constant_m"]),
+    (["replay", str(GOLDEN), "--csv", "{folder}"], ["--csv", "folder"]),
+    (["replay", str(GOLDEN), "--plot", "{plain}/figures"], ["--plot", "not a folder"]),
+    (["replay", str(GOLDEN), "--vehicle-sysid", "0"], ["--vehicle-sysid", "1..255"]),
+    (["replay", str(GOLDEN), "--engaged", "sometimes"], ["--engaged", "sometimes"]),
+    # sim
+    (["sim", "{missing}"], ["{missing}", "no such"]),
+    (["sim", "{folder}"], ["{folder}", "folder"]),
+    (["sim", "{latin1}"], ["UTF-8"]),
+    (["sim", str(CASE), "--plot", "{plain}"], ["--plot", "not a folder"]),
+    (["sim", str(CASE), "--csv", "{folder}"], ["--csv", "folder"]),
+    (["sim", str(CASE), "--dt", "0"], ["--dt"]),
+    (["sim", str(CASE), "--duration", "-5"], ["--duration"]),
+    (["sim", str(CASE), "--law", "nope"], ["--law", "nope"]),
+    # bench
+    (["bench", "--steps", "5"], ["--steps"]),
+    (["bench", "--case", "{missing}"], ["{missing}"]),
+    # fake-autopilot
+    (["fake-autopilot", "--profile", "arducopter", "--listen", "tcpin:127.0.0.1:9", "--scenario",
+      "{missing}"], ["{missing}"]),
+    (["fake-autopilot", "--profile", "arducopter", "--listen", "bogus", "--scenario", str(SCENARIO)],
+     ["--listen", "bogus"]),
+    (["fake-autopilot", "--profile", "arducopter", "--listen", "tcpin:127.0.0.1:9", "--scenario",
+      str(SCENARIO), "--speedup", "0"], ["--speedup"]),
+    (["fake-autopilot", "--profile", "arducopter", "--listen", "tcpin:127.0.0.1:9", "--scenario",
+      str(SCENARIO), "--report", "{folder}"], ["--report", "folder"]),
+    (["fake-autopilot", "--profile", "arducopter", "--listen", "tcpin:127.0.0.1:9", "--scenario",
+      str(SCENARIO), "--log-dir", "{plain}"], ["--log-dir", "not a folder"]),
+    (["fake-autopilot", "--profile", "arduplane", "--listen", "tcpin:127.0.0.1:9", "--scenario",
+      str(SCENARIO)], ["copter", "arduplane"]),
+    (["fake-autopilot", "--profile", "betaflight", "--listen", "tcpin:127.0.0.1:9", "--scenario",
+      str(SCENARIO)], ["--profile", "betaflight"]),
+    # target
+    (["target", "--scenario", "{missing}", "--connect", "udpout:127.0.0.1:9", "--origin=0,0,0"],
+     ["{missing}"]),
+    (["target", "--scenario", str(SCENARIO), "--connect", "bogus", "--origin=0,0,0"], ["--connect", "bogus"]),
+    (["target", "--scenario", str(SCENARIO), "--connect", "udpout:no-such-host.invalid:9", "--origin=0,0,0"],
+     ["--connect", "no-such-host.invalid"]),
+    (["target", "--scenario", str(SCENARIO), "--connect", "udpout:127.0.0.1:9", "--origin=abc"],
+     ["--origin"]),
+    (["target", "--scenario", str(SCENARIO), "--connect", "udpout:127.0.0.1:9", "--origin=0,0,0", "--sysid",
+      "300"], ["--sysid"]),
+    (["target", "--scenario", str(SCENARIO), "--connect", "udpout:127.0.0.1:9", "--origin=0,0,0", "--rate",
+      "0"], ["--rate"]),
+    # demo, sweep
+    (["demo", "--speedup", "0"], ["--speedup"]),
+    (["demo", "--duration", "-3"], ["--duration"]),
+    (["demo", "--out", "{plain}"], ["--out", "not a folder"]),
+    (["sweep", "{missing}"], ["{missing}"]),
+    (["sweep", "{folder}"], ["{folder}", "folder"]),
+    (["sweep", "--n", "0"], ["--n"]),
+    (["sweep", "--out", "{plain}", "--n", "1"], ["--out", "not a folder"]),
+    # no command at all
+    (["fly"], ["fly"]),
+]
+
+
+@pytest.fixture
+def keep_signal_handlers():
+    saved = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
+    yield
+    for s, handler in saved.items():
+        signal.signal(s, handler)
+
+
+@pytest.mark.parametrize("argv, names", CASES, ids=[" ".join(a)[:70] for a, _ in CASES])
+def test_every_subcommand_refuses_a_bad_path_or_value_in_one_line(files, tmp_path, monkeypatch, capsys,
+                                                                  keep_signal_handlers, argv, names):
+    monkeypatch.chdir(tmp_path)  # anything a refused command wrongly wrote would land here
+    fill = {k: str(v) for k, v in files.items()}
+    argv = [a.format(**fill) for a in argv]
+    try:
+        code = main(argv)
+    except SystemExit as exc:  # argparse's own refusals
+        code = exc.code
+    captured = capsys.readouterr()
+    line = _one_line(captured.err, code, *[n.format(**fill) for n in names])
+    assert line.startswith("enclose"), line
+    assert not (tmp_path / "runs").exists()
