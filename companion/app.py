@@ -866,7 +866,11 @@ class Companion:
         if d.prestream and self.engagement.state in ("prestream", "requested"):
             hold = getattr(self.profile, "hold_velocity", None)
             if hold is not None:
-                self._send(hold(int(round(t * 1000)), fix.velocity_ned_m_s, *self.vehicle_ids))
+                # Hold the present velocity, but never faster than the configured speed: a corrupt or
+                # implausible velocity in the fix must not become a setpoint.
+                vn, ve, vd = fix.velocity_ned_m_s
+                scale = min(1.0, self.config.vehicle.speed_m_s / max(math.hypot(vn, ve), 1e-9))
+                self._send(hold(int(round(t * 1000)), (vn * scale, ve * scale, vd), *self.vehicle_ids))
 
         if self.config.engage.arm and self.armed is False:
             now = self.host_clock()

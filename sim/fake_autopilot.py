@@ -69,6 +69,7 @@ from companion.logs import TlogWriter  # noqa: E402
 from companion.mavlink import units  # noqa: E402
 from companion.mavlink.geodesy import LocalFrame  # noqa: E402
 from companion.metrics import compute_metrics  # noqa: E402
+from sim.pacing import Lockstep  # noqa: E402
 from sim.scenario import Scenario, TargetSample, TargetTrajectory  # noqa: E402
 from sim.vehicles import CopterModel, PlaneModel  # noqa: E402
 
@@ -1145,6 +1146,9 @@ class FakeAutopilot:
     log_dir : path or None
         Record the run there: ``fake-<profile>.tlog`` (every frame sent and received on every link)
         and ``truth.csv`` (the true states at ``run.truth_rate_hz``, see :data:`TRUTH_COLUMNS`).
+    lockstep_timeout_s : float or None
+        Lockstep pacing (:mod:`sim.pacing`): after a vehicle position, simulated time waits for the
+        companion's setpoint, at most this long in wall time. None: free-running at ``speedup``.
     """
 
     def __init__(
@@ -1162,6 +1166,7 @@ class FakeAutopilot:
         wait_for_client: bool = True,
         log_stream: TextIO | None = None,
         log_dir: str | os.PathLike | None = None,
+        lockstep_timeout_s: float | None = None,
     ) -> None:
         if profile not in PROFILES:
             raise ConfigError(f"unknown profile {profile!r}; choose one of {', '.join(PROFILES)}")
@@ -1188,6 +1193,9 @@ class FakeAutopilot:
             )
         if not listen:
             raise ConfigError("at least one --listen URL is needed")
+        if lockstep_timeout_s is not None and not (0 < lockstep_timeout_s <= 10.0):
+            raise ConfigError(f"--lockstep-timeout must be in (0, 10] s, got {lockstep_timeout_s}")
+        self.lockstep = Lockstep(lockstep_timeout_s) if lockstep_timeout_s is not None else None
         self.scenario = scenario
         self.speedup = float(speedup)
         self.duration_s = float(duration_s if duration_s is not None else scenario.run.duration_s)
@@ -1240,7 +1248,8 @@ class FakeAutopilot:
         except OSError as exc:
             self.close()
             raise ConfigError(f"cannot listen on {url}: {exc}") from None
-        self.started_wall: float | None = None
+        self.started_wall: float | None = None  # origin of the pacing (moved by lockstep waits)
+        self.clock_start_wall: float | None = None  # when the simulated clock started
         if log_dir is not None:
             try:
                 self._open_recording(Path(log_dir))
@@ -1799,6 +1808,8 @@ class FakeAutopilot:
                     msg = self._message(link, msg_id)
                     if msg is not None:
                         link.vehicle.send(msg)
+                        if msg_id == MSG_GLOBAL_POSITION_INT and self.lockstep is not None:
+                            self.lockstep.position_sent(link.index, msg.time_boot_ms, time.monotonic())
                     sched[1] += sched[0]
                     if sched[1] < t:
                         sched[1] = t + sched[0]
@@ -1812,7 +1823,7 @@ class FakeAutopilot:
         s = self.target_sample
         rng = math.hypot(s.east_m - v.east, s.north_m - v.north)
         rho = rng - self.scenario.reference.at(self.sim_time).r_d_m
-        wall = time.monotonic() - self.started_wall if self.started_wall else 0.0
+        wall = time.monotonic() - self.clock_start_wall if self.clock_start_wall else 0.0
         rate = self.sim_time / wall if wall > 0 else 0.0
         extra = ""
         if self.target_mode == "external":
@@ -1853,7 +1864,9 @@ class FakeAutopilot:
         n_steps = int(round(self.duration_s / self.dt))
         wall_start = time.monotonic()
         if not self.wait_for_client:
-            self.started_wall = wall_start
+            self.started_wall = self.clock_start_wall = wall_start
+        lockstep = self.lockstep
+        held = False
         try:
             while not self._stop and self.step_index < n_steps:
                 sync_selector()
@@ -1863,13 +1876,17 @@ class FakeAutopilot:
                 else:
                     next_wall = self.started_wall + (self.step_index + 1) * self.dt / self.speedup
                     timeout = max(0.0, next_wall - now)
+                    if held:  # waiting for the companion's answer: wake up for it, or at the timeout
+                        timeout = max(timeout, lockstep.release_s() - now)
                 for key, _ in sel.select(timeout):
                     link: Link = key.data
                     for msg in link.read(key.fileobj):
+                        if lockstep is not None:
+                            lockstep.received(link.index, msg, time.monotonic())
                         self._handle(link, msg)
                 if self.started_wall is None:
                     if any(lk.connected for lk in self.links):
-                        self.started_wall = time.monotonic()
+                        self.started_wall = self.clock_start_wall = time.monotonic()
                         self.log("first client connected: simulated clock starts")
                         for lk in self.links:
                             if lk.connected:
@@ -1881,12 +1898,27 @@ class FakeAutopilot:
                                 self.send_once(lk, MSG_HOME_POSITION)
                     else:
                         continue
+                if lockstep is not None:
+                    for lk in self.links:
+                        if not lk.connected:
+                            lockstep.forget(lk.index)
+                    now = time.monotonic()
+                    was_held, held = held, lockstep.holding(now)
+                    behind = now - (self.started_wall + self.step_index * self.dt / self.speedup)
+                    if was_held and not held and behind > 0.0:
+                        # Lockstep: the time spent waiting is not made up by a burst of steps; simulated
+                        # time resumes at speedup from here.
+                        self.started_wall += behind
                 # catch up with the wall clock: the target step index is absolute, so no drift accumulates
                 due = int((time.monotonic() - self.started_wall) * self.speedup / self.dt)
                 budget = 200  # at most this many steps before servicing the sockets again
-                while self.step_index < min(due, n_steps) and budget > 0 and not self._stop:
+                while (not held and self.step_index < min(due, n_steps) and budget > 0
+                       and not self._stop):
                     self._step()
                     budget -= 1
+                    if lockstep is not None and lockstep.holding(time.monotonic()):
+                        held = True
+                        break
                 for lk in self.links:
                     lk.flush()
                 if self._csv is not None and time.monotonic() - self._csv_flushed >= TRUTH_FLUSH_WALL_S:
@@ -1899,6 +1931,13 @@ class FakeAutopilot:
             self._close_recording()
         if self._stop_reason:
             self.log(self._stop_reason)
+        if lockstep is not None:
+            st = lockstep.stats()
+            wall = time.monotonic() - self.clock_start_wall if self.clock_start_wall else 0.0
+            print(f"[fake {self.profile.name}] lockstep: {st['answered']} positions answered, "
+                  f"{st['timeouts']} timeouts, {st['waited_s']:.2f} s of wall time waiting; "
+                  f"{self.sim_time:.2f} s simulated, x{self.sim_time / wall if wall > 0 else 0.0:.2f} "
+                  "of wall time", file=self.log_stream, flush=True)
         if self.target_mode == "external":
             st = self.external_target_stats()
             if st["messages"]:
@@ -1920,7 +1959,7 @@ class FakeAutopilot:
         cols = list(zip(*self._truth_rows, strict=True))
         t, rho, a_p, sigma, sat, rng = (np.asarray(c) for c in cols)
         m = compute_metrics(t, rho, a_p, sigma, sat, rng).as_dict()
-        wall = time.monotonic() - self.started_wall if self.started_wall else 0.0
+        wall = time.monotonic() - self.clock_start_wall if self.clock_start_wall else 0.0
         m["wall_time_s"] = wall
         return m
 

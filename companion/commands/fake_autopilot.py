@@ -59,6 +59,19 @@ def register(sub) -> None:
         action="store_true",
         help="start the simulated clock at once instead of at the first client connection",
     )
+    p.add_argument(
+        "--lockstep",
+        action="store_true",
+        help="for tests on a busy machine: after each vehicle position, hold simulated time until the "
+        "companion's setpoint arrives (or --lockstep-timeout passes); see docs/fake-autopilot.md",
+    )
+    p.add_argument(
+        "--lockstep-timeout",
+        type=float,
+        default=None,
+        metavar="S",
+        help="with --lockstep: wall seconds one position is waited for (default 0.25)",
+    )
     p.add_argument("-v", "--verbose", action="store_true", help="log events and a status line to stderr")
     p.add_argument(
         "--status-every",
@@ -73,10 +86,13 @@ def register(sub) -> None:
 def run(args) -> int:
     from companion.commands import UserError, output_file, output_folder
     from sim.fake_autopilot import FakeAutopilot, install_signal_handlers, write_report
+    from sim.pacing import DEFAULT_TIMEOUT_S
     from sim.scenario import load_scenario
 
     if not args.status_every > 0:
         raise UserError(f"--status-every must be positive, got {args.status_every}")
+    if args.lockstep_timeout is not None and not args.lockstep:
+        raise UserError("--lockstep-timeout needs --lockstep")
     if args.report:
         output_file(args.report, "--report")
     if args.log_dir:
@@ -94,11 +110,12 @@ def run(args) -> int:
         status_every_s=args.status_every,
         wait_for_client=not args.no_wait,
         log_dir=args.log_dir,
+        lockstep_timeout_s=(args.lockstep_timeout or DEFAULT_TIMEOUT_S) if args.lockstep else None,
     )
     install_signal_handlers(ap)
     print(
         f"enclose fake-autopilot: {args.profile} on {', '.join(args.listen)}, scenario {scenario.name}, "
-        f"{ap.duration_s:g} s at x{args.speedup:g}",
+        f"{ap.duration_s:g} s at x{args.speedup:g}" + (" (lockstep)" if args.lockstep else ""),
         file=sys.stderr,
         flush=True,
     )
