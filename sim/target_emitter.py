@@ -8,7 +8,8 @@ or ADSB_VEHICLE (the same encoding as the fake autopilot's internal target).
 
 Clock: the emitter follows the autopilot's simulated time. Every message from
 system 1 that carries ``time_boot_ms`` re-anchors the clock; between them the
-clock advances by wall time x ``speedup``. Until an autopilot is heard, the
+clock advances by wall time x the autopilot's measured rate (``speedup`` until it
+is measured, see :class:`AutopilotClock`). Until an autopilot is heard, the
 emitter runs its own clock from 0 at ``speedup``. The scenario's
 ``[faults] target_dropout_s`` window is honoured as well.
 
@@ -92,18 +93,35 @@ class EmitterParams:
 
 
 class AutopilotClock:
-    """Simulated time: anchored on the autopilot's ``time_boot_ms``, extrapolated by wall time x speedup."""
+    """Simulated time: anchored on the autopilot's ``time_boot_ms``, extrapolated between anchors.
+
+    Between anchors the clock runs at the autopilot's measured rate (simulated seconds per wall second
+    over the last :data:`RATE_WINDOW_S` of wall time or more), ``speedup`` until it is measured: an
+    autopilot that runs slower than its nominal speedup (a fake autopilot in lockstep with a busy
+    companion) is then not overtaken between two of its messages.
+    """
+
+    RATE_WINDOW_S = 0.2
 
     def __init__(self, speedup: float, wall_now: float) -> None:
         self.speedup = speedup
+        self.rate = speedup
         self._anchor_sim = 0.0
         self._anchor_wall = wall_now
+        self._ref: tuple[float, float] | None = None  # (sim, wall) at the start of the rate window
         self.following = False
 
     def now(self, wall_now: float) -> float:
-        return self._anchor_sim + (wall_now - self._anchor_wall) * self.speedup
+        return self._anchor_sim + (wall_now - self._anchor_wall) * self.rate
 
     def anchor(self, sim_s: float, wall_now: float) -> None:
+        if self._ref is None or sim_s < self._ref[0]:  # first anchor, or the autopilot's clock went back
+            self._ref = (sim_s, wall_now)
+            self.rate = self.speedup
+        elif wall_now - self._ref[1] >= self.RATE_WINDOW_S:
+            ratio = (sim_s - self._ref[0]) / (wall_now - self._ref[1])
+            self.rate = min(max(ratio, 0.01 * self.speedup), 10.0 * self.speedup)
+            self._ref = (sim_s, wall_now)
         self._anchor_sim = sim_s
         self._anchor_wall = wall_now
         self.following = True

@@ -70,6 +70,17 @@ def test_autopilot_clock_extrapolates_between_anchors():
     assert clock.following and clock.now(101.1) == pytest.approx(5.0)
 
 
+def test_autopilot_clock_follows_an_autopilot_slower_than_its_speedup():
+    """A fake autopilot in lockstep runs at x4 while nominally x20: between anchors the clock runs at x4."""
+    clock = AutopilotClock(speedup=20.0, wall_now=0.0)
+    for k in range(11):
+        clock.anchor(0.1 * k, 0.025 * k)  # 0.1 s simulated every 25 ms of wall time
+    assert clock.rate == pytest.approx(4.0)
+    assert clock.now(0.25 + 0.02) == pytest.approx(1.0 + 0.08)
+    clock.anchor(0.5, 0.3)  # the autopilot restarted: back to the nominal speedup until measured again
+    assert clock.rate == 20.0 and clock.now(0.31) == pytest.approx(0.7)
+
+
 def test_origin_parsing():
     assert parse_origin("-35.363261,149.165230,584").lat_deg == pytest.approx(-35.363261)
     with pytest.raises(ConfigError):
