@@ -8,7 +8,8 @@ or ADSB_VEHICLE (the same encoding as the fake autopilot's internal target).
 
 Clock: the emitter follows the autopilot's simulated time. Every message from
 system 1 that carries ``time_boot_ms`` re-anchors the clock; between them the
-clock advances by wall time x ``speedup``. Until an autopilot is heard, the
+clock advances by wall time x the autopilot's measured rate (``speedup`` until it
+is measured, see :class:`AutopilotClock`). Until an autopilot is heard, the
 emitter runs its own clock from 0 at ``speedup``. The scenario's
 ``[faults] target_dropout_s`` window is honoured as well.
 
@@ -99,18 +100,35 @@ class EmitterParams:
 
 
 class AutopilotClock:
-    """Simulated time: anchored on the autopilot's ``time_boot_ms``, extrapolated by wall time x speedup."""
+    """Simulated time: anchored on the autopilot's ``time_boot_ms``, extrapolated between anchors.
+
+    Between anchors the clock runs at the autopilot's measured rate (simulated seconds per wall second
+    over the last :data:`RATE_WINDOW_S` of wall time or more), ``speedup`` until it is measured: an
+    autopilot that runs slower than its nominal speedup (a fake autopilot in lockstep with a busy
+    companion) is then not overtaken between two of its messages.
+    """
+
+    RATE_WINDOW_S = 0.2
 
     def __init__(self, speedup: float, wall_now: float) -> None:
         self.speedup = speedup
+        self.rate = speedup
         self._anchor_sim = 0.0
         self._anchor_wall = wall_now
+        self._ref: tuple[float, float] | None = None  # (sim, wall) at the start of the rate window
         self.following = False
 
     def now(self, wall_now: float) -> float:
-        return self._anchor_sim + (wall_now - self._anchor_wall) * self.speedup
+        return self._anchor_sim + (wall_now - self._anchor_wall) * self.rate
 
     def anchor(self, sim_s: float, wall_now: float) -> None:
+        if self._ref is None or sim_s < self._ref[0]:  # first anchor, or the autopilot's clock went back
+            self._ref = (sim_s, wall_now)
+            self.rate = self.speedup
+        elif wall_now - self._ref[1] >= self.RATE_WINDOW_S:
+            ratio = (sim_s - self._ref[0]) / (wall_now - self._ref[1])
+            self.rate = min(max(ratio, 0.01 * self.speedup), 10.0 * self.speedup)
+            self._ref = (sim_s, wall_now)
         self._anchor_sim = sim_s
         self._anchor_wall = wall_now
         self.following = True
@@ -136,6 +154,10 @@ class ClientLink:
         except ValueError:
             raise ConfigError(f"--connect {url!r}: port must be an integer") from None
         self.kind = "udpin" if parts[0] == "udp" else parts[0]
+        try:  # a name that does not resolve now will not later: say so instead of retrying for ever
+            socket.getaddrinfo(self.addr[0], self.addr[1])
+        except (socket.gaierror, OverflowError) as exc:
+            raise ConfigError(f"--connect {url!r}: cannot resolve {self.addr[0]!r}: {exc}") from None
         self.url = url
         self.sock: socket.socket | None = None
         self.peer: tuple[str, int] | None = None
@@ -148,7 +170,11 @@ class ClientLink:
             enable_signing(self.mav, signing_key, 0)
         if self.kind == "udpin":
             self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-            self.sock.bind(self.addr)
+            try:
+                self.sock.bind(self.addr)
+            except OSError as exc:
+                self.sock.close()
+                raise ConfigError(f"--connect {url!r}: cannot listen: {exc.strerror or exc}") from None
         elif self.kind == "udpout":
             self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
             self.peer = self.addr
@@ -273,7 +299,9 @@ class TargetEmitter:
             print(f"[target] {text}", file=sys.stderr, flush=True)
 
     def run(self) -> int:
-        self.conn = conn = ClientLink(self.p.connect, self.p.sysid, self.p.signing_key)
+        if self.conn is None:
+            self.conn = ClientLink(self.p.connect, self.p.sysid, self.p.signing_key)
+        conn = self.conn
         clock = AutopilotClock(self.p.speedup, time.monotonic())
         period = 1.0 / self.p.rate_hz
         next_pub = 0.0
@@ -348,6 +376,8 @@ def main_from_args(args) -> int:
         signing_key=read_signing_key(args.signing_key, "--signing-key") if args.signing_key else None,
     )
     emitter = TargetEmitter(scenario, params, verbose=args.verbose)
+    # A bad --connect is refused before anything runs.
+    emitter.conn = ClientLink(params.connect, params.sysid, params.signing_key)
 
     def handler(_signum, _frame):
         emitter.stop()

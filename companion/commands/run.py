@@ -18,6 +18,7 @@ from __future__ import annotations
 import dataclasses
 import gc
 import json
+import math
 import signal
 import sys
 import time
@@ -49,12 +50,10 @@ def register(sub) -> None:
 
 
 def run(args) -> int:
-    from companion.app import Companion, load_companion_config, run_loop
-    from companion.commands import UserError
+    from companion.app import load_companion_config
+    from companion.commands import UserError, output_file, output_folder
     from companion.mavlink.link import LinkError, LinkSet, MavLink
-    from companion.mavlink.messages import heartbeat_message
     from companion.mavlink.trust import read_signing_key
-    from companion.recording import RecordClock, Recorder, RecordingSource, engagement_folder
 
     config = load_companion_config(args.config)
     link_cfg = config.link
@@ -65,8 +64,14 @@ def run(args) -> int:
     engage = dataclasses.replace(config.engage, engage=config.engage.engage or args.engage,
                                  arm=config.engage.arm or args.arm)
     config = dataclasses.replace(config, link=link_cfg, engage=engage)
-    if args.duration is not None and not args.duration > 0:
-        raise UserError(f"--duration must be positive, got {args.duration}")
+    if args.duration is not None and not (args.duration > 0 and math.isfinite(args.duration)):
+        raise UserError(f"--duration must be a positive number of seconds, got {args.duration}")
+    # Every output is checked before the links open, so a mistake never ends a run at its exit.
+    for option in ("latency", "csv", "log"):
+        if getattr(args, option):
+            output_file(getattr(args, option), f"--{option}")
+    if args.log_dir and not args.no_record:
+        output_folder(args.log_dir, "--log-dir", create=False)
     # Keys are read before anything is opened: a missing or open-to-all key file is a one-line error.
     vehicle_key = (read_signing_key(link_cfg.signing_key_file, "[link] signing_key_file")
                    if link_cfg.signing_key_file else None)
@@ -81,12 +86,52 @@ def run(args) -> int:
     signal.signal(signal.SIGINT, on_signal)
     signal.signal(signal.SIGTERM, on_signal)
 
+    # The links open first: a link that cannot be opened leaves nothing behind (no empty record folder).
+    ids = dict(system_id=link_cfg.system_id, component_id=link_cfg.component_id)
+    # With a separate target link each link carries one party (the target's system there, and not on the
+    # vehicle link when the target is taken from its own link only): a record then says by the system id
+    # which link a frame came in on, as replay assumes.
+    split = bool(link_cfg.target_connect) and config.target.kind != "adsb"
+    target_only = frozenset({config.target.system_id}) if split else None
+    vehicle_drop = target_only if split and config.target.link == "target" else frozenset()
+    try:
+        vehicle = MavLink(link_cfg.connect, name="vehicle", peer_system_id=link_cfg.vehicle_system_id,
+                          peer_component_id=link_cfg.vehicle_component_id, signing_key=vehicle_key,
+                          signing_link_id=0, drop_systems=vehicle_drop, **ids)
+    except LinkError as exc:
+        raise UserError(str(exc)) from None
+    target = None
+    if link_cfg.target_connect:
+        try:
+            # The target's own link answers (our HEARTBEAT) only the target's pinned address.
+            target = MavLink(link_cfg.target_connect, name="target",
+                             peer_system_id=config.target.system_id, pin_by_heartbeat=False,
+                             signing_key=target_key, signing_link_id=1, only_systems=target_only, **ids)
+        except LinkError as exc:
+            vehicle.close()
+            raise UserError(str(exc)) from None
+    links = LinkSet(vehicle, target)
+    try:
+        return _run(args, config, links, stop)
+    finally:
+        links.close()
+
+
+def _run(args, config, links, stop) -> int:
+    from companion.app import Companion, run_loop
+    from companion.commands import UserError, output_folder
+    from companion.mavlink.messages import heartbeat_message
+    from companion.recording import RecordClock, Recorder, RecordingSource, engagement_folder
+
+    link_cfg, engage = config.link, config.engage
+    target = links.target
     clock = RecordClock()
     lc = config.log
     record = lc.record and not args.no_record
     folder = None
     if record:
         folder = Path(args.log_dir) if args.log_dir else engagement_folder(lc.dir, lc.folder, clock())
+        output_folder(folder, "--log-dir" if args.log_dir else "[log] dir")
     tlog_path = folder / lc.tlog if folder is not None else None
     csv_path = args.csv or (folder / lc.csv if folder is not None else None)
     events_path = args.log or (folder / lc.events if folder is not None else None)
@@ -117,28 +162,7 @@ def run(args) -> int:
             print(line, flush=True)
         recorder.event(line)
 
-    links = None
     try:
-        try:
-            ids = dict(system_id=link_cfg.system_id, component_id=link_cfg.component_id)
-            # With a separate target link each link carries one party (the target's system there, and not on
-            # the vehicle link when the target is taken from its own link only): a record then says by the
-            # system id which link a frame came in on, as replay assumes.
-            split = bool(link_cfg.target_connect) and config.target.kind != "adsb"
-            target_only = frozenset({config.target.system_id}) if split else None
-            vehicle_drop = target_only if split and config.target.link == "target" else frozenset()
-            vehicle = MavLink(link_cfg.connect, name="vehicle", peer_system_id=link_cfg.vehicle_system_id,
-                              peer_component_id=link_cfg.vehicle_component_id, signing_key=vehicle_key,
-                              signing_link_id=0, drop_systems=vehicle_drop, **ids)
-            target = None
-            if link_cfg.target_connect:
-                # The target's own link answers (our HEARTBEAT) only the target's pinned address.
-                target = MavLink(link_cfg.target_connect, name="target",
-                                 peer_system_id=config.target.system_id, pin_by_heartbeat=False,
-                                 signing_key=target_key, signing_link_id=1, only_systems=target_only, **ids)
-        except LinkError as exc:
-            raise UserError(str(exc)) from None
-        links = LinkSet(vehicle, target)
         for link in links.links:
             link.clock = clock  # receipt times on the record clock: replay sees the same numbers
 
@@ -183,8 +207,6 @@ def run(args) -> int:
             with open(args.latency, "w", encoding="utf-8") as fh:
                 json.dump(companion.latencies, fh)
     finally:
-        if links is not None:
-            links.close()
         recorder.close()
     return 0
 
