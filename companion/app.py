@@ -321,7 +321,7 @@ def _parse_target(t: Table) -> TargetSourceConfig:
         link=t.string("link", d.link, choices=("any", "vehicle", "target")),
         filter_theta=t.number("filter_theta", d.filter_theta, positive=True),
         reset_gap_s=t.number("reset_gap_s", d.reset_gap_s, positive=True, maximum=MAX_TIME_S, unit="s"),
-        latency_s=t.number("latency_s", d.latency_s, minimum=0.0, maximum=MAX_TIME_S, unit="s"),
+        latency_s=t.number("latency_s", d.latency_s, minimum=0.0),
         estimator=parse_estimator(t.table("estimator", required=False)),
     )
     t.done()
