@@ -258,7 +258,7 @@ def test_that_bad_target_latency_in_a_companion_config_is_one_clear_error(tmp_pa
 
     configs = Path(__file__).resolve().parents[1] / "configs" / "companion"
     text = (configs / "fake-arducopter.toml").read_text()
-    for line, message in (("latency_s = -0.2", "latency_s: must be >= 0.0"),
+    for line, message in (("latency_s = -0.2", "latency_s: must be >= 0"),
                           ("latency_s = 9.0", "latency_s must be in [0, 5] s"),
                           ('[target.estimator]\nkind = "kalman"', "kind: must be one of cv, none")):
         path = tmp_path / "bad.toml"

@@ -26,6 +26,7 @@ from hypothesis import strategies as st
 
 from companion.app import load_companion_config, parse_companion_config
 from companion.config import ConfigError, Table, read_toml
+from companion.mavlink import units
 from sim.fuzz import FUZZ_TYPES, FuzzRig, mutate, reframe, sample_frames
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -106,19 +107,33 @@ def test_the_mutation_seeds_cover_every_type_the_companion_reads():
 
 
 def test_a_position_with_an_absurd_velocity_never_becomes_a_fast_hold_setpoint():
-    """PX4's pre-OFFBOARD velocity hold copies the measured velocity, never faster than the set speed."""
+    """PX4's pre-OFFBOARD velocity hold copies the measured velocity, never faster than the set speed;
+    a fix reporting an impossible speed is rejected and counted, not flown."""
     rig = FuzzRig(load_companion_config(ROOT / "configs" / "companion" / "fake-px4.toml"))
     rig.mode = 3 << 16  # POSCTL: the companion streams the hold before it asks for OFFBOARD
     rig.drive(10)
     assert rig.companion.engagement.state == "prestream"
+
+    def fix_at(t_ms: int, vx_cm_s: int, vy_cm_s: int) -> bytes:
+        # Where drive() would put the vehicle (a plausible position), with the given velocity.
+        t, w = t_ms / 1000.0, 8.0 / 35.0
+        geo = rig._frame.to_geodetic(35.0 * math.cos(w * t), 0.5 * t + 35.0 * math.sin(w * t), 20.0)
+        return bytes(rig._vehicle.global_position_int_encode(
+            t_ms, units.deg_to_deg_e7(geo.lat_deg), units.deg_to_deg_e7(geo.lon_deg), 604_000, 20_000,
+            vx_cm_s, vy_cm_s, 0, 9000).pack(rig._vehicle))
+
     rig.check.sent.clear()
-    fix = rig._vehicle.global_position_int_encode(rig._t_ms + 10, -353632610, 1491652300, 604_000, 20_000,
-                                                  32767, -32768, 0, 9000)
-    rig.feed(bytes(fix.pack(rig._vehicle)))
+    rejected = rig.companion.counts()["fix"]
+    rig.feed(fix_at(rig._t_ms + 50, 32767, -32768))  # 463 m/s: not a multicopter
+    assert rig.companion.counts()["fix"] == rejected + 1
+    assert not [m for m in rig.check.sent if m.get_type() == "SET_POSITION_TARGET_LOCAL_NED"]
+
+    rig.check.sent.clear()
+    rig.feed(fix_at(rig._t_ms + 100, 1414, -1414))  # 20 m/s: plausible, faster than the set 8 m/s
     (hold,) = [m for m in rig.check.sent if m.get_type() == "SET_POSITION_TARGET_LOCAL_NED"]
-    assert hold.time_boot_ms == rig._t_ms + 10
+    assert hold.time_boot_ms == rig._t_ms + 100
     assert math.hypot(hold.vx, hold.vy) == pytest.approx(8.0)  # the direction kept, the speed bounded
-    assert math.atan2(hold.vy, hold.vx) == pytest.approx(math.atan2(-32768, 32767))
+    assert math.atan2(hold.vy, hold.vx) == pytest.approx(math.atan2(-1414, 1414))
 
 
 # ----------------------------------------------------------------------------------------------------
