@@ -109,6 +109,8 @@ CSV_COLUMNS = (
     # Appended (older readers index by name): the vehicle clock of the step, the rest of the relative
     # state, and the profile-independent setpoint that was encoded and sent.
     "time_boot_ms", "los_angle", "range_rate", "sp_speed", "sp_climb_rate", "sp_heading_ned",
+    # 1 while the law's entry phase (or its hand-over blend) commands, or the course was not measured.
+    "entry",
 )
 
 _RECEIPT_COLUMN, _SENT_COLUMN = CSV_COLUMNS.index("receipt_s"), CSV_COLUMNS.index("sent_s")
@@ -886,7 +888,8 @@ class Companion:
         east, north, _ = self.frame.to_local(fix.lat_deg, fix.lon_deg, fix.alt_msl_m)
         vx, vy = units.ned_velocity_to_guidance(fix.velocity_ned_m_s[0], fix.velocity_ned_m_s[1])
         ground_speed = math.hypot(vx, vy)
-        if ground_speed >= v.min_speed_m_s:
+        course_valid = ground_speed >= v.min_speed_m_s
+        if course_valid:
             course = math.atan2(vy, vx)
         elif self.course.course_rad is not None:
             course = self.course.course_rad
@@ -901,6 +904,9 @@ class Companion:
         pursuer = PlanarState(east, north, speed, course)
         try:
             rel = relative_state(pursuer, target)
+            if not course_valid:
+                # The course is the commanded one, not measured: the law holds its entry phase.
+                rel = rel._replace(course_valid=False)
             ref = self.reference.at(t)
             cmd = self.law.step(dt if self._law_started else 0.0, rel, ref)
         except (GuidanceError, ValueError) as exc:
@@ -938,7 +944,7 @@ class Companion:
                rel.look_angle_rad, rel.los_rate_rad_s, a_p, cmd.nominal_accel, cmd.robust_accel,
                cmd.sliding_surface, cmd.twisting_integral, int(cmd.saturated), int(cmd.singular),
                course_cmd, received.receipt_s, sent, sp.time_boot_ms, rel.los_angle_rad, rel.range_rate_m_s,
-               sp.speed_m_s, sp.climb_rate_m_s, sp.heading_ned_rad)
+               sp.speed_m_s, sp.climb_rate_m_s, sp.heading_ned_rad, int(cmd.entry))
         if self._step_hook is not None:
             self._step_hook(row)
         if self._csv is not None:

@@ -49,10 +49,14 @@ def test_that_the_command_saturates_with_its_sign():
 
 
 def test_that_the_singularity_guard_keeps_the_command_finite_at_zero_look_angle():
-    law = EnclosingLaw()
+    # The guard alone, as the paper writes the law: the clamped gains saturate the command.
+    law = EnclosingLaw(LawParams(entry_mode="off"))
     cmd = law.step(0.001, relative_state_from_polar(100.0, 0.0, 0.0, 0.0, 40.0, 0.0), REF75)
-    assert cmd.singular and math.isfinite(cmd.lateral_accel)
+    assert cmd.singular and math.isfinite(cmd.lateral_accel) and not cmd.entry
     assert abs(cmd.lateral_accel) == pytest.approx(98.1)
+    # With the entry phase (the default) the same state gives the bounded entry turn.
+    cmd = EnclosingLaw().step(0.001, relative_state_from_polar(100.0, 0.0, 0.0, 0.0, 40.0, 0.0), REF75)
+    assert cmd.singular and cmd.entry and abs(cmd.lateral_accel) == pytest.approx(0.5 * 98.1)
 
 
 @pytest.mark.parametrize("field", ["range_m", "los_rate_rad_s", "range_rate_m_s"])

@@ -60,6 +60,11 @@ class RelativeState(NamedTuple):
         ``thetadot`` from [thetadot].
     pursuer_speed_m_s, target_speed_m_s : float
         ``v_P`` and ``v_T``.
+    course_valid : bool
+        False when the pursuer's course (hence ``sigma_P``) is not measured but
+        assumed, e.g. a vehicle too slow for its velocity to give its course;
+        the enclosing law then stays in its entry phase and freezes its
+        integrators. True by default.
     """
 
     range_m: float
@@ -70,6 +75,7 @@ class RelativeState(NamedTuple):
     los_rate_rad_s: float
     pursuer_speed_m_s: float
     target_speed_m_s: float
+    course_valid: bool = True
 
 
 def relative_state_from_polar(

@@ -28,6 +28,14 @@ Implementation choices, each one a place where the paper is silent:
   manifold is re-anchored at its value from before saturation, so the clipped
   part of the command is not mistaken for a disturbance (guidance notes, fact
   4). ``"none"`` integrates both as the paper writes them.
+* **Entry phase** (``entry_mode = "hysteresis"``, the default). Near
+  ``sin(sigma_P) = 0`` the command would be the sign of a noisy
+  ``sin(sigma_P)``: a saturated bang-bang. Inside a hysteresis band on
+  ``|sin(sigma_P)|`` the law holds the look angle or makes a bounded turn of a
+  sense chosen once, freezes S and w, and hands over to the law through a
+  blend; :mod:`companion.guidance.entry` gives the rules and why. The phase is
+  also held while the caller reports the vehicle too slow for a measured
+  course (``RelativeState.course_valid``), and S and w are frozen then.
 * **Curvature modes** (rmk:gxhx). ``"known"``: ``g = r_d thetadot^2 - r_d''``
   enters A through ``g / eta``. ``"unknown"``: that column is zero and g is left
   to the super-twisting term as part of the disturbance.
@@ -42,6 +50,7 @@ import math
 from dataclasses import dataclass, fields
 from typing import Literal, NamedTuple
 
+from companion.guidance.entry import SCALAR, blend, hold_accel, turn_accel, turn_sense
 from companion.guidance.kinematics import RelativeState
 from companion.guidance.reference import ReferenceSample
 from companion.guidance.riccati import BACKENDS, RiccatiError
@@ -81,6 +90,17 @@ class LawParams:
         Riccati backend.
     anti_windup : {"freeze", "none"}
         See the module docstring.
+    entry_mode : {"hysteresis", "off"}
+        The entry phase of :mod:`companion.guidance.entry`, or none (the law as the paper writes it).
+    entry_enter_abs_sin, entry_exit_abs_sin : float
+        The phase starts when ``|sin(sigma_P)|`` falls below the first and ends when it exceeds the
+        second; ``min_abs_sin_look < enter < exit < 1``.
+    entry_accel_fraction : float
+        The entry turn and the look-angle hold are bounded by this fraction of ``a_max``, in (0, 1].
+    entry_look_gain_per_s : float
+        ``k`` of the look-angle hold ``v_P (thetadot - k sin(sigma_P) cos(sigma_P))``, >= 0 (1/s).
+    entry_blend_s : float
+        Duration of the blend from the last entry command to the law's, >= 0 (0: no blend).
     """
 
     q1: float = 1e8
@@ -98,6 +118,12 @@ class LawParams:
     curvature: Literal["known", "unknown"] = "known"
     riccati: Literal["closed_form", "scipy"] = "closed_form"
     anti_windup: Literal["freeze", "none"] = "freeze"
+    entry_mode: Literal["hysteresis", "off"] = "hysteresis"
+    entry_enter_abs_sin: float = 0.1
+    entry_exit_abs_sin: float = 0.3
+    entry_accel_fraction: float = 0.5
+    entry_look_gain_per_s: float = 1.0
+    entry_blend_s: float = 0.5
 
     def __post_init__(self) -> None:
         for f in fields(self):
@@ -118,6 +144,13 @@ class LawParams:
             (self.curvature in ("known", "unknown"), "curvature must be 'known' or 'unknown'"),
             (self.riccati in BACKENDS, f"riccati must be one of {sorted(BACKENDS)}"),
             (self.anti_windup in ("freeze", "none"), "anti_windup must be 'freeze' or 'none'"),
+            (self.entry_mode in ("hysteresis", "off"), "entry_mode must be 'hysteresis' or 'off'"),
+            (self.entry_mode == "off"
+             or self.min_abs_sin_look < self.entry_enter_abs_sin < self.entry_exit_abs_sin < 1.0,
+             "the entry band needs min_abs_sin_look < entry_enter_abs_sin < entry_exit_abs_sin < 1"),
+            (0.0 < self.entry_accel_fraction <= 1.0, "entry_accel_fraction must be in (0, 1]"),
+            (self.entry_look_gain_per_s >= 0.0, "entry_look_gain_per_s must be >= 0"),
+            (self.entry_blend_s >= 0.0, "entry_blend_s must be >= 0"),
         ]
         for ok, message in checks:
             if not ok:
@@ -141,10 +174,17 @@ class Command(NamedTuple):
     range_error           m           rho = r - r_d
     range_error_rate      m/s         rhodot = rdot - r_d'
     aux_state             -           eta
-    saturated             bool        |a_Pn + a_Pd| exceeded a_max
+    saturated             bool        |a_Pn + a_Pd| exceeded a_max (in the entry
+                                      phase: the entry command is at a_max)
     singular              bool        |sin(sigma_P)| was clamped
     solver_fallback       bool        Riccati solver failed; last gains held
+    entry                 bool        entry phase or its hand-over blend, or no
+                                      measured course: the command is not the
+                                      law's own and S, w are frozen
     ====================  ==========  ===========================================
+
+    ``entry`` has a default (False) so that the baselines, which have no entry
+    phase, and older positional constructions stay valid.
     """
 
     lateral_accel: float
@@ -158,6 +198,7 @@ class Command(NamedTuple):
     saturated: bool
     singular: bool
     solver_fallback: bool
+    entry: bool = False
 
 
 class EnclosingLaw:
@@ -168,7 +209,8 @@ class EnclosingLaw:
     class unchanged.
     """
 
-    __slots__ = ("params", "_solve", "_started", "_eta", "_s_surface", "_w", "_prev", "_gains")
+    __slots__ = ("params", "_solve", "_started", "_eta", "_s_surface", "_w", "_prev", "_gains",
+                 "_in_entry", "_turn", "_blend", "_last_a")
 
     def __init__(self, params: LawParams | None = None) -> None:
         self.params = params if params is not None else LawParams()
@@ -181,9 +223,13 @@ class EnclosingLaw:
         self._eta = self.params.eta0
         self._s_surface = 0.0
         self._w = 0.0
-        # rho, rhodot, drift term, true sin(sigma), held a_Pn, held command saturated
-        self._prev = (0.0, 0.0, 0.0, 0.0, 0.0, False)
+        # rho, rhodot, drift term, true sin(sigma), held a_Pn, held command saturated, S and w frozen
+        self._prev = (0.0, 0.0, 0.0, 0.0, 0.0, False, False)
         self._gains: tuple[float, float, float] | None = None
+        self._in_entry = False
+        self._turn = 0.0  # sense of the entry turn once it has started, else 0
+        self._blend: tuple[float, float] | None = None  # (last entry command, time since hand-over)
+        self._last_a = 0.0
 
     def step(self, dt_s: float, rel: RelativeState, ref: ReferenceSample) -> Command:
         """Advance the law by ``dt_s`` seconds and return the command for the new state.
@@ -212,6 +258,7 @@ class EnclosingLaw:
         rhodot = rdot - ref.r_d_dot_m_s
         a = thetadot * thetadot
         s_true = math.sin(sigma)
+        cos_true = math.cos(sigma)
         singular = abs(s_true) < p.min_abs_sin_look
         s = math.copysign(p.min_abs_sin_look, s_true) if singular else s_true
 
@@ -224,8 +271,8 @@ class EnclosingLaw:
         drift = a * rho + c * eta
 
         if self._started:
-            rho0, rhodot0, drift0, s0, a_pn0, saturated0 = self._prev
-            if not (saturated0 and p.anti_windup == "freeze"):
+            rho0, rhodot0, drift0, s0, a_pn0, saturated0, frozen0 = self._prev
+            if not (frozen0 or (saturated0 and p.anti_windup == "freeze")):
                 integral_rhodot = 0.5 * dt_s * (rhodot0 + rhodot)
                 integral_second = dt_s * (0.5 * (drift0 + drift) + 0.5 * (s0 + s_true) * a_pn0)
                 s_prev = self._s_surface
@@ -258,7 +305,54 @@ class EnclosingLaw:
         saturated = abs(total) > limit
         a_p = math.copysign(limit, total) if saturated else total
 
-        self._prev = (rho, rhodot, drift, s_true, a_pn, saturated)
+        entry = False
+        if p.entry_mode == "hysteresis":
+            a_p, saturated, entry = self._entry(dt_s, rel, total * s * cos_true, s_true, s, cos_true,
+                                                a_p, saturated)
+        if not rel.course_valid:
+            entry = True
+        self._last_a = a_p
+        self._prev = (rho, rhodot, drift, s_true, a_pn, saturated, entry)
         return Command(
-            a_p, a_pn, a_pd, surface, self._w, rho, rhodot, eta, saturated, singular, solver_fallback
+            a_p, a_pn, a_pd, surface, self._w, rho, rhodot, eta, saturated, singular, solver_fallback,
+            entry,
         )
+
+    def _entry(self, dt_s: float, rel: RelativeState, wish: float, s_true: float, s_clamped: float,
+               cos_true: float, a_law: float, law_saturated: bool) -> tuple[float, bool, bool]:
+        """The entry phase of :mod:`companion.guidance.entry`: (command, at the limit, entry flag).
+
+        ``wish`` is ``a_law s cos(sigma_P)`` with the unsaturated law command: > 0 iff a turn away
+        from the singular look angle serves the law.
+        """
+        p = self.params
+        limit = p.a_max_m_s2
+        abs_s = abs(s_true)
+        if self._in_entry:
+            if abs_s > p.entry_exit_abs_sin and rel.course_valid:
+                self._in_entry = False
+                self._blend = (self._last_a, 0.0)
+        elif abs_s < p.entry_enter_abs_sin:
+            self._in_entry, self._turn, self._blend = True, 0.0, None
+        if self._in_entry:
+            bound = p.entry_accel_fraction * limit
+            thetadot = rel.los_rate_rad_s
+            if self._turn == 0.0 and wish > 0.0:
+                self._turn = turn_sense(thetadot, s_true, cos_true, SCALAR)
+            if self._turn != 0.0:
+                demand = wish / abs(s_clamped * cos_true)
+                a_p = turn_accel(self._turn, demand, rel.pursuer_speed_m_s, thetadot, bound, SCALAR)
+            else:
+                a_p = hold_accel(rel.pursuer_speed_m_s, thetadot, s_true, cos_true,
+                                 p.entry_look_gain_per_s, bound, SCALAR)
+            return a_p, abs(a_p) >= limit, True
+        if self._blend is None:
+            return a_law, law_saturated, False
+        start, elapsed = self._blend
+        elapsed += dt_s
+        a_p, lam = blend(start, a_law, elapsed, p.entry_blend_s, SCALAR)
+        if lam >= 1.0:
+            self._blend = None
+            return a_law, law_saturated, False
+        self._blend = (start, elapsed)
+        return a_p, abs(a_p) >= limit, True
