@@ -15,12 +15,13 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-__all__ = ["Metrics", "compute_metrics", "MetricsAccumulator", "SETTLE_BAND_M", "STEADY_FROM_S",
-           "LAST_WINDOW_S"]
+__all__ = ["Metrics", "compute_metrics", "MetricsAccumulator", "saturated_reversals", "SETTLE_BAND_M",
+           "STEADY_FROM_S", "LAST_WINDOW_S", "ENTRY_WINDOW_S"]
 
 SETTLE_BAND_M = 1.0
 STEADY_FROM_S = 20.0
 LAST_WINDOW_S = 10.0
+ENTRY_WINDOW_S = 20.0
 
 
 @dataclass(frozen=True)
@@ -108,6 +109,25 @@ def compute_metrics(
         saturated_fraction=float(np.mean(np.asarray(saturated, dtype=bool))),
         min_range_m=float(np.min(range_m)),
     )
+
+
+def saturated_reversals(t_s: np.ndarray, a_p_m_s2: np.ndarray, saturated: np.ndarray,
+                        window_s: float = ENTRY_WINDOW_S) -> int:
+    """Reversals of a saturated command over the first ``window_s`` seconds (from the first sample).
+
+    Take, in time order, the samples with ``t < t[0] + window_s`` whose command saturated (the
+    ``saturated`` flag); a reversal is a pair of successive ones whose ``a_P`` have opposite signs.
+    Unsaturated samples between the two do not break the pair, so a command that swings from one
+    limit to the other through intermediate values counts as much as one that jumps. A bang-bang
+    at the control rate gives one reversal per step; a law that saturates once each way, zero or one.
+    """
+    t = np.asarray(t_s, dtype=float)
+    if t.size == 0:
+        return 0
+    sat = np.asarray(saturated, dtype=bool) & (t < t[0] + window_s)
+    signs = np.sign(np.asarray(a_p_m_s2, dtype=float)[sat])
+    signs = signs[signs != 0.0]
+    return int(np.count_nonzero(signs[1:] != signs[:-1]))
 
 
 class MetricsAccumulator:

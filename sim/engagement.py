@@ -43,7 +43,7 @@ __all__ = ["EngagementResult", "simulate", "initial_states", "SERIES"]
 SERIES = (
     "t", "pursuer_x", "pursuer_y", "pursuer_heading", "target_x", "target_y", "target_heading",
     "range", "r_d", "rho", "rhodot", "sigma", "los_rate", "a_T",
-    "a_P", "a_Pn", "a_Pd", "S", "w", "saturated", "singular",
+    "a_P", "a_Pn", "a_Pd", "S", "w", "saturated", "singular", "entry",
 )
 
 
@@ -55,8 +55,8 @@ class EngagementResult:
     vehicles' positions (m) and headings (rad), the true ``range`` (m),
     ``r_d``, ``rho = range - r_d`` (m), ``rhodot`` (m/s), look angle ``sigma``
     (rad), LOS rate (rad/s), the target's ``a_T`` and the law's outputs
-    ``a_P, a_Pn, a_Pd`` (m/s^2), ``S``, ``w`` and the saturation and
-    singularity flags.
+    ``a_P, a_Pn, a_Pd`` (m/s^2), ``S``, ``w`` and the saturation,
+    singularity and entry-phase flags.
     """
 
     name: str
@@ -164,7 +164,7 @@ def simulate(
             rel.look_angle_rad,
             rel.los_rate_rad_s, maneuver.value(t),
             cmd.lateral_accel, cmd.nominal_accel, cmd.robust_accel, cmd.sliding_surface,
-            cmd.twisting_integral, cmd.saturated, cmd.singular,
+            cmd.twisting_integral, cmd.saturated, cmd.singular, cmd.entry,
         ))
         if k == n_control:
             break

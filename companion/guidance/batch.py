@@ -33,6 +33,7 @@ from companion.guidance.baselines import (
     initial_circulation,
     vector_field_accel,
 )
+from companion.guidance.entry import ARRAY, blend, hold_accel, turn_accel, turn_sense
 from companion.guidance.law import EnclosingLaw, GuidanceError, LawParams
 from companion.guidance.protocol import GuidanceLaw
 from companion.guidance.riccati import RiccatiError, closed_form_gains_batch
@@ -105,13 +106,16 @@ class BatchReference:
 class BatchCommand:
     """The outputs of one batch step that the simulator and the metrics need.
 
-    ``lateral_accel`` is the saturated ``a_P`` (m/s^2), ``saturated`` and
-    ``singular`` the flags of :class:`~companion.guidance.law.Command`.
+    ``lateral_accel`` is the saturated ``a_P`` (m/s^2), ``saturated``,
+    ``singular`` and ``entry`` the flags of
+    :class:`~companion.guidance.law.Command` (``entry`` None for the
+    baselines, which have no entry phase).
     """
 
     lateral_accel: np.ndarray
     saturated: np.ndarray
     singular: np.ndarray
+    entry: np.ndarray | None = None
 
 
 def _check_finite(rel: BatchRelativeState, ref: BatchReference) -> None:
@@ -132,8 +136,10 @@ def _check_finite(rel: BatchRelativeState, ref: BatchReference) -> None:
 class BatchEnclosingLaw:
     """:class:`~companion.guidance.law.EnclosingLaw` for N engagements sharing one :class:`LawParams`.
 
-    The same integrators (eta, S, w), the same anti-windup and curvature modes
-    and the same singularity guard, element by element. Only the closed-form
+    The same integrators (eta, S, w), the same anti-windup and curvature modes,
+    the same singularity guard and entry phase, element by element. The batch
+    relative state has no ``course_valid``: a simulated course is always
+    measured. Only the closed-form
     Riccati backend is vectorised; ``riccati = "scipy"`` is refused. All N
     engagements start together: the first :meth:`step` after :meth:`reset`
     anchors every manifold.
@@ -156,8 +162,16 @@ class BatchEnclosingLaw:
         self._s_surface = np.zeros(n)
         self._w = np.zeros(n)
         zeros = np.zeros(n)
-        self._prev = (zeros, zeros, zeros, zeros, zeros, np.zeros(n, dtype=bool))
+        no = np.zeros(n, dtype=bool)
+        self._prev = (zeros, zeros, zeros, zeros, zeros, no, no)
         self._decay: tuple[float, float] | None = None
+        # The entry phase of EnclosingLaw._entry, element by element.
+        self._in_entry = no
+        self._turn = zeros
+        self._blending = no
+        self._blend_start = zeros
+        self._blend_elapsed = zeros
+        self._last_a = zeros
 
     def step(self, dt_s: float, rel: BatchRelativeState, ref: BatchReference) -> BatchCommand:
         """Advance all N laws by ``dt_s``; the operations of :meth:`EnclosingLaw.step`, in its order."""
@@ -168,6 +182,7 @@ class BatchEnclosingLaw:
         thetadot = rel.los_rate_rad_s
         a = thetadot * thetadot
         s_true = rel.sin_sigma
+        cos_true = rel.cos_sigma
         abs_s = np.abs(s_true)
         singular = abs_s < p.min_abs_sin_look
         # copysign(max(|s|, floor), s) is s itself above the floor: the scalar law's clamp.
@@ -189,7 +204,7 @@ class BatchEnclosingLaw:
             drift = a * rho + 0.0 * eta
 
         if self._started:
-            rho0, rhodot0, drift0, s0, a_pn0, saturated0 = self._prev
+            rho0, rhodot0, drift0, s0, a_pn0, saturated0, frozen0 = self._prev
             integral_second = dt_s * (0.5 * (drift0 + drift) + 0.5 * (s0 + s_true) * a_pn0)
             s_prev = self._s_surface
             w_new = self._w - p.alpha2 * dt_s * np.sign(s_prev)
@@ -198,11 +213,9 @@ class BatchEnclosingLaw:
                 integral_rhodot = 0.5 * dt_s * (rhodot0 + rhodot)
                 increment = p.l1 * ((rho - rho0) - integral_rhodot) + increment
             s_new = s_prev + increment
-            if p.anti_windup == "freeze":
-                self._w = np.where(saturated0, self._w, w_new)
-                self._s_surface = np.where(saturated0, s_prev, s_new)
-            else:
-                self._w, self._s_surface = w_new, s_new
+            hold = (saturated0 | frozen0) if p.anti_windup == "freeze" else frozen0
+            self._w = np.where(hold, self._w, w_new)
+            self._s_surface = np.where(hold, s_prev, s_new)
         self._started = True
 
         try:
@@ -217,8 +230,47 @@ class BatchEnclosingLaw:
         limit = p.a_max_m_s2
         saturated = np.abs(total) > limit
         a_p = np.minimum(np.maximum(total, -limit), limit)
-        self._prev = (rho, rhodot, drift, s_true, a_pn, saturated)
-        return BatchCommand(a_p, saturated, singular)
+        entry = np.zeros(self.n, dtype=bool)
+        if p.entry_mode == "hysteresis":
+            a_p, saturated, entry = self._entry(dt_s, rel, total * s * cos_true, abs_s, s, a_p, saturated)
+        self._last_a = a_p
+        self._prev = (rho, rhodot, drift, s_true, a_pn, saturated, entry)
+        return BatchCommand(a_p, saturated, singular, entry)
+
+    def _entry(self, dt_s: float, rel: BatchRelativeState, wish: np.ndarray, abs_s: np.ndarray,
+               s_clamped: np.ndarray, a_law: np.ndarray, law_saturated: np.ndarray
+               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """:meth:`EnclosingLaw._entry` element by element, its branches as masks."""
+        p = self.params
+        limit = p.a_max_m_s2
+        s_true, cos_true, thetadot = rel.sin_sigma, rel.cos_sigma, rel.los_rate_rad_s
+        was = self._in_entry
+        leave = was & (abs_s > p.entry_exit_abs_sin)
+        enter = ~was & (abs_s < p.entry_enter_abs_sin)
+        in_entry = (was & ~leave) | enter
+        blending = (self._blending & ~enter) | leave
+        start = np.where(leave, self._last_a, self._blend_start)
+        elapsed = np.where(leave, 0.0, self._blend_elapsed)
+        turn = np.where(enter, 0.0, self._turn)
+        bound = p.entry_accel_fraction * limit
+        starts = in_entry & (turn == 0.0) & (wish > 0.0)
+        turn = np.where(starts, turn_sense(thetadot, s_true, cos_true, ARRAY), turn)
+        with np.errstate(divide="ignore", invalid="ignore"):  # outside the band the quotient is unused
+            demand = wish / np.abs(s_clamped * cos_true)
+        a_turn = turn_accel(turn, demand, rel.pursuer_speed_m_s, thetadot, bound, ARRAY)
+        a_hold = hold_accel(rel.pursuer_speed_m_s, thetadot, s_true, cos_true, p.entry_look_gain_per_s,
+                            bound, ARRAY)
+        a_entry = np.where(turn != 0.0, a_turn, a_hold)
+        blending = blending & ~in_entry
+        elapsed = np.where(blending, elapsed + dt_s, elapsed)
+        a_blend, lam = blend(start, a_law, elapsed, p.entry_blend_s, ARRAY)
+        blending = blending & ~(lam >= 1.0)
+        self._in_entry, self._turn, self._blending = in_entry, turn, blending
+        self._blend_start, self._blend_elapsed = start, elapsed
+        a_p = np.where(in_entry, a_entry, np.where(blending, a_blend, a_law))
+        flagged = in_entry | blending
+        saturated = np.where(flagged, np.abs(a_p) >= limit, law_saturated)
+        return a_p, saturated, flagged
 
 
 class BatchVectorFieldLaw:
