@@ -84,14 +84,20 @@ def test_that_the_hand_over_has_no_jump_and_the_integrators_wait(case_path, curv
     dt = res.t[1] - res.t[0]
     # While the entry commands, S and w are frozen at zero: the law has not started learning.
     assert np.all(res.S[:first_blend] == 0.0) and np.all(res.w[:first_blend] == 0.0)
-    # The first blend step is where the hand-over begins; the blend moves the command by at most
-    # (1 + entry_accel_fraction) a_max dt / entry_blend_s there.
+    # Every step of the phase after the first, the hand-over step (the blend's first) among them,
+    # moves the command by at most (1 + entry_accel_fraction) a_max dt / entry_blend_s; during the
+    # blend, by at most that plus the law's own change.
     band = np.abs(np.sin(res.sigma)) < params.entry_exit_abs_sin
     handover = int(np.flatnonzero(~band[1:] & band[:-1])[0]) + 1
+    assert 0 < handover < first_blend
     bound = (1.0 + params.entry_accel_fraction) * params.a_max_m_s2 * dt / params.entry_blend_s
-    jump = abs(res.a_P[handover] - res.a_P[handover - 1])
-    assert jump <= bound, (jump, bound)
-    assert bound == pytest.approx(1.5 * 98.1 * 0.001 / 0.5)  # 0.29 m/s^2 at the paper's 1 kHz
+    assert bound == pytest.approx(2.0 * 98.1 * 0.001 / 0.5)  # 0.39 m/s^2 at the paper's 1 kHz
+    steps = np.abs(np.diff(res.a_P))
+    assert np.max(steps[:handover]) <= bound * (1 + 1e-12), (np.max(steps[:handover]), bound)
+    a_law = np.clip(res.a_Pn + res.a_Pd, -params.a_max_m_s2, params.a_max_m_s2)
+    law_steps = np.abs(np.diff(a_law))
+    blend = slice(handover, first_blend - 1)
+    assert np.all(steps[blend] <= bound * (1 + 1e-12) + law_steps[blend])
 
 
 def test_that_the_hysteresis_holds_under_noisy_look_angle():
@@ -146,7 +152,9 @@ def test_that_a_course_not_measured_holds_the_phase_and_freezes_the_integrators(
     first = held.step(0.05, ahead, ref)
     assert first.entry and ended.step(0.05, ahead, ref) == first
     still = held.step(0.05, slow, ref)
-    assert still.entry and abs(still.lateral_accel) <= 0.5 * 4.0
+    # Still the phase's command: it moves at the phase's rate, not to the law's saturated one.
+    assert still.entry and abs(still.lateral_accel - first.lateral_accel) <= 2.0 * 4.0 * 0.05 / 0.5 + 1e-12
+    assert max(-4.0, min(4.0, still.nominal_accel)) == -4.0 != still.lateral_accel
     handed = ended.step(0.05, moving, ref)
     law_cmd = max(-4.0, min(4.0, handed.nominal_accel + handed.robust_accel))
     assert handed.entry and handed.lateral_accel == pytest.approx(

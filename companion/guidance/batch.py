@@ -172,6 +172,7 @@ class BatchEnclosingLaw:
         self._blend_start = zeros
         self._blend_elapsed = zeros
         self._last_a = zeros
+        self._has_last = False
 
     def step(self, dt_s: float, rel: BatchRelativeState, ref: BatchReference) -> BatchCommand:
         """Advance all N laws by ``dt_s``; the operations of :meth:`EnclosingLaw.step`, in its order."""
@@ -233,7 +234,7 @@ class BatchEnclosingLaw:
         entry = np.zeros(self.n, dtype=bool)
         if p.entry_mode == "hysteresis":
             a_p, saturated, entry = self._entry(dt_s, rel, total * s * cos_true, abs_s, s, a_p, saturated)
-        self._last_a = a_p
+        self._last_a, self._has_last = a_p, True
         self._prev = (rho, rhodot, drift, s_true, a_pn, saturated, entry)
         return BatchCommand(a_p, saturated, singular, entry)
 
@@ -261,6 +262,9 @@ class BatchEnclosingLaw:
         a_hold = hold_accel(rel.pursuer_speed_m_s, thetadot, s_true, cos_true, p.entry_look_gain_per_s,
                             bound, ARRAY)
         a_entry = np.where(turn != 0.0, a_turn, a_hold)
+        if self._has_last and p.entry_blend_s > 0.0:
+            rate = (1.0 + p.entry_accel_fraction) * limit / p.entry_blend_s
+            a_entry = self._last_a + ARRAY.clip(a_entry - self._last_a, rate * dt_s)
         blending = blending & ~in_entry
         elapsed = np.where(blending, elapsed + dt_s, elapsed)
         a_blend, lam = blend(start, a_law, elapsed, p.entry_blend_s, ARRAY)

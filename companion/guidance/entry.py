@@ -47,6 +47,11 @@ runs an entry phase, with hysteresis on ``|sin(sigma_P)|``:
   (counter-clockwise) at zero. After the turn the law's own command has the
   sign ``d``: the turn was started because the law wanted ``|sigma_P|`` to
   grow.
+* **No step inside the phase either.** While the phase commands, ``a_P``
+  moves by at most ``(1 + entry_accel_fraction) a_max dt / entry_blend_s``
+  per step (the blend's rate): into the phase from the law's command and from
+  the hold to the turn it ramps, so a saturated law command that the phase
+  replaces does not flip in one step.
 * **Hand-over by a blend.** For ``entry_blend_s`` after leaving, the command is
   ``a_e + lambda (a_law - a_e)``, ``a_e`` the last entry command and ``lambda``
   the time since leaving over ``entry_blend_s`` (at most 1), so the first law

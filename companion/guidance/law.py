@@ -121,7 +121,7 @@ class LawParams:
     entry_mode: Literal["hysteresis", "off"] = "hysteresis"
     entry_enter_abs_sin: float = 0.1
     entry_exit_abs_sin: float = 0.3
-    entry_accel_fraction: float = 0.5
+    entry_accel_fraction: float = 1.0
     entry_look_gain_per_s: float = 1.0
     entry_blend_s: float = 0.5
 
@@ -210,7 +210,7 @@ class EnclosingLaw:
     """
 
     __slots__ = ("params", "_solve", "_started", "_eta", "_s_surface", "_w", "_prev", "_gains",
-                 "_in_entry", "_turn", "_blend", "_last_a")
+                 "_in_entry", "_turn", "_blend", "_last_a", "_has_last")
 
     def __init__(self, params: LawParams | None = None) -> None:
         self.params = params if params is not None else LawParams()
@@ -230,6 +230,7 @@ class EnclosingLaw:
         self._turn = 0.0  # sense of the entry turn once it has started, else 0
         self._blend: tuple[float, float] | None = None  # (last entry command, time since hand-over)
         self._last_a = 0.0
+        self._has_last = False  # a command has been issued since the reset: the entry's rate limit applies
 
     def step(self, dt_s: float, rel: RelativeState, ref: ReferenceSample) -> Command:
         """Advance the law by ``dt_s`` seconds and return the command for the new state.
@@ -311,7 +312,7 @@ class EnclosingLaw:
                                                 a_p, saturated)
         if not rel.course_valid:
             entry = True
-        self._last_a = a_p
+        self._last_a, self._has_last = a_p, True
         self._prev = (rho, rhodot, drift, s_true, a_pn, saturated, entry)
         return Command(
             a_p, a_pn, a_pd, surface, self._w, rho, rhodot, eta, saturated, singular, solver_fallback,
@@ -345,6 +346,10 @@ class EnclosingLaw:
             else:
                 a_p = hold_accel(rel.pursuer_speed_m_s, thetadot, s_true, cos_true,
                                  p.entry_look_gain_per_s, bound, SCALAR)
+            if self._has_last and p.entry_blend_s > 0.0:
+                # The blend's own rate: into the phase and between its hold and turn, no step either.
+                rate = (1.0 + p.entry_accel_fraction) * limit / p.entry_blend_s
+                a_p = self._last_a + SCALAR.clip(a_p - self._last_a, rate * dt_s)
             return a_p, abs(a_p) >= limit, True
         if self._blend is None:
             return a_law, law_saturated, False
