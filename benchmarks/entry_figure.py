@@ -63,7 +63,7 @@ def plot(series: dict[str, np.ndarray], path: Path, title: str, a_lim: float) ->
     ax1.plot(t[sat], a_p[sat], ".", ms=3, color="k", label="saturated")
     ax1.set_ylim(-1.15 * a_lim, 1.15 * a_lim)
     ax1.set_ylabel(r"$a_P$ [m/s$^2$]")
-    ax1.set_title(f"{title}: {reversals} saturated reversals in the first {ENTRY_WINDOW_S:g} s")
+    ax1.set_title(f"{title}: {reversals} saturated reversals", fontsize=11)
     ax1.legend(loc="upper right", fontsize=8)
     ax2.plot(t, sigma, lw=1.0, color="C2")
     ax2.axhline(0.0, color="k", lw=0.6)
@@ -86,8 +86,8 @@ def main() -> int:
     args = ap.parse_args()
     before, after = read_series(args.before), read_series(args.after)
     a_lim = float(max(np.max(np.abs(before["a_P"])), np.max(np.abs(after["a_P"]))))
-    for name, series, title in (("entry_before", before, "before (no entry phase)"),
-                                ("entry_after", after, "after (entry phase)")):
+    for name, series, title in (("entry_before", before, "without the entry phase"),
+                                ("entry_after", after, "with the entry phase")):
         path = args.out / f"{name}.png"
         n = plot(series, path, f"fake ArduCopter, {title}", a_lim)
         print(f"wrote {path}: {n} saturated reversals in the first {ENTRY_WINDOW_S:g} s")

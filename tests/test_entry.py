@@ -56,24 +56,31 @@ def test_that_the_paper_pursuer_flies_through_the_singularity_without_chatter(ca
 
 @pytest.mark.parametrize("n", [2, 4])
 @pytest.mark.parametrize("offset_deg", [0.0, 180.0])
+@pytest.mark.parametrize("fraction", [0.5, 1.0])
 def test_that_a_copter_with_noise_and_lag_enters_cleanly_where_the_bare_law_chatters(case_path, n,
-                                                                                     offset_deg):
-    case = _copter_case(load_case(case_path(n)), offset_deg)
+                                                                                     offset_deg, fraction):
+    params = dataclasses.replace(COPTER, entry_accel_fraction=fraction)
+    case = _copter_case(load_case(case_path(n)), offset_deg, params)
     res = simulate(case)
     reversals = saturated_reversals(res.t, res.a_P, res.saturated)
     assert reversals <= 2
     bare = simulate(dataclasses.replace(case, law=dataclasses.replace(COPTER, entry_mode="off")))
-    # The bare law bang-bangs on the sign of a noisy sin(sigma_P) (the test could fail)...
+    # The bare law bang-bangs on the sign of a noisy sin(sigma_P) (the test could fail).
     assert saturated_reversals(bare.t, bare.a_P, bare.saturated) > reversals + 1
-    # ... and the entry costs the enclosing little: it settles, and its steady RMS |rho| stays within
-    # a quarter (plus 5 cm) of the bare law's under the same noise.
     m, m_bare = res.metrics(), bare.metrics()
-    assert m.settle_time_s is not None and m.rho_rms_m <= 1.25 * m_bare.rho_rms_m + 0.05, (m, m_bare)
+    assert m.settle_time_s is not None
+    if fraction == 1.0:
+        # This simulated copter flies at its cruise speed from the start: with the full limit for the
+        # turn (only its sense held) the entry costs the enclosing little, its steady RMS |rho| within
+        # a quarter (plus 5 cm) of the bare law's under the same noise. (Half the limit, the default,
+        # suits a vehicle engaged from a hover; here it turns round from sigma_P = pi too slowly.)
+        assert m.rho_rms_m <= 1.25 * m_bare.rho_rms_m + 0.05, (m, m_bare)
 
 
-@pytest.mark.parametrize("curvature", ["known", "unknown"])
-def test_that_the_hand_over_has_no_jump_and_the_integrators_wait(case_path, curvature):
-    params = dataclasses.replace(load_case(case_path(4)).law, curvature=curvature)
+@pytest.mark.parametrize("curvature, anti_windup", [("known", "freeze"), ("unknown", "freeze"),
+                                                    ("known", "none")])
+def test_that_the_hand_over_has_no_jump_and_the_integrators_wait(case_path, curvature, anti_windup):
+    params = dataclasses.replace(load_case(case_path(4)).law, curvature=curvature, anti_windup=anti_windup)
     case = dataclasses.replace(_singular_start(load_case(case_path(4)), 0.0), law=params)
     res = simulate(case, duration_s=6.0)
     entry = res.series["entry"].astype(bool)
@@ -82,7 +89,8 @@ def test_that_the_hand_over_has_no_jump_and_the_integrators_wait(case_path, curv
     # The phase (entry, then blend) ends once; the law commands alone after it.
     assert entry[:first_blend].all() and not entry[first_blend:].any()
     dt = res.t[1] - res.t[0]
-    # While the entry commands, S and w are frozen at zero: the law has not started learning.
+    # While the entry commands, S and w are frozen at zero whatever the anti-windup: the law has not
+    # started learning.
     assert np.all(res.S[:first_blend] == 0.0) and np.all(res.w[:first_blend] == 0.0)
     # Every step of the phase after the first, the hand-over step (the blend's first) among them,
     # moves the command by at most (1 + entry_accel_fraction) a_max dt / entry_blend_s; during the
@@ -91,7 +99,7 @@ def test_that_the_hand_over_has_no_jump_and_the_integrators_wait(case_path, curv
     handover = int(np.flatnonzero(~band[1:] & band[:-1])[0]) + 1
     assert 0 < handover < first_blend
     bound = (1.0 + params.entry_accel_fraction) * params.a_max_m_s2 * dt / params.entry_blend_s
-    assert bound == pytest.approx(2.0 * 98.1 * 0.001 / 0.5)  # 0.39 m/s^2 at the paper's 1 kHz
+    assert bound == pytest.approx(1.5 * 98.1 * 0.001 / 0.5)  # 0.29 m/s^2 at the paper's 1 kHz
     steps = np.abs(np.diff(res.a_P))
     assert np.max(steps[:handover]) <= bound * (1 + 1e-12), (np.max(steps[:handover]), bound)
     a_law = np.clip(res.a_Pn + res.a_Pd, -params.a_max_m_s2, params.a_max_m_s2)
@@ -153,7 +161,7 @@ def test_that_a_course_not_measured_holds_the_phase_and_freezes_the_integrators(
     assert first.entry and ended.step(0.05, ahead, ref) == first
     still = held.step(0.05, slow, ref)
     # Still the phase's command: it moves at the phase's rate, not to the law's saturated one.
-    assert still.entry and abs(still.lateral_accel - first.lateral_accel) <= 2.0 * 4.0 * 0.05 / 0.5 + 1e-12
+    assert still.entry and abs(still.lateral_accel - first.lateral_accel) <= 1.5 * 4.0 * 0.05 / 0.5 + 1e-12
     assert max(-4.0, min(4.0, still.nominal_accel)) == -4.0 != still.lateral_accel
     handed = ended.step(0.05, moving, ref)
     law_cmd = max(-4.0, min(4.0, handed.nominal_accel + handed.robust_accel))

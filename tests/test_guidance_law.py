@@ -56,8 +56,8 @@ def test_that_the_singularity_guard_keeps_the_command_finite_at_zero_look_angle(
     assert abs(cmd.lateral_accel) == pytest.approx(98.1)
     # With the entry phase (the default) the same state gives the bounded entry turn.
     cmd = EnclosingLaw().step(0.001, relative_state_from_polar(100.0, 0.0, 0.0, 0.0, 40.0, 0.0), REF75)
-    # It turns out as hard as the law asks (saturated), in the sense held for the phase.
-    assert cmd.singular and cmd.entry and abs(cmd.lateral_accel) == pytest.approx(98.1)
+    # It turns out as hard as the law asks within half the limit, in the sense held for the phase.
+    assert cmd.singular and cmd.entry and abs(cmd.lateral_accel) == pytest.approx(0.5 * 98.1)
 
 
 @pytest.mark.parametrize("field", ["range_m", "los_rate_rad_s", "range_rate_m_s"])

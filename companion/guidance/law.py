@@ -121,7 +121,7 @@ class LawParams:
     entry_mode: Literal["hysteresis", "off"] = "hysteresis"
     entry_enter_abs_sin: float = 0.1
     entry_exit_abs_sin: float = 0.3
-    entry_accel_fraction: float = 1.0
+    entry_accel_fraction: float = 0.5
     entry_look_gain_per_s: float = 1.0
     entry_blend_s: float = 0.5
 
