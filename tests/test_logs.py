@@ -243,7 +243,8 @@ def _write_frames(path, frames, t0_us=1_700_000_000_000_000, step_us=1000):
 def test_that_the_vectorised_crc_is_mavlinks_on_every_frame_of_the_golden_log():
     data = GOLDEN_TLOG.read_bytes()
     index = scan_tlog(GOLDEN_TLOG)
-    assert len(index) > 2500 and index.stats.bad_frames == 0
+    # About 2,500 records; a regenerated record varies by a few tens with the start-up timing.
+    assert len(index) > 2400 and index.stats.bad_frames == 0
     start = index.offset + 9
     # Header after the magic and payload: 9 + length in MAVLink 2, 5 + length in MAVLink 1.
     count = np.array([(9 if data[o + 8] == 0xFD else 5) + data[o + 9] for o in index.offset.tolist()])

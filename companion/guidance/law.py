@@ -97,6 +97,8 @@ class LawParams:
         second; ``min_abs_sin_look < enter < exit < 1``.
     entry_accel_fraction : float
         The entry turn and the look-angle hold are bounded by this fraction of ``a_max``, in (0, 1].
+        Half by default: a vehicle engaged from a hover is still speeding up while it turns out, and
+        the law, which assumes a constant speed, asks for more turn than it will want once at speed.
     entry_look_gain_per_s : float
         ``k`` of the look-angle hold ``v_P (thetadot - k sin(sigma_P) cos(sigma_P))``, >= 0 (1/s).
     entry_blend_s : float
