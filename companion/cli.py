@@ -27,6 +27,7 @@ SUBCOMMANDS = (
     "companion.commands.demo",
     "companion.commands.sweep",
     "companion.commands.replay",
+    "companion.commands.identify",
 )
 
 

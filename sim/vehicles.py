@@ -39,6 +39,7 @@ Copter (ArduCopter / PX4 multicopter-like)
 from __future__ import annotations
 
 import math
+from collections import deque
 from dataclasses import dataclass
 
 from companion.config import ConfigError, Table
@@ -92,6 +93,13 @@ class CopterParams:
         Yaw-rate lag, rate limit and the yaw loop gain.
     climb_lag_s, climb_rate_limit_m_s : float
         Vertical velocity lag and limit (PILOT_SPEED_UP 2.5 m/s).
+    accel_delay_s, accel_lag_s : float
+        Transport delay and first-order lag from the (limited, jerk-limited) acceleration demand to the
+        acceleration achieved: the attitude loop's response (ArduCopter ATC_INPUT_TC and the rate loops,
+        PX4's attitude and rate controllers). 0 = none.
+    drag_per_s : float
+        Linear drag the velocity loop does not fully cancel: ``-drag_per_s x v`` is added to the
+        achieved acceleration, so a loop without integral action flies below its setpoint speed.
     """
 
     velocity_lag_s: float = 0.5
@@ -105,6 +113,9 @@ class CopterParams:
     yaw_p_per_s: float = 2.0
     climb_lag_s: float = 0.5
     climb_rate_limit_m_s: float = 2.5
+    accel_delay_s: float = 0.0
+    accel_lag_s: float = 0.0
+    drag_per_s: float = 0.0
 
     def __post_init__(self) -> None:
         _check_positive(
@@ -122,6 +133,9 @@ class CopterParams:
                 "climb_rate_limit_m_s",
             ),
         )
+        for name in ("accel_delay_s", "accel_lag_s", "drag_per_s"):
+            value = getattr(self, name)
+            _require(math.isfinite(value) and 0.0 <= value <= 5.0, name, "must lie in [0, 5]", value)
         _require(
             math.isfinite(self.jerk_limit_m_s3) and self.jerk_limit_m_s3 >= 0.0,
             "jerk_limit_m_s3",
@@ -158,6 +172,12 @@ class PlaneParams:
         Airspeed lag after a speed change.
     climb_rate_limit_m_s : float
         Vertical speed used to reach a new altitude.
+    bank_delay_s : float
+        Transport delay from the bank demand to the roll loop (0 = none): ArduPlane's roll controller,
+        servos and airframe answer a demand about 0.2-0.3 s late, with little further lag.
+    turn_coordination : float
+        Achieved lateral acceleration over ``g tan(bank)``; 1 for a perfectly coordinated turn. The stock
+        SITL plane turns at about 0.75 of it (sideslip, no rudder coordination).
     """
 
     airspeed_m_s: float = 22.0
@@ -169,6 +189,8 @@ class PlaneParams:
     loiter_radius_m: float = 60.0
     speed_lag_s: float = 2.0
     climb_rate_limit_m_s: float = 3.0
+    bank_delay_s: float = 0.0
+    turn_coordination: float = 1.0
 
     def __post_init__(self) -> None:
         _check_positive(
@@ -183,6 +205,14 @@ class PlaneParams:
                 "speed_lag_s",
                 "climb_rate_limit_m_s",
             ),
+        )
+        _require(
+            math.isfinite(self.bank_delay_s) and 0.0 <= self.bank_delay_s <= 5.0,
+            "bank_delay_s", "must lie in [0, 5]", self.bank_delay_s,
+        )
+        _require(
+            math.isfinite(self.turn_coordination) and 0.1 <= self.turn_coordination <= 1.0,
+            "turn_coordination", "must lie in [0.1, 1]", self.turn_coordination,
         )
         _require(self.roll_limit_deg < 85.0, "roll_limit_deg", "must be below 85 deg", self.roll_limit_deg)
         _require(
@@ -216,6 +246,9 @@ def parse_copter_params(table: Table) -> CopterParams:
         yaw_p_per_s=table.number("yaw_p_per_s", d.yaw_p_per_s, positive=True),
         climb_lag_s=table.number("climb_lag_s", d.climb_lag_s, positive=True),
         climb_rate_limit_m_s=table.number("climb_rate_limit_m_s", d.climb_rate_limit_m_s, positive=True),
+        accel_delay_s=table.number("accel_delay_s", d.accel_delay_s, minimum=0.0),
+        accel_lag_s=table.number("accel_lag_s", d.accel_lag_s, minimum=0.0),
+        drag_per_s=table.number("drag_per_s", d.drag_per_s, minimum=0.0),
     )
 
 
@@ -234,6 +267,8 @@ def parse_plane_params(table: Table) -> PlaneParams:
         loiter_radius_m=table.number("loiter_radius_m", d.loiter_radius_m),
         speed_lag_s=table.number("speed_lag_s", d.speed_lag_s, positive=True),
         climb_rate_limit_m_s=table.number("climb_rate_limit_m_s", d.climb_rate_limit_m_s, positive=True),
+        bank_delay_s=table.number("bank_delay_s", d.bank_delay_s, minimum=0.0),
+        turn_coordination=table.number("turn_coordination", d.turn_coordination, positive=True),
     )
 
 
@@ -246,6 +281,29 @@ def _build(table: Table, cls, **kwargs):
 
 def _clip(x: float, limit: float) -> float:
     return -limit if x < -limit else (limit if x > limit else x)
+
+
+class _Delay:
+    """A transport delay of a whole number of fixed steps (a FIFO; no clock).
+
+    The first value pushed fills the line, so a vehicle started in a steady state stays in it.
+    """
+
+    def __init__(self, delay_s: float) -> None:
+        self.delay_s = delay_s
+        self._line: deque = deque()
+        self._steps = -1
+
+    def __call__(self, value, dt: float):
+        steps = int(round(self.delay_s / dt))
+        if steps <= 0:
+            return value
+        if steps != self._steps:
+            self._steps = steps
+            self._line = deque([value] * steps, maxlen=steps)
+        out = self._line[0]
+        self._line.append(value)
+        return out
 
 
 class CopterModel:
@@ -263,6 +321,9 @@ class CopterModel:
         self.north, self.east, self.up = north, east, up
         self.vn, self.ve, self.vu = speed_m_s * math.cos(heading_rad), speed_m_s * math.sin(heading_rad), 0.0
         self.an = self.ae = 0.0
+        self.dem_n = self.dem_e = 0.0  # acceleration demand after the limits (jerk-limited state)
+        self.att_n = self.att_e = 0.0  # acceleration the attitude produces (before drag)
+        self._accel_delay = _Delay(params.accel_delay_s)
         self.yaw = wrap_angle(heading_rad)
         self.yaw_rate = 0.0
         self.saturated = False
@@ -352,14 +413,24 @@ class CopterModel:
         if self.saturated:
             dn, de = dn * p.accel_limit_m_s2 / mag, de * p.accel_limit_m_s2 / mag
         if p.jerk_limit_m_s3 > 0.0:
-            jn, je = dn - self.an, de - self.ae
+            jn, je = dn - self.dem_n, de - self.dem_e
             jm = math.hypot(jn, je)
             max_step = p.jerk_limit_m_s3 * dt
             if jm > max_step:
                 jn, je = jn * max_step / jm, je * max_step / jm
-            self.an, self.ae = self.an + jn, self.ae + je
+            self.dem_n, self.dem_e = self.dem_n + jn, self.dem_e + je
         else:
-            self.an, self.ae = dn, de
+            self.dem_n, self.dem_e = dn, de
+        # attitude response: the demand arrives late and lagged
+        late_n, late_e = self._accel_delay((self.dem_n, self.dem_e), dt)
+        if p.accel_lag_s > 0.0:
+            k = 1.0 - math.exp(-dt / p.accel_lag_s)
+            self.att_n += (late_n - self.att_n) * k
+            self.att_e += (late_e - self.att_e) * k
+        else:
+            self.att_n, self.att_e = late_n, late_e
+        self.an = self.att_n - p.drag_per_s * self.vn
+        self.ae = self.att_e - p.drag_per_s * self.ve
         vn0, ve0 = self.vn, self.ve
         self.vn += self.an * dt
         self.ve += self.ae * dt
@@ -446,6 +517,7 @@ class PlaneModel:
         self.bank_sp = 0.0
         # 1 for a coordinated turn; below 1 when the rudder opposes the bank (crossed controls)
         self.turn_efficiency = 1.0
+        self._bank_delay = _Delay(params.bank_delay_s)
 
     @property
     def roll_limit_rad(self) -> float:
@@ -495,12 +567,13 @@ class PlaneModel:
         demand = _clip(demand, limit)
         self.bank_demand = demand
         bank0 = self.bank
-        self.bank += (demand - self.bank) * (1.0 - math.exp(-dt / self.p.bank_lag_s))
+        late = self._bank_delay(demand, dt)
+        self.bank += (late - self.bank) * (1.0 - math.exp(-dt / self.p.bank_lag_s))
         self.bank_rate = (self.bank - bank0) / dt
         self.airspeed += (self.airspeed_sp - self.airspeed) * (1.0 - math.exp(-dt / self.p.speed_lag_s))
         # coordinated turn: psi_dot = g tan(phi) / v, positive bank turns right (clockwise)
         bank_mid = 0.5 * (bank0 + self.bank)
-        psi_dot = self.turn_efficiency * GRAVITY_M_S2 * math.tan(bank_mid) / self.airspeed
+        psi_dot = self.turn_factor * GRAVITY_M_S2 * math.tan(bank_mid) / self.airspeed
         psi_mid = self.heading + 0.5 * psi_dot * dt
         self.north += self.airspeed * math.cos(psi_mid) * dt
         self.east += self.airspeed * math.sin(psi_mid) * dt
@@ -531,12 +604,18 @@ class PlaneModel:
 
     @property
     def yaw_rate(self) -> float:
-        return self.turn_efficiency * GRAVITY_M_S2 * math.tan(self.bank) / self.airspeed
+        return self.turn_factor * GRAVITY_M_S2 * math.tan(self.bank) / self.airspeed
+
+    @property
+    def turn_factor(self) -> float:
+        """Achieved lateral acceleration over ``g tan(bank)``: the airframe's coordination times the
+        crossed-controls factor."""
+        return self.turn_efficiency * self.p.turn_coordination
 
     @property
     def lateral_accel(self) -> float:
         """g tan(bank), positive to the left (CCW): a right bank gives a negative value."""
-        return -self.turn_efficiency * GRAVITY_M_S2 * math.tan(self.bank)
+        return -self.turn_factor * GRAVITY_M_S2 * math.tan(self.bank)
 
     @property
     def attitude(self) -> tuple[float, float]:
