@@ -97,6 +97,10 @@ class CopterParams:
         Transport delay and first-order lag from the (limited, jerk-limited) acceleration demand to the
         acceleration achieved: the attitude loop's response (ArduCopter ATC_INPUT_TC and the rate loops,
         PX4's attitude and rate controllers). 0 = none.
+    velocity_i_per_s2, velocity_d_s : float
+        Integral gain of the velocity loop and its derivative gain on the measured acceleration
+        (PX4 MPC_XY_VEL_I_ACC 0.4, MPC_XY_VEL_D_ACC 0.2; ``1 / velocity_lag_s`` is MPC_XY_VEL_P_ACC);
+        0 = a plain proportional loop. The integral is frozen while the acceleration is limited.
     drag_per_s : float
         Linear drag the velocity loop does not fully cancel: ``-drag_per_s x v`` is added to the
         achieved acceleration, so a loop without integral action flies below its setpoint speed.
@@ -116,6 +120,8 @@ class CopterParams:
     accel_delay_s: float = 0.0
     accel_lag_s: float = 0.0
     drag_per_s: float = 0.0
+    velocity_i_per_s2: float = 0.0
+    velocity_d_s: float = 0.0
 
     def __post_init__(self) -> None:
         _check_positive(
@@ -133,7 +139,7 @@ class CopterParams:
                 "climb_rate_limit_m_s",
             ),
         )
-        for name in ("accel_delay_s", "accel_lag_s", "drag_per_s"):
+        for name in ("accel_delay_s", "accel_lag_s", "drag_per_s", "velocity_i_per_s2", "velocity_d_s"):
             value = getattr(self, name)
             _require(math.isfinite(value) and 0.0 <= value <= 5.0, name, "must lie in [0, 5]", value)
         _require(
@@ -175,6 +181,8 @@ class PlaneParams:
     bank_delay_s : float
         Transport delay from the bank demand to the roll loop (0 = none): ArduPlane's roll controller,
         servos and airframe answer a demand about 0.2-0.3 s late, with little further lag.
+    roll_rate_limit_deg_s : float
+        Largest roll rate (0 = none): a bank reversal takes at least twice the bank over this.
     turn_coordination : float
         Achieved lateral acceleration over ``g tan(bank)``; 1 for a perfectly coordinated turn. The stock
         SITL plane turns at about 0.75 of it (sideslip, no rudder coordination).
@@ -191,6 +199,7 @@ class PlaneParams:
     climb_rate_limit_m_s: float = 3.0
     bank_delay_s: float = 0.0
     turn_coordination: float = 1.0
+    roll_rate_limit_deg_s: float = 0.0
 
     def __post_init__(self) -> None:
         _check_positive(
@@ -213,6 +222,10 @@ class PlaneParams:
         _require(
             math.isfinite(self.turn_coordination) and 0.1 <= self.turn_coordination <= 1.0,
             "turn_coordination", "must lie in [0.1, 1]", self.turn_coordination,
+        )
+        _require(
+            math.isfinite(self.roll_rate_limit_deg_s) and self.roll_rate_limit_deg_s >= 0.0,
+            "roll_rate_limit_deg_s", "must be >= 0 (0 = no limit)", self.roll_rate_limit_deg_s,
         )
         _require(self.roll_limit_deg < 85.0, "roll_limit_deg", "must be below 85 deg", self.roll_limit_deg)
         _require(
@@ -249,6 +262,8 @@ def parse_copter_params(table: Table) -> CopterParams:
         accel_delay_s=table.number("accel_delay_s", d.accel_delay_s, minimum=0.0),
         accel_lag_s=table.number("accel_lag_s", d.accel_lag_s, minimum=0.0),
         drag_per_s=table.number("drag_per_s", d.drag_per_s, minimum=0.0),
+        velocity_i_per_s2=table.number("velocity_i_per_s2", d.velocity_i_per_s2, minimum=0.0),
+        velocity_d_s=table.number("velocity_d_s", d.velocity_d_s, minimum=0.0),
     )
 
 
@@ -269,6 +284,7 @@ def parse_plane_params(table: Table) -> PlaneParams:
         climb_rate_limit_m_s=table.number("climb_rate_limit_m_s", d.climb_rate_limit_m_s, positive=True),
         bank_delay_s=table.number("bank_delay_s", d.bank_delay_s, minimum=0.0),
         turn_coordination=table.number("turn_coordination", d.turn_coordination, positive=True),
+        roll_rate_limit_deg_s=table.number("roll_rate_limit_deg_s", d.roll_rate_limit_deg_s, minimum=0.0),
     )
 
 
@@ -324,6 +340,7 @@ class CopterModel:
         self.dem_n = self.dem_e = 0.0  # acceleration demand after the limits (jerk-limited state)
         self.att_n = self.att_e = 0.0  # acceleration the attitude produces (before drag)
         self._accel_delay = _Delay(params.accel_delay_s)
+        self.vel_int_n = self.vel_int_e = 0.0  # velocity-loop integral (velocity_i_per_s2 > 0)
         self.yaw = wrap_angle(heading_rad)
         self.yaw_rate = 0.0
         self.saturated = False
@@ -406,10 +423,16 @@ class CopterModel:
             if s > p.hold_speed_m_s:
                 vsn, vse = vsn * p.hold_speed_m_s / s, vse * p.hold_speed_m_s / s
             ffn = ffe = 0.0
-        dn = ffn + (vsn - self.vn) / p.velocity_lag_s
-        de = ffe + (vse - self.ve) / p.velocity_lag_s
+        en, ee = vsn - self.vn, vse - self.ve
+        # PID velocity loop (PX4 PositionControl::_velocityControl: P e + integral - D x measured
+        # acceleration); with the default zero I and D gains the plain first-order loop
+        dn = ffn + en / p.velocity_lag_s + self.vel_int_n - p.velocity_d_s * self.an
+        de = ffe + ee / p.velocity_lag_s + self.vel_int_e - p.velocity_d_s * self.ae
         mag = math.hypot(dn, de)
         self.saturated = mag > p.accel_limit_m_s2
+        if p.velocity_i_per_s2 > 0.0 and not self.saturated:
+            self.vel_int_n += p.velocity_i_per_s2 * en * dt
+            self.vel_int_e += p.velocity_i_per_s2 * ee * dt
         if self.saturated:
             dn, de = dn * p.accel_limit_m_s2 / mag, de * p.accel_limit_m_s2 / mag
         if p.jerk_limit_m_s3 > 0.0:
@@ -568,7 +591,10 @@ class PlaneModel:
         self.bank_demand = demand
         bank0 = self.bank
         late = self._bank_delay(demand, dt)
-        self.bank += (late - self.bank) * (1.0 - math.exp(-dt / self.p.bank_lag_s))
+        step = (late - self.bank) * (1.0 - math.exp(-dt / self.p.bank_lag_s))
+        if self.p.roll_rate_limit_deg_s > 0.0:
+            step = _clip(step, math.radians(self.p.roll_rate_limit_deg_s) * dt)
+        self.bank += step
         self.bank_rate = (self.bank - bank0) / dt
         self.airspeed += (self.airspeed_sp - self.airspeed) * (1.0 - math.exp(-dt / self.p.speed_lag_s))
         # coordinated turn: psi_dot = g tan(phi) / v, positive bank turns right (clockwise)
