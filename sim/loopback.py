@@ -46,14 +46,18 @@ def wait_tcp_listening(port: int, timeout_s: float) -> bool:
 
 
 def record_engagement(record_dir: Path, duration_s: float, speedup: float, *,
-                      log_dir: Path | None = None) -> Path:
-    """Record one engagement: the fake ArduCopter and ``enclose run --engage`` on loopback.
+                      log_dir: Path | None = None, profile: str = "arducopter",
+                      scenario: Path | None = None, companion_config: Path | None = None,
+                      truth_dir: Path | None = None) -> Path:
+    """Record one engagement: the fake autopilot and ``enclose run --engage`` on loopback.
 
-    The fake flies its maneuvering-target scenario for ``duration_s`` simulated seconds at ``speedup``;
-    the companion (configs/companion/fake-arducopter.toml) records into ``record_dir`` and is stopped
-    with SIGINT (a clean close of its logs) once the fake has finished. Standard error of both goes to
-    ``fake.err`` and ``companion.err`` in ``log_dir`` if given, else nowhere. Returns the companion's
-    telemetry log. Both processes are killed if anything goes wrong.
+    The fake (``profile``, default ArduCopter) flies ``scenario`` (default its maneuvering-target
+    scenario) for ``duration_s`` simulated seconds at ``speedup``; the companion (``companion_config``,
+    default configs/companion/fake-PROFILE.toml) records into ``record_dir`` and is stopped with SIGINT
+    (a clean close of its logs) once the fake has finished. With ``truth_dir`` the fake records there
+    too (``fake-PROFILE.tlog``, ``truth.csv``) and writes its report as ``report.json``. Standard error
+    of both goes to ``fake.err`` and ``companion.err`` in ``log_dir`` if given, else nowhere. Returns
+    the companion's telemetry log. Both processes are killed if anything goes wrong.
     """
     record_dir.mkdir(parents=True, exist_ok=True)
     port = free_port()
@@ -70,17 +74,22 @@ def record_engagement(record_dir: Path, duration_s: float, speedup: float, *,
 
     procs: list[subprocess.Popen] = []
     try:
+        scenario = scenario or ROOT / "configs" / "scenarios" / f"{profile}-maneuvering.toml"
+        companion_config = companion_config or ROOT / "configs" / "companion" / f"fake-{profile}.toml"
+        extra = []
+        if truth_dir is not None:
+            extra = ["--log-dir", str(truth_dir), "--report", str(Path(truth_dir) / "report.json")]
         fake = subprocess.Popen(enclose + [
-            "fake-autopilot", "--profile", "arducopter", "--listen", f"tcpin:127.0.0.1:{port}",
-            "--scenario", str(ROOT / "configs" / "scenarios" / "arducopter-maneuvering.toml"),
-            "--speedup", f"{speedup:g}", "--duration", f"{duration_s:g}"],
+            "fake-autopilot", "--profile", profile, "--listen", f"tcpin:127.0.0.1:{port}",
+            "--scenario", str(scenario), "--speedup", f"{speedup:g}", "--duration", f"{duration_s:g}",
+            *extra],
             cwd=ROOT, env=env, stdout=subprocess.DEVNULL, stderr=stderr("fake"), start_new_session=True)
         procs.append(fake)
         if not wait_tcp_listening(port, 10.0):
             where = f"; see {log_dir / 'fake.err'}" if log_dir is not None else ""
             raise RuntimeError(f"the fake autopilot did not start{where}")
         companion = subprocess.Popen(enclose + [
-            "run", "--config", str(ROOT / "configs" / "companion" / "fake-arducopter.toml"),
+            "run", "--config", str(companion_config),
             "--connect", f"tcp:127.0.0.1:{port}", "--engage", "--quiet", "--log-dir", str(record_dir)],
             cwd=ROOT, env=env, stdout=subprocess.DEVNULL, stderr=stderr("companion"), start_new_session=True)
         procs.append(companion)

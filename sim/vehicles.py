@@ -181,6 +181,9 @@ class PlaneParams:
     bank_delay_s : float
         Transport delay from the bank demand to the roll loop (0 = none): ArduPlane's roll controller,
         servos and airframe answer a demand about 0.2-0.3 s late, with little further lag.
+    eas2tas : float
+        Ground speed flown per m/s of airspeed demanded (DO_CHANGE_SPEED): the true-to-equivalent
+        airspeed ratio at the flight altitude, and any steady overshoot of the speed loop (no wind).
     roll_rate_limit_deg_s : float
         Largest roll rate (0 = none): a bank reversal takes at least twice the bank over this.
     turn_coordination : float
@@ -200,6 +203,7 @@ class PlaneParams:
     bank_delay_s: float = 0.0
     turn_coordination: float = 1.0
     roll_rate_limit_deg_s: float = 0.0
+    eas2tas: float = 1.0
 
     def __post_init__(self) -> None:
         _check_positive(
@@ -226,6 +230,10 @@ class PlaneParams:
         _require(
             math.isfinite(self.roll_rate_limit_deg_s) and self.roll_rate_limit_deg_s >= 0.0,
             "roll_rate_limit_deg_s", "must be >= 0 (0 = no limit)", self.roll_rate_limit_deg_s,
+        )
+        _require(
+            math.isfinite(self.eas2tas) and 0.8 <= self.eas2tas <= 1.5, "eas2tas", "must lie in [0.8, 1.5]",
+            self.eas2tas,
         )
         _require(self.roll_limit_deg < 85.0, "roll_limit_deg", "must be below 85 deg", self.roll_limit_deg)
         _require(
@@ -285,6 +293,7 @@ def parse_plane_params(table: Table) -> PlaneParams:
         bank_delay_s=table.number("bank_delay_s", d.bank_delay_s, minimum=0.0),
         turn_coordination=table.number("turn_coordination", d.turn_coordination, positive=True),
         roll_rate_limit_deg_s=table.number("roll_rate_limit_deg_s", d.roll_rate_limit_deg_s, minimum=0.0),
+        eas2tas=table.number("eas2tas", d.eas2tas, positive=True),
     )
 
 
@@ -565,7 +574,8 @@ class PlaneModel:
         self.mode = "loiter"
 
     def command_airspeed(self, airspeed_m_s: float) -> None:
-        self.airspeed_sp = min(max(airspeed_m_s, self.p.min_airspeed_m_s), self.p.max_airspeed_m_s)
+        demand = min(max(airspeed_m_s, self.p.min_airspeed_m_s), self.p.max_airspeed_m_s)
+        self.airspeed_sp = demand * self.p.eas2tas
 
     def command_altitude(self, up_m: float) -> None:
         self.up_sp = up_m
