@@ -217,7 +217,17 @@ def _setpoint_lateral(t: np.ndarray, msgs: list, feed_forward: bool = True) -> n
     ae = np.array([m.afy for m in msgs])
     ff = -(vn * ae - ve * an) / speed
     course = np.unwrap(np.arctan2(ve, vn))
-    own = -speed * np.gradient(course, t) if len(t) > 1 else np.zeros_like(t)
+    # The setpoint path's own rate, against the vehicle time each setpoint carries (the update it was
+    # computed from): record times jitter with the host's scheduling, and a difference quotient
+    # amplifies the jitter.
+    stamp = np.array([units.ms_to_s(m.time_boot_ms) for m in msgs], dtype=float)
+    base = stamp if len(stamp) > 1 and stamp[0] > 0 and np.all(np.diff(stamp) >= 0) else np.asarray(t, float)
+    own = np.zeros_like(course)
+    if len(base) > 1:
+        _, first = np.unique(base, return_index=True)
+        if len(first) > 1:
+            rate = np.gradient(course[first], base[first])
+            own = -speed * np.interp(base, base[first], rate)
     return np.where(with_accel, ff, own)
 
 
