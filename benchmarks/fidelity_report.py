@@ -129,12 +129,13 @@ def main() -> int:
         fid = _fidelity(path, params)
         for key, r in fid.items():
             model, window = key.split("/")
-            print(f"{profile:<11} {model:<7} {window:<7} {r['rms_error_m_s2']:8.3f} {r['recorded_rms_m_s2']:8.3f} "
-                  f"{100 * r['rms_error_m_s2'] / r['recorded_rms_m_s2']:6.1f} {r['gain']:6.3f} "
+            err, rec_rms = r["rms_error_m_s2"], r["recorded_rms_m_s2"]
+            print(f"{profile:<11} {model:<7} {window:<7} {err:8.3f} {rec_rms:8.3f} "
+                  f"{100 * err / rec_rms:6.1f} {r['gain']:6.3f} "
                   f"{r['best_lag_s']:+6.2f} {r['model_speed_m_s']:8.2f} {r['recorded_speed_m_s']:6.2f}")
         ident = _identify_models(path, params)
-        report[profile] = {"real": ident["real"], "fake_before": ident["before"], "fake_after": ident["after"],
-                           "params": dataclasses.asdict(after), "fidelity": fid}
+        report[profile] = {"real": ident["real"], "fake_before": ident["before"],
+                           "fake_after": ident["after"], "params": dataclasses.asdict(after), "fidelity": fid}
     print("\nidentify (gain K, lag, delay of the lateral response; steady engagement, 25 s on)")
     print(f"{'profile':<11} {'source':<12} {'gain':>6} {'lag s':>6} {'delay s':>8} {'fit RMS':>8}")
     for profile, r in report.items():
@@ -157,8 +158,9 @@ def main() -> int:
                 ids = " ".join(f"{r['identify']['gain']:.2f}/{r['identify']['lag_s']:.3f}/"
                                f"{r['identify']['delay_s']:.3f}" for r in pred["runs"])
                 st_text = ",".join("-" if s is None else f"{s:.1f}" for s in st)
-                print(f"{profile:<11} {rec['rms_abs_rho_last_half_m']:12.3f} "
-                      f"{min(rms):8.3f}-{max(rms):<8.3f} {np.median(rms) / rec['rms_abs_rho_last_half_m']:6.2f} "
+                rec_rms = rec["rms_abs_rho_last_half_m"]
+                print(f"{profile:<11} {rec_rms:12.3f} "
+                      f"{min(rms):8.3f}-{max(rms):<8.3f} {np.median(rms) / rec_rms:6.2f} "
                       f"{rec['settle_time_s']:10.1f} {st_text:>16}   {ids}")
     if args.json_out:
         args.json_out.write_text(json.dumps(report, indent=1))

@@ -707,10 +707,11 @@ class ArduCopterFirmware(Firmware):
             and t - self.last_setpoint_t > self.param("GUID_TIMEOUT")
         ):
             # ModeGuided::velaccel_control_run: after GUID_TIMEOUT (3 s default) without an update the
-            # velocity and acceleration targets are zeroed and a yaw-rate target set to 0.
+            # velocity and acceleration targets are zeroed and a yaw-rate target set to 0; the velocity
+            # shaping brings the vehicle to a stop at the configured acceleration.
             self.timed_out = True
             v: CopterModel = self.vehicle
-            v.command_velocity(0.0, 0.0, 0.0, 0.0, 0.0)
+            v.command_brake()
             if v.yaw_mode == "rate":
                 v.command_yaw_rate(0.0)
             self.ap.log(f"GUID_TIMEOUT: no setpoint for {t - self.last_setpoint_t:.2f} s, stopping")

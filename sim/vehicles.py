@@ -8,11 +8,14 @@ from north, radians) because that is what the autopilot works in; the
 counter-clockwise, to the left), as the metrics want it.
 
 Plane (ArduPlane-like, constant airspeed, no wind)
-    bank ``phi`` follows its demand with a first-order lag ``bank_lag_s`` (the
-    stock SITL plane shows roughly 0.6 s), the demand limited to
-    ``roll_limit_deg`` (ArduPlane ROLL_LIMIT_DEG); coordinated turn
-    ``psi_dot = g tan(phi) / v``, so the lateral acceleration is ``g tan(phi)``
-    (to the right for positive bank). The demand comes from
+    the bank demand reaches the roll loop ``bank_delay_s`` late (a FIFO of
+    whole steps), the bank follows it with a first-order lag ``bank_lag_s``, at
+    most ``roll_rate_limit_deg_s``, the demand limited to ``roll_limit_deg``
+    (ArduPlane ROLL_LIMIT_DEG); the turn is ``psi_dot = c g tan(phi) / v``, so
+    the lateral acceleration is ``c g tan(phi)`` (to the right for positive
+    bank) with ``c = turn_coordination`` (1: coordinated; the stock SITL plane
+    turns at 0.74 of it). Identified from a real SITL engagement: delay 0.2 s,
+    lag 0.02 s, c = 0.74. The demand comes from
 
     * a bank command (SET_ATTITUDE_TARGET);
     * the GUIDED heading loop of MAV_CMD_GUIDED_CHANGE_HEADING:
@@ -23,13 +26,23 @@ Plane (ArduPlane-like, constant airspeed, no wind)
       60 m, positive = clockwise) flown at the bank of a steady turn;
     * CRUISE: hold the course it had when the mode was entered.
 
+    A demanded airspeed (DO_CHANGE_SPEED) is flown as ``eas2tas`` times as much
+    ground speed.
+
 Copter (ArduCopter / PX4 multicopter-like)
-    horizontal acceleration ``a = a_ff + (v_sp - v) / velocity_lag_s``, its norm
-    limited to ``accel_limit_m_s2`` (the lean-angle limit: ArduCopter ANGLE_MAX
-    30 deg gives g tan 30 = 5.7 m/s^2; PX4 MPC_ACC_HOR 3 m/s^2), optionally
+    acceleration demand ``a_d = a_ff + (v_sp - v) / velocity_lag_s + I - K_d a``
+    (``I`` the integral of ``velocity_i_per_s2 (v_sp - v)``, frozen while
+    limited, ``K_d = velocity_d_s`` on the achieved acceleration: PX4's PID
+    velocity loop; both 0 for ArduCopter), its norm limited to
+    ``accel_limit_m_s2`` (the lean-angle limit: ArduCopter ANGLE_MAX 30 deg
+    gives g tan 30 = 5.7 m/s^2; PX4 MPC_ACC_HOR 3 m/s^2), optionally
     rate-limited by ``jerk_limit_m_s3`` (ArduCopter PSC_JERK_NE, 5 m/s^3 by
-    default: a commanded acceleration arrives as a ramp). Hold (LOITER, BRAKE,
-    PX4 HOLD, or a timed-out GUIDED setpoint) is a position loop
+    default: a commanded acceleration arrives as a ramp). The attitude produces
+    it ``accel_delay_s`` late through a first-order lag ``accel_lag_s``, and a
+    linear drag ``-drag_per_s v`` acts on the airframe. Identified from real
+    SITL engagements: ArduCopter delay 0.09 s, lag 0.045 s, velocity time
+    constant 1.5 s; PX4 SIH P 2.2 /s, I 0.47 /s^2, D 0.2 s, drag 0.39 /s. Hold
+    (LOITER, BRAKE, PX4 HOLD, or a timed-out GUIDED setpoint) is a position loop
     ``v_sp = pos_p (p_hold - p)`` (PSC_POSXY_P = 1 /s) onto the stopping point.
     Yaw follows a yaw-rate demand with a first-order lag, or a yaw demand by a
     proportional loop, both limited to ``yaw_rate_limit_deg_s``. Altitude is
@@ -101,6 +114,9 @@ class CopterParams:
         Integral gain of the velocity loop and its derivative gain on the measured acceleration
         (PX4 MPC_XY_VEL_I_ACC 0.4, MPC_XY_VEL_D_ACC 0.2; ``1 / velocity_lag_s`` is MPC_XY_VEL_P_ACC);
         0 = a plain proportional loop. The integral is frozen while the acceleration is limited.
+    brake_accel_m_s2 : float
+        Deceleration of a stop commanded by zeroing the velocity target (ArduCopter WPNAV_ACCEL,
+        2.5 m/s^2): the velocity shaping brakes kinematically, not at the loop's time constant.
     drag_per_s : float
         Linear drag the velocity loop does not fully cancel: ``-drag_per_s x v`` is added to the
         achieved acceleration, so a loop without integral action flies below its setpoint speed.
@@ -122,6 +138,7 @@ class CopterParams:
     drag_per_s: float = 0.0
     velocity_i_per_s2: float = 0.0
     velocity_d_s: float = 0.0
+    brake_accel_m_s2: float = 2.5
 
     def __post_init__(self) -> None:
         _check_positive(
@@ -137,6 +154,7 @@ class CopterParams:
                 "yaw_p_per_s",
                 "climb_lag_s",
                 "climb_rate_limit_m_s",
+                "brake_accel_m_s2",
             ),
         )
         for name in ("accel_delay_s", "accel_lag_s", "drag_per_s", "velocity_i_per_s2", "velocity_d_s"):
@@ -272,6 +290,7 @@ def parse_copter_params(table: Table) -> CopterParams:
         drag_per_s=table.number("drag_per_s", d.drag_per_s, minimum=0.0),
         velocity_i_per_s2=table.number("velocity_i_per_s2", d.velocity_i_per_s2, minimum=0.0),
         velocity_d_s=table.number("velocity_d_s", d.velocity_d_s, minimum=0.0),
+        brake_accel_m_s2=table.number("brake_accel_m_s2", d.brake_accel_m_s2, positive=True),
     )
 
 
@@ -311,7 +330,8 @@ def _clip(x: float, limit: float) -> float:
 class _Delay:
     """A transport delay of a whole number of fixed steps (a FIFO; no clock).
 
-    The first value pushed fills the line, so a vehicle started in a steady state stays in it.
+    The line starts full of ``fill`` (what the vehicle is doing at its first step), so a vehicle started
+    in a steady state stays in it until the first demand has come through.
     """
 
     def __init__(self, delay_s: float) -> None:
@@ -319,13 +339,13 @@ class _Delay:
         self._line: deque = deque()
         self._steps = -1
 
-    def __call__(self, value, dt: float):
+    def __call__(self, value, dt: float, fill):
         steps = int(round(self.delay_s / dt))
         if steps <= 0:
             return value
         if steps != self._steps:
             self._steps = steps
-            self._line = deque([value] * steps, maxlen=steps)
+            self._line = deque([fill] * steps, maxlen=steps)
         out = self._line[0]
         self._line.append(value)
         return out
@@ -383,6 +403,15 @@ class CopterModel:
         else:
             self.vu_sp = _clip(-vd, self.p.climb_rate_limit_m_s)
 
+    def command_brake(self) -> None:
+        """Stop along the present course at ``brake_accel_m_s2`` (ArduCopter's velocity shaping when
+        its velocity target is zeroed), then hold zero velocity."""
+        self.mode = "brake"
+        self.a_ff = (0.0, 0.0)
+        if self.vu_sp is not None:
+            self.hold_up = self.up
+        self.vu_sp = None
+
     def command_hold(self, at_stopping_point: bool = True) -> None:
         """Hold position: at the stopping point of the current motion, as ArduCopter's LOITER/BRAKE do."""
         self.mode = "hold"
@@ -422,7 +451,19 @@ class CopterModel:
     # ----- dynamics --------------------------------------------------------------------
     def step(self, dt: float) -> None:
         p = self.p
-        if self.mode == "velocity":
+        if self.mode == "brake":
+            # kinematic stop along the present velocity at brake_accel_m_s2, fed forward
+            # (the deceleration eases to zero as the speed does, jerk-limited: sqrt(2 J v))
+            speed = math.hypot(self.vn, self.ve)
+            jerk = p.jerk_limit_m_s3 if p.jerk_limit_m_s3 > 0.0 else 5.0 * p.brake_accel_m_s2
+            decel = min(p.brake_accel_m_s2, math.sqrt(2.0 * jerk * speed))
+            if speed > decel * dt and speed > 0.01:
+                k = (speed - decel * dt) / speed
+                vsn, vse = self.vn * k, self.ve * k
+                ffn, ffe = -decel * self.vn / speed, -decel * self.ve / speed
+            else:
+                vsn = vse = ffn = ffe = 0.0
+        elif self.mode == "velocity":
             vsn, vse = self.v_sp
             ffn, ffe = self.a_ff
         else:
@@ -454,7 +495,7 @@ class CopterModel:
         else:
             self.dem_n, self.dem_e = dn, de
         # attitude response: the demand arrives late and lagged
-        late_n, late_e = self._accel_delay((self.dem_n, self.dem_e), dt)
+        late_n, late_e = self._accel_delay((self.dem_n, self.dem_e), dt, (self.att_n, self.att_e))
         if p.accel_lag_s > 0.0:
             k = 1.0 - math.exp(-dt / p.accel_lag_s)
             self.att_n += (late_n - self.att_n) * k
@@ -600,7 +641,7 @@ class PlaneModel:
         demand = _clip(demand, limit)
         self.bank_demand = demand
         bank0 = self.bank
-        late = self._bank_delay(demand, dt)
+        late = self._bank_delay(demand, dt, self.bank)
         step = (late - self.bank) * (1.0 - math.exp(-dt / self.p.bank_lag_s))
         if self.p.roll_rate_limit_deg_s > 0.0:
             step = _clip(step, math.radians(self.p.roll_rate_limit_deg_s) * dt)

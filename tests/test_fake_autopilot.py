@@ -627,7 +627,7 @@ def test_cli_sigterm_exits_cleanly(tmp_path):
 
 def test_bad_scenario_is_a_one_line_error(tmp_path):
     path = tmp_path / "bad.toml"
-    path.write_text(SCENARIOS["arducopter"].read_text().replace("velocity_lag_s = 0.5", "velocity_lag = 0.5"))
+    path.write_text(SCENARIOS["arducopter"].read_text().replace("velocity_lag_s =", "velocity_lag ="))
     proc = subprocess.run(
         ENCLOSE
         + [

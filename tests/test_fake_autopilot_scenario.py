@@ -42,7 +42,7 @@ def _with(tmp_path, old: str, new: str) -> Path:
 
 
 @pytest.mark.parametrize("old, new, match", [
-    ("velocity_lag_s = 0.5", "velocity_lag_s = 0.5\nbank_lag_s = 0.6", "bank_lag_s"),
+    ("velocity_lag_s = 1.5", "velocity_lag_s = 1.5\nbank_lag_s = 0.6", "bank_lag_s"),
     ("speed_m_s = 2.0", "speed_m_s = -2.0", "speed_m_s"),
     ("", "[faults]\ntarget_dropout_s = [5.0, 2.0]", "start < end"),
     ("", "[faults]\npilot_mode_s = [[1.0, 5]]", "expected \\[time_s"),

@@ -23,7 +23,8 @@ def _excitation(dt: float = 0.02, duration_s: float = 120.0) -> tuple[np.ndarray
     return t, u
 
 
-@pytest.mark.parametrize(("gain", "lag_s", "delay_s"), [(0.73, 0.05, 0.25), (1.02, 0.3, 0.1), (0.8, 0.6, 0.0)])
+@pytest.mark.parametrize(("gain", "lag_s", "delay_s"),
+                         [(0.73, 0.05, 0.25), (1.02, 0.3, 0.1), (0.8, 0.6, 0.0)])
 def test_fit_recovers_a_known_first_order_response(gain, lag_s, delay_s):
     t, u = _excitation()
     rng = np.random.default_rng(3)

@@ -143,3 +143,96 @@ def test_models_are_deterministic():
         return (c.north, c.east, c.vn, c.ve, c.yaw, p.north, p.east, p.heading, p.bank)
 
     assert fly() == fly()
+
+
+# ----- the identified structure: delays, turn coordination, roll rate, PID velocity loop, braking -----
+
+def test_bank_demand_arrives_after_the_delay():
+    plane = PlaneModel(PlaneParams(bank_lag_s=0.02, bank_delay_s=0.2, roll_limit_deg=65.0), 0, 0, 100, 0, 22)
+    plane.command_bank(math.radians(20.0))
+    run(plane, 0.19)
+    assert abs(plane.bank) < 1e-9
+    run(plane, 0.2)
+    assert math.degrees(plane.bank) == pytest.approx(20.0, abs=0.1)
+
+
+def test_turn_coordination_scales_the_turn():
+    p = PlaneParams(bank_lag_s=0.05, turn_coordination=0.74, roll_limit_deg=65.0)
+    plane = PlaneModel(p, 0.0, 0.0, 100.0, 0.0, 22.0)
+    plane.command_bank(math.radians(30.0))
+    run(plane, 2.0)
+    assert plane.lateral_accel == pytest.approx(-0.74 * GRAVITY_M_S2 * math.tan(math.radians(30.0)), rel=1e-6)
+    assert plane.yaw_rate * plane.airspeed == pytest.approx(-plane.lateral_accel, rel=1e-6)
+
+
+def test_roll_rate_limit_slows_a_reversal():
+    p = PlaneParams(bank_lag_s=0.02, roll_rate_limit_deg_s=90.0, roll_limit_deg=65.0)
+    plane = PlaneModel(p, 0.0, 0.0, 100.0, 0.0, 22.0)
+    plane.bank = math.radians(-45.0)
+    plane.command_bank(math.radians(45.0))
+    run(plane, 0.5)
+    assert math.degrees(plane.bank) == pytest.approx(0.0, abs=1.0)  # 45 deg in 0.5 s at 90 deg/s
+    run(plane, 0.6)
+    assert math.degrees(plane.bank) == pytest.approx(45.0, abs=1.0)
+
+
+def test_eas2tas_scales_a_demanded_airspeed():
+    plane = PlaneModel(PlaneParams(eas2tas=1.06), 0.0, 0.0, 100.0, 0.0, 22.0)
+    plane.command_airspeed(22.0)
+    assert plane.airspeed_sp == pytest.approx(23.32)
+
+
+def test_copter_acceleration_delay_and_lag():
+    p = CopterParams(velocity_lag_s=1.5, accel_delay_s=0.1, accel_lag_s=0.05, accel_limit_m_s2=5.0)
+    copter = CopterModel(p, 0.0, 0.0, 20.0, 0.0, 5.0)
+    copter.command_velocity(5.0, 0.0, None, 0.0, 1.0)  # 1 m/s^2 east, feed-forward
+    run(copter, 0.09)
+    assert abs(copter.ae) < 1e-9
+    run(copter, 0.06)  # 0.05 s into the response: 1 - e^-1 of the lag
+    assert copter.ae == pytest.approx(1.0 - math.exp(-1.0), abs=0.05)
+
+
+def test_pid_loop_holds_the_speed_against_drag_with_a_deficit():
+    p = CopterParams(velocity_lag_s=0.46, velocity_i_per_s2=0.47, velocity_d_s=0.2, drag_per_s=0.39,
+                     accel_limit_m_s2=5.0)
+    copter = CopterModel(p, 0.0, 0.0, 20.0, 0.0, 0.0)
+    copter.command_velocity(8.0, 0.0)
+    run(copter, 5.0)
+    early = copter.vn
+    run(copter, 60.0)
+    assert early < 7.6  # the drag holds it back until the integrator has grown
+    assert copter.vn == pytest.approx(8.0, abs=0.1)  # the integral removes the error in a straight line
+    assert copter.vel_int_n == pytest.approx(0.39 * 8.0, rel=0.05)
+
+
+def test_drag_beyond_the_acceleration_limit_caps_the_speed():
+    p = CopterParams(velocity_lag_s=0.46, velocity_i_per_s2=0.47, velocity_d_s=0.2, drag_per_s=0.39,
+                     accel_limit_m_s2=3.0)
+    copter = CopterModel(p, 0.0, 0.0, 20.0, 0.0, 0.0)
+    copter.command_velocity(8.0, 0.0)
+    run(copter, 60.0)
+    assert copter.vn == pytest.approx(3.0 / 0.39, rel=0.01) and copter.saturated
+
+
+def test_brake_stops_at_the_brake_acceleration():
+    p = CopterParams(velocity_lag_s=1.5, jerk_limit_m_s3=5.0, brake_accel_m_s2=2.5)
+    copter = CopterModel(p, 0.0, 0.0, 20.0, 0.0, 5.0)
+    copter.command_velocity(5.0, 0.0)
+    run(copter, 1.0)
+    copter.command_brake()
+    run(copter, 3.5)
+    assert abs(copter.vn) < 0.1 and abs(copter.ve) < 1e-6
+
+
+@pytest.mark.parametrize(("key", "value"), [("bank_delay_s", -0.1), ("turn_coordination", 1.5),
+                                            ("roll_rate_limit_deg_s", -1.0), ("eas2tas", 2.0)])
+def test_plane_identified_keys_are_checked(key, value):
+    with pytest.raises(ConfigError, match=key):
+        parse_plane_params(Table({key: value}, "scenario.toml [vehicle]"))
+
+
+@pytest.mark.parametrize(("key", "value"), [("accel_delay_s", -0.1), ("accel_lag_s", 9.0),
+                                            ("drag_per_s", -1.0), ("velocity_i_per_s2", -0.4)])
+def test_copter_identified_keys_are_checked(key, value):
+    with pytest.raises(ConfigError, match=key):
+        parse_copter_params(Table({key: value}, "scenario.toml [vehicle]"))
