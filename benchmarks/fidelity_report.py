@@ -16,7 +16,7 @@ or the full recordings' ``companion/`` folders laid out the same way):
    recorded scenario and the recording's companion config (enclose fake-autopilot + enclose run
    --engage on loopback at ``--speedup``), scored as the recording was (ground truth, RMS |rho| over
    the last half, settle = first time after which |rho| < 2 m holds), beside the recorded figures; and
-   ``enclose identify`` on each run's companion log against the model's lag and delay.
+   ``companion.identify`` on each run's recording by the fake (``fake-PROFILE.tlog``).
 
 ``--json-out`` writes the numbers as one JSON object (per profile: real, fake_before, fake_after,
 params, fidelity, prediction).
@@ -96,11 +96,13 @@ def _predict(profile: str, data: Path, runs: int, speedup: float, work: Path) ->
     results = []
     for k in range(runs):
         run_dir = work / f"{profile}-{k}"
-        tlog = record_engagement(run_dir / "record", duration, speedup, log_dir=None, profile=profile,
+        record_engagement(run_dir / "record", duration, speedup, log_dir=None, profile=profile,
                                  scenario=scenario, companion_config=data / profile / "config.toml",
                                  truth_dir=run_dir / "fake")
         score = score_truth(run_dir / "fake" / "truth.csv", duration)
-        series = lateral_series(scan_tlog(tlog))
+        # the fake's own recording: its receipt of each setpoint is on its clock, without the link's
+        # latency that the companion's record times carry (ten times as long at a speed-up of 10)
+        series = lateral_series(scan_tlog(run_dir / "fake" / f"fake-{profile}.tlog"))
         f = fit_response(series.t_s, series.command_m_s2, series.response_m_s2,
                          speed_m_s=float(np.median(series.speed_m_s)))
         score["identify"] = {k2: getattr(f, k2) for k2 in KEYS}
