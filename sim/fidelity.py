@@ -7,12 +7,13 @@ order, each at the vehicle time it was sent (the record time mapped onto the veh
 :mod:`companion.identify`). It returns the model's lateral acceleration beside the recorded one
 (ground speed x measured course rate) and how far apart they are.
 
-Open loop *relative to the vehicle*: the companion's setpoints are absolute directions (a velocity
-vector, a course) computed from the course it had just measured. Fed unchanged, they would steer a
-model whose course has drifted from the recording back onto the recorded path, and hide any error in
-its gain. Each setpoint is therefore turned by the difference between the model's and the recorded
-course at the instant of the measurement it was computed from, so that the model is asked what the
-companion asked of the real vehicle *relative to its own state*, and its response is its own.
+Open loop *relative to the vehicle* for heading commands: the companion's GUIDED_CHANGE_HEADING
+is the course it had just measured plus a lead. Fed unchanged, it would steer a model whose course
+has drifted from the recording back onto the recorded course and hide any error in its turn. Each one
+is therefore turned by the difference between the model's and the recorded course at the instant of
+the measurement it was computed from, so that the model is asked for the lead the real vehicle was
+asked for. A velocity setpoint is a path (the companion integrates its course from a_P), so it is
+flown as recorded.
 
 Firmware semantics applied, as in :mod:`sim.fake_autopilot`:
 
@@ -97,12 +98,6 @@ class FidelityResult:
                                               "model_speed_m_s", "recorded_speed_m_s")}
 
 
-def _rotate_ned(n: float, e: float, angle_rad: float) -> tuple[float, float]:
-    """Turn a NED horizontal vector clockwise (a positive course change) by ``angle_rad``."""
-    c, s = math.cos(angle_rad), math.sin(angle_rad)
-    return n * c - e * s, n * s + e * c
-
-
 def _start_model(params, track: VehicleTrack, k: int):
     vn, ve = float(track.vn_m_s[k]), float(track.ve_m_s[k])
     course, speed = math.atan2(ve, vn), math.hypot(vn, ve)
@@ -131,11 +126,8 @@ def _apply(model, command: Command, turn_rad: float) -> None:
     if isinstance(model, PlaneModel):
         model.command_course(math.radians(m.param2) + turn_rad, max(m.param3, 0.05))
         return
-    vn, ve = _rotate_ned(m.vx, m.vy, turn_rad)
-    an = ae = 0.0
-    if not m.type_mask & _ACCEL_IGNORE:
-        an, ae = _rotate_ned(m.afx, m.afy, turn_rad)
-    model.command_velocity(vn, ve, None, an, ae)
+    an, ae = (m.afx, m.afy) if not m.type_mask & _ACCEL_IGNORE else (0.0, 0.0)
+    model.command_velocity(m.vx, m.vy, None, an, ae)
 
 
 def replay_open_loop(recording: Recording, params: PlaneParams | CopterParams, *, start_s: float,
