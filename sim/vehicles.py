@@ -8,11 +8,14 @@ from north, radians) because that is what the autopilot works in; the
 counter-clockwise, to the left), as the metrics want it.
 
 Plane (ArduPlane-like, constant airspeed, no wind)
-    bank ``phi`` follows its demand with a first-order lag ``bank_lag_s`` (the
-    stock SITL plane shows roughly 0.6 s), the demand limited to
-    ``roll_limit_deg`` (ArduPlane ROLL_LIMIT_DEG); coordinated turn
-    ``psi_dot = g tan(phi) / v``, so the lateral acceleration is ``g tan(phi)``
-    (to the right for positive bank). The demand comes from
+    the bank demand reaches the roll loop ``bank_delay_s`` late (a FIFO of
+    whole steps), the bank follows it with a first-order lag ``bank_lag_s``, at
+    most ``roll_rate_limit_deg_s``, the demand limited to ``roll_limit_deg``
+    (ArduPlane ROLL_LIMIT_DEG); the turn is ``psi_dot = c g tan(phi) / v``, so
+    the lateral acceleration is ``c g tan(phi)`` (to the right for positive
+    bank) with ``c = turn_coordination`` (1: coordinated; the stock SITL plane
+    turns at 0.74 of it). Identified from a real SITL engagement: delay 0.2 s,
+    lag 0.02 s, c = 0.74. The demand comes from
 
     * a bank command (SET_ATTITUDE_TARGET);
     * the GUIDED heading loop of MAV_CMD_GUIDED_CHANGE_HEADING:
@@ -23,13 +26,23 @@ Plane (ArduPlane-like, constant airspeed, no wind)
       60 m, positive = clockwise) flown at the bank of a steady turn;
     * CRUISE: hold the course it had when the mode was entered.
 
+    A demanded airspeed (DO_CHANGE_SPEED) is flown as ``eas2tas`` times as much
+    ground speed.
+
 Copter (ArduCopter / PX4 multicopter-like)
-    horizontal acceleration ``a = a_ff + (v_sp - v) / velocity_lag_s``, its norm
-    limited to ``accel_limit_m_s2`` (the lean-angle limit: ArduCopter ANGLE_MAX
-    30 deg gives g tan 30 = 5.7 m/s^2; PX4 MPC_ACC_HOR 3 m/s^2), optionally
+    acceleration demand ``a_d = a_ff + (v_sp - v) / velocity_lag_s + I - K_d a``
+    (``I`` the integral of ``velocity_i_per_s2 (v_sp - v)``, frozen while
+    limited, ``K_d = velocity_d_s`` on the achieved acceleration: PX4's PID
+    velocity loop; both 0 for ArduCopter), its norm limited to
+    ``accel_limit_m_s2`` (the lean-angle limit: ArduCopter ANGLE_MAX 30 deg
+    gives g tan 30 = 5.7 m/s^2; PX4 MPC_ACC_HOR 3 m/s^2), optionally
     rate-limited by ``jerk_limit_m_s3`` (ArduCopter PSC_JERK_NE, 5 m/s^3 by
-    default: a commanded acceleration arrives as a ramp). Hold (LOITER, BRAKE,
-    PX4 HOLD, or a timed-out GUIDED setpoint) is a position loop
+    default: a commanded acceleration arrives as a ramp). The attitude produces
+    it ``accel_delay_s`` late through a first-order lag ``accel_lag_s``, and a
+    linear drag ``-drag_per_s v`` acts on the airframe. Identified from real
+    SITL engagements: ArduCopter delay 0.09 s, lag 0.045 s, velocity time
+    constant 1.5 s; PX4 SIH P 2.2 /s, I 0.47 /s^2, D 0.2 s, drag 0.39 /s. Hold
+    (LOITER, BRAKE, PX4 HOLD, or a timed-out GUIDED setpoint) is a position loop
     ``v_sp = pos_p (p_hold - p)`` (PSC_POSXY_P = 1 /s) onto the stopping point.
     Yaw follows a yaw-rate demand with a first-order lag, or a yaw demand by a
     proportional loop, both limited to ``yaw_rate_limit_deg_s``. Altitude is
@@ -39,10 +52,16 @@ Copter (ArduCopter / PX4 multicopter-like)
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from collections import deque
 
-from companion.config import ConfigError, Table
 from companion.guidance.angles import wrap_angle
+from sim.vehicle_params import (
+    GRAVITY_M_S2,
+    CopterParams,
+    PlaneParams,
+    parse_copter_params,
+    parse_plane_params,
+)
 
 __all__ = [
     "GRAVITY_M_S2",
@@ -54,198 +73,33 @@ __all__ = [
     "parse_plane_params",
 ]
 
-GRAVITY_M_S2 = 9.80665  # standard gravity; ArduPilot GRAVITY_MSS
-
-
-def _require(ok: bool, field: str, message: str, value) -> None:
-    if not ok:
-        raise ConfigError(f"{field}: {message}, got {value!r}")
-
-
-def _check_positive(obj, names: tuple[str, ...]) -> None:
-    for name in names:
-        value = getattr(obj, name)
-        _require(
-            isinstance(value, int | float) and math.isfinite(value) and value > 0, name, "must be > 0", value
-        )
-
-
-@dataclass(frozen=True)
-class CopterParams:
-    """Velocity-tracking multicopter.
-
-    Attributes
-    ----------
-    velocity_lag_s : float
-        Time constant of the velocity loop (ArduCopter PSC_VELXY_P = 2 gives about 0.5 s).
-    accel_limit_m_s2 : float
-        Horizontal acceleration limit (lean-angle limit), m/s^2.
-    jerk_limit_m_s3 : float
-        Jerk limit (PSC_JERK_NE); 0 = none.
-    max_speed_m_s : float
-        Horizontal velocity setpoints are clipped to this.
-    pos_p_per_s : float
-        Position-hold gain (PSC_POSXY_P).
-    hold_speed_m_s : float
-        Speed limit while holding (LOIT_SPEED, 12.5 m/s default).
-    yaw_lag_s, yaw_rate_limit_deg_s, yaw_p_per_s : float
-        Yaw-rate lag, rate limit and the yaw loop gain.
-    climb_lag_s, climb_rate_limit_m_s : float
-        Vertical velocity lag and limit (PILOT_SPEED_UP 2.5 m/s).
-    """
-
-    velocity_lag_s: float = 0.5
-    accel_limit_m_s2: float = 5.0
-    jerk_limit_m_s3: float = 0.0
-    max_speed_m_s: float = 20.0
-    pos_p_per_s: float = 1.0
-    hold_speed_m_s: float = 12.5
-    yaw_lag_s: float = 0.2
-    yaw_rate_limit_deg_s: float = 90.0
-    yaw_p_per_s: float = 2.0
-    climb_lag_s: float = 0.5
-    climb_rate_limit_m_s: float = 2.5
-
-    def __post_init__(self) -> None:
-        _check_positive(
-            self,
-            (
-                "velocity_lag_s",
-                "accel_limit_m_s2",
-                "max_speed_m_s",
-                "pos_p_per_s",
-                "hold_speed_m_s",
-                "yaw_lag_s",
-                "yaw_rate_limit_deg_s",
-                "yaw_p_per_s",
-                "climb_lag_s",
-                "climb_rate_limit_m_s",
-            ),
-        )
-        _require(
-            math.isfinite(self.jerk_limit_m_s3) and self.jerk_limit_m_s3 >= 0.0,
-            "jerk_limit_m_s3",
-            "must be >= 0 (0 = no jerk limit)",
-            self.jerk_limit_m_s3,
-        )
-        _require(
-            self.accel_limit_m_s2 <= 3.0 * GRAVITY_M_S2,
-            "accel_limit_m_s2",
-            "is beyond any multicopter (at most 3 g)",
-            self.accel_limit_m_s2,
-        )
-
-
-@dataclass(frozen=True)
-class PlaneParams:
-    """Constant-airspeed fixed wing with a lagged, limited bank.
-
-    Attributes
-    ----------
-    airspeed_m_s : float
-        Cruise airspeed (AIRSPEED_CRUISE); equals ground speed (no wind).
-    min_airspeed_m_s, max_airspeed_m_s : float
-        Envelope for DO_CHANGE_SPEED (AIRSPEED_MIN, AIRSPEED_MAX).
-    bank_lag_s : float
-        First-order bank lag.
-    roll_limit_deg : float
-        ROLL_LIMIT_DEG.
-    guided_p : float
-        GUIDED_P in rad of bank per rad of course error.
-    loiter_radius_m : float
-        WP_LOITER_RAD; positive circles clockwise as ArduPlane does.
-    speed_lag_s : float
-        Airspeed lag after a speed change.
-    climb_rate_limit_m_s : float
-        Vertical speed used to reach a new altitude.
-    """
-
-    airspeed_m_s: float = 22.0
-    min_airspeed_m_s: float = 9.0
-    max_airspeed_m_s: float = 30.0
-    bank_lag_s: float = 0.6
-    roll_limit_deg: float = 45.0
-    guided_p: float = 0.873
-    loiter_radius_m: float = 60.0
-    speed_lag_s: float = 2.0
-    climb_rate_limit_m_s: float = 3.0
-
-    def __post_init__(self) -> None:
-        _check_positive(
-            self,
-            (
-                "airspeed_m_s",
-                "min_airspeed_m_s",
-                "max_airspeed_m_s",
-                "bank_lag_s",
-                "roll_limit_deg",
-                "guided_p",
-                "speed_lag_s",
-                "climb_rate_limit_m_s",
-            ),
-        )
-        _require(self.roll_limit_deg < 85.0, "roll_limit_deg", "must be below 85 deg", self.roll_limit_deg)
-        _require(
-            self.min_airspeed_m_s <= self.airspeed_m_s <= self.max_airspeed_m_s,
-            "airspeed_m_s",
-            "must lie in [min_airspeed_m_s, max_airspeed_m_s]",
-            self.airspeed_m_s,
-        )
-        _require(
-            math.isfinite(self.loiter_radius_m) and abs(self.loiter_radius_m) >= 1.0,
-            "loiter_radius_m",
-            "|radius| must be at least 1 m",
-            self.loiter_radius_m,
-        )
-
-
-def parse_copter_params(table: Table) -> CopterParams:
-    """The copter keys of a scenario's ``[vehicle]`` table (defaults from :class:`CopterParams`)."""
-    d = CopterParams()
-    return _build(
-        table,
-        CopterParams,
-        velocity_lag_s=table.number("velocity_lag_s", d.velocity_lag_s, positive=True),
-        accel_limit_m_s2=table.number("accel_limit_m_s2", d.accel_limit_m_s2, positive=True),
-        jerk_limit_m_s3=table.number("jerk_limit_m_s3", d.jerk_limit_m_s3, minimum=0.0),
-        max_speed_m_s=table.number("max_speed_m_s", d.max_speed_m_s, positive=True),
-        pos_p_per_s=table.number("pos_p_per_s", d.pos_p_per_s, positive=True),
-        hold_speed_m_s=table.number("hold_speed_m_s", d.hold_speed_m_s, positive=True),
-        yaw_lag_s=table.number("yaw_lag_s", d.yaw_lag_s, positive=True),
-        yaw_rate_limit_deg_s=table.number("yaw_rate_limit_deg_s", d.yaw_rate_limit_deg_s, positive=True),
-        yaw_p_per_s=table.number("yaw_p_per_s", d.yaw_p_per_s, positive=True),
-        climb_lag_s=table.number("climb_lag_s", d.climb_lag_s, positive=True),
-        climb_rate_limit_m_s=table.number("climb_rate_limit_m_s", d.climb_rate_limit_m_s, positive=True),
-    )
-
-
-def parse_plane_params(table: Table) -> PlaneParams:
-    """The plane keys of a scenario's ``[vehicle]`` table (defaults from :class:`PlaneParams`)."""
-    d = PlaneParams()
-    return _build(
-        table,
-        PlaneParams,
-        airspeed_m_s=table.number("airspeed_m_s", d.airspeed_m_s, positive=True),
-        min_airspeed_m_s=table.number("min_airspeed_m_s", d.min_airspeed_m_s, positive=True),
-        max_airspeed_m_s=table.number("max_airspeed_m_s", d.max_airspeed_m_s, positive=True),
-        bank_lag_s=table.number("bank_lag_s", d.bank_lag_s, positive=True),
-        roll_limit_deg=table.number("roll_limit_deg", d.roll_limit_deg, positive=True),
-        guided_p=table.number("guided_p", d.guided_p, positive=True),
-        loiter_radius_m=table.number("loiter_radius_m", d.loiter_radius_m),
-        speed_lag_s=table.number("speed_lag_s", d.speed_lag_s, positive=True),
-        climb_rate_limit_m_s=table.number("climb_rate_limit_m_s", d.climb_rate_limit_m_s, positive=True),
-    )
-
-
-def _build(table: Table, cls, **kwargs):
-    try:
-        return cls(**kwargs)
-    except ConfigError as exc:
-        raise ConfigError(f"{table.where}.{exc}") from None
-
 
 def _clip(x: float, limit: float) -> float:
     return -limit if x < -limit else (limit if x > limit else x)
+
+
+class _Delay:
+    """A transport delay of a whole number of fixed steps (a FIFO; no clock).
+
+    The line starts full of ``fill`` (what the vehicle is doing at its first step), so a vehicle started
+    in a steady state stays in it until the first demand has come through.
+    """
+
+    def __init__(self, delay_s: float) -> None:
+        self.delay_s = delay_s
+        self._line: deque = deque()
+        self._steps = -1
+
+    def __call__(self, value, dt: float, fill):
+        steps = int(round(self.delay_s / dt))
+        if steps <= 0:
+            return value
+        if steps != self._steps:
+            self._steps = steps
+            self._line = deque([fill] * steps, maxlen=steps)
+        out = self._line[0]
+        self._line.append(value)
+        return out
 
 
 class CopterModel:
@@ -263,6 +117,10 @@ class CopterModel:
         self.north, self.east, self.up = north, east, up
         self.vn, self.ve, self.vu = speed_m_s * math.cos(heading_rad), speed_m_s * math.sin(heading_rad), 0.0
         self.an = self.ae = 0.0
+        self.dem_n = self.dem_e = 0.0  # acceleration demand after the limits (jerk-limited state)
+        self.att_n = self.att_e = 0.0  # acceleration the attitude produces (before drag)
+        self._accel_delay = _Delay(params.accel_delay_s)
+        self.vel_int_n = self.vel_int_e = 0.0  # velocity-loop integral (velocity_i_per_s2 > 0)
         self.yaw = wrap_angle(heading_rad)
         self.yaw_rate = 0.0
         self.saturated = False
@@ -295,6 +153,15 @@ class CopterModel:
             self.vu_sp = None
         else:
             self.vu_sp = _clip(-vd, self.p.climb_rate_limit_m_s)
+
+    def command_brake(self) -> None:
+        """Stop along the present course at ``brake_accel_m_s2`` (ArduCopter's velocity shaping when
+        its velocity target is zeroed), then hold zero velocity."""
+        self.mode = "brake"
+        self.a_ff = (0.0, 0.0)
+        if self.vu_sp is not None:
+            self.hold_up = self.up
+        self.vu_sp = None
 
     def command_hold(self, at_stopping_point: bool = True) -> None:
         """Hold position: at the stopping point of the current motion, as ArduCopter's LOITER/BRAKE do."""
@@ -335,7 +202,19 @@ class CopterModel:
     # ----- dynamics --------------------------------------------------------------------
     def step(self, dt: float) -> None:
         p = self.p
-        if self.mode == "velocity":
+        if self.mode == "brake":
+            # kinematic stop along the present velocity at brake_accel_m_s2, fed forward
+            # (the deceleration eases to zero as the speed does, jerk-limited: sqrt(2 J v))
+            speed = math.hypot(self.vn, self.ve)
+            jerk = p.jerk_limit_m_s3 if p.jerk_limit_m_s3 > 0.0 else 5.0 * p.brake_accel_m_s2
+            decel = min(p.brake_accel_m_s2, math.sqrt(2.0 * jerk * speed))
+            if speed > decel * dt and speed > 0.01:
+                k = (speed - decel * dt) / speed
+                vsn, vse = self.vn * k, self.ve * k
+                ffn, ffe = -decel * self.vn / speed, -decel * self.ve / speed
+            else:
+                vsn = vse = ffn = ffe = 0.0
+        elif self.mode == "velocity":
             vsn, vse = self.v_sp
             ffn, ffe = self.a_ff
         else:
@@ -345,21 +224,37 @@ class CopterModel:
             if s > p.hold_speed_m_s:
                 vsn, vse = vsn * p.hold_speed_m_s / s, vse * p.hold_speed_m_s / s
             ffn = ffe = 0.0
-        dn = ffn + (vsn - self.vn) / p.velocity_lag_s
-        de = ffe + (vse - self.ve) / p.velocity_lag_s
+        en, ee = vsn - self.vn, vse - self.ve
+        # PID velocity loop (PX4 PositionControl::_velocityControl: P e + integral - D x measured
+        # acceleration); with the default zero I and D gains the plain first-order loop
+        dn = ffn + en / p.velocity_lag_s + self.vel_int_n - p.velocity_d_s * self.an
+        de = ffe + ee / p.velocity_lag_s + self.vel_int_e - p.velocity_d_s * self.ae
         mag = math.hypot(dn, de)
         self.saturated = mag > p.accel_limit_m_s2
+        if p.velocity_i_per_s2 > 0.0 and not self.saturated:
+            self.vel_int_n += p.velocity_i_per_s2 * en * dt
+            self.vel_int_e += p.velocity_i_per_s2 * ee * dt
         if self.saturated:
             dn, de = dn * p.accel_limit_m_s2 / mag, de * p.accel_limit_m_s2 / mag
         if p.jerk_limit_m_s3 > 0.0:
-            jn, je = dn - self.an, de - self.ae
+            jn, je = dn - self.dem_n, de - self.dem_e
             jm = math.hypot(jn, je)
             max_step = p.jerk_limit_m_s3 * dt
             if jm > max_step:
                 jn, je = jn * max_step / jm, je * max_step / jm
-            self.an, self.ae = self.an + jn, self.ae + je
+            self.dem_n, self.dem_e = self.dem_n + jn, self.dem_e + je
         else:
-            self.an, self.ae = dn, de
+            self.dem_n, self.dem_e = dn, de
+        # attitude response: the demand arrives late and lagged
+        late_n, late_e = self._accel_delay((self.dem_n, self.dem_e), dt, (self.att_n, self.att_e))
+        if p.accel_lag_s > 0.0:
+            k = 1.0 - math.exp(-dt / p.accel_lag_s)
+            self.att_n += (late_n - self.att_n) * k
+            self.att_e += (late_e - self.att_e) * k
+        else:
+            self.att_n, self.att_e = late_n, late_e
+        self.an = self.att_n - p.drag_per_s * self.vn
+        self.ae = self.att_e - p.drag_per_s * self.ve
         vn0, ve0 = self.vn, self.ve
         self.vn += self.an * dt
         self.ve += self.ae * dt
@@ -446,6 +341,7 @@ class PlaneModel:
         self.bank_sp = 0.0
         # 1 for a coordinated turn; below 1 when the rudder opposes the bank (crossed controls)
         self.turn_efficiency = 1.0
+        self._bank_delay = _Delay(params.bank_delay_s)
 
     @property
     def roll_limit_rad(self) -> float:
@@ -470,7 +366,8 @@ class PlaneModel:
         self.mode = "loiter"
 
     def command_airspeed(self, airspeed_m_s: float) -> None:
-        self.airspeed_sp = min(max(airspeed_m_s, self.p.min_airspeed_m_s), self.p.max_airspeed_m_s)
+        demand = min(max(airspeed_m_s, self.p.min_airspeed_m_s), self.p.max_airspeed_m_s)
+        self.airspeed_sp = demand * self.p.eas2tas
 
     def command_altitude(self, up_m: float) -> None:
         self.up_sp = up_m
@@ -495,12 +392,16 @@ class PlaneModel:
         demand = _clip(demand, limit)
         self.bank_demand = demand
         bank0 = self.bank
-        self.bank += (demand - self.bank) * (1.0 - math.exp(-dt / self.p.bank_lag_s))
+        late = self._bank_delay(demand, dt, self.bank)
+        step = (late - self.bank) * (1.0 - math.exp(-dt / self.p.bank_lag_s))
+        if self.p.roll_rate_limit_deg_s > 0.0:
+            step = _clip(step, math.radians(self.p.roll_rate_limit_deg_s) * dt)
+        self.bank += step
         self.bank_rate = (self.bank - bank0) / dt
         self.airspeed += (self.airspeed_sp - self.airspeed) * (1.0 - math.exp(-dt / self.p.speed_lag_s))
         # coordinated turn: psi_dot = g tan(phi) / v, positive bank turns right (clockwise)
         bank_mid = 0.5 * (bank0 + self.bank)
-        psi_dot = self.turn_efficiency * GRAVITY_M_S2 * math.tan(bank_mid) / self.airspeed
+        psi_dot = self.turn_factor * GRAVITY_M_S2 * math.tan(bank_mid) / self.airspeed
         psi_mid = self.heading + 0.5 * psi_dot * dt
         self.north += self.airspeed * math.cos(psi_mid) * dt
         self.east += self.airspeed * math.sin(psi_mid) * dt
@@ -531,12 +432,18 @@ class PlaneModel:
 
     @property
     def yaw_rate(self) -> float:
-        return self.turn_efficiency * GRAVITY_M_S2 * math.tan(self.bank) / self.airspeed
+        return self.turn_factor * GRAVITY_M_S2 * math.tan(self.bank) / self.airspeed
+
+    @property
+    def turn_factor(self) -> float:
+        """Achieved lateral acceleration over ``g tan(bank)``: the airframe's coordination times the
+        crossed-controls factor."""
+        return self.turn_efficiency * self.p.turn_coordination
 
     @property
     def lateral_accel(self) -> float:
         """g tan(bank), positive to the left (CCW): a right bank gives a negative value."""
-        return -self.turn_efficiency * GRAVITY_M_S2 * math.tan(self.bank)
+        return -self.turn_factor * GRAVITY_M_S2 * math.tan(self.bank)
 
     @property
     def attitude(self) -> tuple[float, float]:
