@@ -1,16 +1,16 @@
 """Lockstep pacing of the fake autopilot: simulated time waits for the companion's answer to a position.
 
-Free-running, the fake advances simulated time at ``speedup`` x wall time whatever the companion does, so a
-companion descheduled for 100 ms on a loaded machine answers a position 1 s of simulated time late at 10x,
-and the closed loop flown is not the one the bounds of a test describe. In lockstep the fake sends a
+Free-running, the fake advances simulated time at ``speedup`` x wall time whatever the companion does, so
+a companion descheduled for 100 ms on a loaded machine answers a position 1 s of simulated time late at
+10x, and the closed loop flown is not the one the bounds of a test describe. In lockstep the fake sends a
 vehicle position (GLOBAL_POSITION_INT) and does not step the physics again until the companion has
-answered it with a setpoint (:data:`ANSWER_TYPES`; one that carries ``time_boot_ms`` must be for that
-position or a later one), or until ``timeout_s`` of wall time has passed. Only a link whose peer answered
-its previous position is waited for: before the companion engages, after a pilot takes the mode, while
-its data is stale, or on a link that never answers (the target emitter's), the fake runs free, and the
-first unanswered position costs one timeout. The companion is timed by the vehicle's ``time_boot_ms``, so
-simulated time may stall safely; the timeout is kept well below the companion's silent-link limit (1 s of
-host time by default) so that a stall is never taken for a lost link.
+answered it with a setpoint (:data:`ANSWER_TYPES`; one that carries a non-zero ``time_boot_ms`` must be
+for that position or a later one), or until ``timeout_s`` of wall time has passed. Only a link whose peer
+answered its previous position is waited for: before the companion engages, after a pilot takes the mode,
+while its data is stale, or on a link that never answers (the target emitter's), the fake runs free, and
+the first unanswered position costs one timeout. The companion is timed by the vehicle's
+``time_boot_ms``, so simulated time may stall safely; the timeout is kept well below the companion's
+silent-link limit (1 s of host time by default) so that a stall is never taken for a lost link.
 
 The class takes wall time as an argument and touches no socket; :meth:`FakeAutopilot.run
 <sim.fake_autopilot.FakeAutopilot.run>` drives it.
@@ -61,8 +61,8 @@ class Lockstep:
         if waiting is None:
             return
         stamp = getattr(message, "time_boot_ms", None)
-        if isinstance(stamp, int) and stamp < waiting[0]:
-            return  # the answer to an older position, still in flight
+        if isinstance(stamp, int) and 0 < stamp < waiting[0]:
+            return  # the answer to an older position, still in flight (0: a sender that does not stamp)
         del self._waiting[link]
         self.answered += 1
         self.waited_s += max(0.0, wall_s - waiting[1])

@@ -96,7 +96,8 @@ class AutopilotClock:
     """Simulated time: anchored on the autopilot's ``time_boot_ms``, extrapolated between anchors.
 
     Between anchors the clock runs at the autopilot's measured rate (simulated seconds per wall second
-    over the last :data:`RATE_WINDOW_S` of wall time or more), ``speedup`` until it is measured: an
+    over the last :data:`RATE_WINDOW_S` of wall time or more, within 0.1 to 1 x ``speedup``),
+    ``speedup`` until it is measured: an
     autopilot that runs slower than its nominal speedup (a fake autopilot in lockstep with a busy
     companion) is then not overtaken between two of its messages.
     """
@@ -119,8 +120,10 @@ class AutopilotClock:
             self._ref = (sim_s, wall_now)
             self.rate = self.speedup
         elif wall_now - self._ref[1] >= self.RATE_WINDOW_S:
+            # Never faster than the nominal speedup (the autopilot's pacing aims at it; a burst that
+            # catches up after a stall is not its rate), never slower than a tenth of it.
             ratio = (sim_s - self._ref[0]) / (wall_now - self._ref[1])
-            self.rate = min(max(ratio, 0.01 * self.speedup), 10.0 * self.speedup)
+            self.rate = min(max(ratio, 0.1 * self.speedup), self.speedup)
             self._ref = (sim_s, wall_now)
         self._anchor_sim = sim_s
         self._anchor_wall = wall_now

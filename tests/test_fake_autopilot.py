@@ -139,12 +139,19 @@ class Client:
         )
 
 
+# The scripted clients answer positions with setpoints, as a companion does: the fake runs in lockstep with
+# them (sim.pacing) so that a busy machine, which delays the client thread, does not change what is flown.
+# A client thread shares the interpreter with the fake and has no silent-link limit: it may take a second.
+LOCKSTEP_S = 1.0
+
+
 class FakeThread:
-    """The fake autopilot in a background thread, listening on one TCP link (plus extra ones)."""
+    """The fake autopilot in a background thread, listening on one TCP link (plus extra ones), in lockstep."""
 
     def __init__(
         self, profile: str, speedup: float = 20.0, duration: float = 60.0, extra_listen=(), **kw
     ) -> None:
+        kw.setdefault("lockstep_timeout_s", LOCKSTEP_S)
         self.port = free_port()
         self.url = f"tcp:127.0.0.1:{self.port}"
         scenario = load_scenario(SCENARIOS[profile])
@@ -187,8 +194,18 @@ def engage(client: Client, profile: str) -> None:
 
 
 def stream_setpoints(client: Client, sim_ms: int, make, period_ms: int = 50) -> None:
-    """Send ``make(client)`` every ``period_ms`` of simulated time for ``sim_ms``."""
-    t_end = client.sim_time_ms() + sim_ms
+    """Send ``make(client)`` every ``period_ms`` of simulated time for ``sim_ms``.
+
+    The stream is timed from the fake's present: what is queued is read first, so that a client thread
+    running behind on a busy machine does not time a shorter stream from positions of the past.
+    """
+    end = time.monotonic() + 0.5
+    while time.monotonic() < end:
+        msg = client.m.recv_match(blocking=False)
+        if msg is None:
+            break
+        client._note(msg)
+    t_end = (client.vehicle.time_boot_ms if client.vehicle is not None else client.sim_time_ms()) + sim_ms
     next_t = 0
     end = time.monotonic() + 30.0
     while time.monotonic() < end:
@@ -805,7 +822,7 @@ def test_px4_fixed_wing_attitude_offboard():
     a left bank flown as a left turn, loss of the stream -> HOLD."""
     port = free_port()
     ap = FakeAutopilot("px4", load_scenario(SCENARIOS["arduplane"]), [f"tcpin:127.0.0.1:{port}"],
-                       speedup=20.0, duration_s=60.0)
+                       speedup=20.0, duration_s=60.0, lockstep_timeout_s=LOCKSTEP_S)
     th = threading.Thread(target=ap.run, daemon=True)
     th.start()
     c = Client(f"tcp:127.0.0.1:{port}")

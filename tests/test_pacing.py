@@ -46,6 +46,14 @@ def test_that_a_setpoint_without_a_time_stamp_answers_the_position():
     assert not ls.holding(0.11)
 
 
+def test_that_a_setpoint_stamped_zero_counts_as_unstamped():
+    ls = Lockstep(0.25)
+    ls.received("vehicle", _setpoint(0), wall_s=0.0)
+    ls.position_sent("vehicle", 1000, wall_s=0.1)
+    ls.received("vehicle", _setpoint(0), wall_s=0.12)
+    assert not ls.holding(0.12)
+
+
 def test_that_a_wait_ends_at_the_timeout_and_the_silent_peer_then_runs_free():
     ls = Lockstep(0.25)
     ls.received("vehicle", _setpoint(950), wall_s=0.0)
