@@ -140,12 +140,18 @@ class VehicleConfig:
     speed_m_s: float = 8.0
     min_speed_m_s: float = 1.0
     max_course_lead_deg: float = 45.0
+    course_reference: str = "measured"
+    course_lead_s: float = 0.1
     altitude_hold: bool = True
     altitude_gain_per_s: float = 0.5
     max_climb_rate_m_s: float = 1.0
-    lateral_accel_limit_m_s2: float = 9.8
+    lateral_accel_limit_m_s2: float | None = None
     cruise_thrust: float = 0.6
     pitch_trim_deg: float = 0.0
+    guided_p_cdeg_per_rad: float = 5000.0
+    roll_limit_deg: float = 65.0
+    turn_coordination: float = 1.0
+    accel_feedforward: bool = True
 
 
 @dataclass(frozen=True)
@@ -206,10 +212,15 @@ class CompanionConfig:
         v = self.vehicle
         if v.profile == "arduplane":
             return get_profile("arduplane", lateral_accel_limit_m_s2=v.lateral_accel_limit_m_s2,
-                               cruise_thrust=v.cruise_thrust, pitch_trim_rad=math.radians(v.pitch_trim_deg))
+                               cruise_thrust=v.cruise_thrust, pitch_trim_rad=math.radians(v.pitch_trim_deg),
+                               guided_p_rad_per_rad=units.cdeg_to_rad(v.guided_p_cdeg_per_rad),
+                               roll_limit_rad=math.radians(v.roll_limit_deg),
+                               turn_coordination=v.turn_coordination)
         if v.profile == "px4_fw":
             return get_profile("px4_fw", cruise_thrust=v.cruise_thrust,
                                pitch_trim_rad=math.radians(v.pitch_trim_deg))
+        if v.profile == "px4":
+            return get_profile("px4", accel_feedforward=v.accel_feedforward)
         return get_profile(v.profile)
 
     @property
@@ -255,17 +266,29 @@ def _parse_vehicle(t: Table) -> VehicleConfig:
         speed_m_s=t.number("speed_m_s", d.speed_m_s, positive=True),
         min_speed_m_s=t.number("min_speed_m_s", d.min_speed_m_s, positive=True),
         max_course_lead_deg=t.number("max_course_lead_deg", d.max_course_lead_deg, positive=True),
+        course_reference=t.string("course_reference", d.course_reference, choices=COURSE_REFERENCES),
+        course_lead_s=t.number("course_lead_s", d.course_lead_s, minimum=0.0),
         altitude_hold=t.boolean("altitude_hold", d.altitude_hold),
         altitude_gain_per_s=t.number("altitude_gain_per_s", d.altitude_gain_per_s, minimum=0.0),
         max_climb_rate_m_s=t.number("max_climb_rate_m_s", d.max_climb_rate_m_s, minimum=0.0),
-        lateral_accel_limit_m_s2=t.number("lateral_accel_limit_m_s2", d.lateral_accel_limit_m_s2,
-                                          positive=True),
+        lateral_accel_limit_m_s2=(t.number("lateral_accel_limit_m_s2", positive=True)
+                                  if "lateral_accel_limit_m_s2" in t else d.lateral_accel_limit_m_s2),
         cruise_thrust=t.number("cruise_thrust", d.cruise_thrust, minimum=0.0),
         pitch_trim_deg=t.number("pitch_trim_deg", d.pitch_trim_deg),
+        guided_p_cdeg_per_rad=t.number("guided_p_cdeg_per_rad", d.guided_p_cdeg_per_rad, positive=True),
+        roll_limit_deg=t.number("roll_limit_deg", d.roll_limit_deg, positive=True),
+        turn_coordination=t.number("turn_coordination", d.turn_coordination, positive=True),
+        accel_feedforward=t.boolean("accel_feedforward", d.accel_feedforward),
     )
     t.done()
     if cfg.max_course_lead_deg > 90.0:
         raise ConfigError(f"{t.where}.max_course_lead_deg: at most 90, got {cfg.max_course_lead_deg}")
+    if cfg.course_lead_s > 2.0:
+        raise ConfigError(f"{t.where}.course_lead_s: at most 2 s, got {cfg.course_lead_s}")
+    if cfg.roll_limit_deg >= 85.0:
+        raise ConfigError(f"{t.where}.roll_limit_deg: must be below 85 deg, got {cfg.roll_limit_deg}")
+    if not 0.2 <= cfg.turn_coordination <= 1.5:
+        raise ConfigError(f"{t.where}.turn_coordination: must lie in [0.2, 1.5], got {cfg.turn_coordination}")
     if cfg.cruise_thrust > 1.0:
         raise ConfigError(f"{t.where}.cruise_thrust: normalised thrust is 0..1, got {cfg.cruise_thrust}")
     if abs(cfg.pitch_trim_deg) > 30.0:
@@ -574,23 +597,47 @@ class StaleMonitor:
         return messages, became_fresh
 
 
+COURSE_REFERENCES = ("measured", "integrated")
+
+
 class CourseCommand:
     """The commanded course ``gamma_c`` of the velocity encodings (guidance frame, rad).
 
-    ``gamma_c`` turns at ``a_P / v`` so that the velocity setpoint and the
-    acceleration feed-forward describe one consistent path; it is kept within
-    ``max_lead_rad`` of the measured course so that it cannot run away from
-    a vehicle that is at its acceleration limit.
+    ``reference = "measured"`` (the default): ``gamma_c`` is the measured
+    course plus ``a_P / v * lead_s``, limited to ``max_lead_rad``. The
+    acceleration feed-forward then makes the turn, and the velocity setpoint
+    only keeps the speed and makes up for the age of the measured course; its
+    lateral error is proportional to ``a_P`` and never accumulates.
+    ``lead_s`` is the time the setpoint is ahead of the measurement (feed-forward
+    encodings), or the velocity loop's time constant where the velocity
+    setpoint alone must turn the vehicle (no feed-forward: lateral velocity
+    error ``a_P lead_s`` asks the loop for ``a_P``).
+
+    ``reference = "integrated"``: ``gamma_c`` turns at ``a_P / v`` from the
+    course at engagement and is kept within ``max_lead_rad`` of the measured
+    course. Whatever part of ``a_P`` the vehicle has not yet flown (a jerk-
+    limited ramp, a lag) is stored in the lead and paid back later by the
+    velocity loop, out of phase: on real ArduCopter that integral gave a
+    +-a_max limit cycle for 8 s after the range error first closed.
     """
 
-    def __init__(self, max_lead_rad: float) -> None:
+    def __init__(self, max_lead_rad: float, reference: str = "integrated", lead_s: float = 0.0) -> None:
+        if reference not in COURSE_REFERENCES:
+            raise ValueError(f"course reference must be one of {COURSE_REFERENCES}, got {reference!r}")
         self.max_lead_rad = max_lead_rad
+        self.reference = reference
+        self.lead_s = lead_s
         self.course_rad: float | None = None
 
     def reset(self) -> None:
         self.course_rad = None
 
     def step(self, dt_s: float, lateral_accel_m_s2: float, speed_m_s: float, measured_rad: float) -> float:
+        if self.reference == "measured":
+            lead = lateral_accel_m_s2 / speed_m_s * self.lead_s
+            lead = max(-self.max_lead_rad, min(self.max_lead_rad, lead))
+            self.course_rad = wrap_angle(measured_rad + lead)
+            return self.course_rad
         if self.course_rad is None:
             self.course_rad = measured_rad
         else:
@@ -666,7 +713,8 @@ class Companion:
             max_attempts=e.max_attempts, stream_before_s=self.profile.stream_before_engage_s,
         )
         self.stale = StaleMonitor(config.stale.limit_s)
-        self.course = CourseCommand(math.radians(config.vehicle.max_course_lead_deg))
+        self.course = CourseCommand(math.radians(config.vehicle.max_course_lead_deg),
+                                    config.vehicle.course_reference, config.vehicle.course_lead_s)
         self.frame: LocalFrame | None = LocalFrame(config.origin) if config.origin is not None else None
         if self.frame is not None:
             self.tracker.set_frame(self.frame)

@@ -139,6 +139,26 @@ def test_that_the_commanded_course_turns_at_a_over_v_and_stays_near_the_measured
     assert course == pytest.approx(0.3 + math.radians(30.0))
 
 
+def test_that_the_measured_course_reference_leads_by_a_over_v_times_lead_s_and_never_accumulates():
+    c = CourseCommand(math.radians(30.0), "measured", 0.15)
+    for _ in range(200):
+        course = c.step(0.05, 2.0, 8.0, 0.3)  # vehicle not turning: the lead does not grow
+    assert course == pytest.approx(0.3 + 2.0 / 8.0 * 0.15)
+    assert c.step(0.05, -1.0, 8.0, -0.2) == pytest.approx(-0.2 - 1.0 / 8.0 * 0.15)  # right turn leads right
+    assert c.step(0.05, 4.0, 1.0, 0.3) == pytest.approx(0.3 + math.radians(30.0))    # clipped at the limit
+
+
+def test_that_the_measured_course_reference_wraps_across_pi():
+    c = CourseCommand(math.radians(30.0), "measured", 0.5)
+    course = c.step(0.05, 2.0, 8.0, math.pi - 0.01)   # lead 0.125 rad carries it past +pi
+    assert course == pytest.approx(math.pi - 0.01 + 0.125 - 2.0 * math.pi)
+
+
+def test_that_an_unknown_course_reference_is_refused():
+    with pytest.raises(ValueError, match="course reference"):
+        CourseCommand(0.5, "predicted", 0.1)
+
+
 # ---------------------------------------------------------------------------------------------------
 # Configuration
 # ---------------------------------------------------------------------------------------------------
@@ -158,6 +178,36 @@ def _table(**tables) -> Table:
 def test_that_an_unknown_key_is_a_config_error():
     with pytest.raises(ConfigError, match="unknown key"):
         parse_companion_config(_table(vehicle={"profile": "arducopter", "speeed_m_s": 3}), "t")
+
+
+def test_that_the_encoding_keys_reach_the_profiles():
+    plane = parse_companion_config(_table(vehicle={
+        "profile": "arduplane", "control_mode": "heading", "guided_p_cdeg_per_rad": 4000.0,
+        "roll_limit_deg": 50.0, "turn_coordination": 0.8}), "t").make_profile()
+    assert plane.guided_p_rad_per_rad == pytest.approx(math.radians(40.0))
+    assert plane.roll_limit_rad == pytest.approx(math.radians(50.0))
+    assert plane.turn_coordination == 0.8
+    assert plane.lateral_accel_limit_m_s2 == pytest.approx(9.80665 * math.tan(math.radians(50.0)))
+    override = parse_companion_config(_table(vehicle={
+        "profile": "arduplane", "lateral_accel_limit_m_s2": 9.8}), "t").make_profile()
+    assert override.lateral_accel_limit_m_s2 == 9.8
+    px4 = parse_companion_config(_table(vehicle={"profile": "px4", "accel_feedforward": False}), "t")
+    assert px4.make_profile().accel_feedforward is False
+    assert parse_companion_config(_table(vehicle={"profile": "px4"}), "t").make_profile().accel_feedforward
+    v = parse_companion_config(_table(vehicle={"course_reference": "integrated", "course_lead_s": 0.3}),
+                               "t").vehicle
+    assert (v.course_reference, v.course_lead_s) == ("integrated", 0.3)
+
+
+@pytest.mark.parametrize("key,value,match", [
+    ("course_reference", "predicted", "course_reference"), ("course_lead_s", 3.0, "course_lead_s"),
+    ("course_lead_s", -0.1, "course_lead_s"), ("roll_limit_deg", 88.0, "roll_limit_deg"),
+    ("turn_coordination", 0.1, "turn_coordination"), ("guided_p_cdeg_per_rad", 0.0, "guided_p_cdeg_per_rad"),
+    ("accel_feedforward", 1, "accel_feedforward"), ("lateral_accel_limit_m_s2", -1.0, "lateral_accel_limit"),
+])
+def test_that_a_bad_encoding_key_is_a_config_error(key, value, match):
+    with pytest.raises(ConfigError, match=match):
+        parse_companion_config(_table(vehicle={"profile": "arduplane", key: value}), "t")
 
 
 def test_that_the_target_cannot_be_the_vehicle_itself():

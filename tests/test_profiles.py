@@ -101,6 +101,55 @@ def test_arduplane_heading_command_int_fields_and_lead():
     assert 0.8726646 * math.radians(60.0 - m.param2) == pytest.approx(math.atan(a / G), rel=1e-4)
 
 
+def test_arduplane_heading_defaults_are_the_firmware_defaults():
+    (m,) = P.ArduPlaneProfile().encode(sp(a=-2.0, measured=math.radians(90.0), speed=22.0), "heading", 1, 1)
+    # p3 = g tan(ROLL_LIMIT_DEG = 65): the vehicle's roll limit is the only bank limit
+    assert m.param3 == pytest.approx(G * math.tan(math.radians(65.0)), rel=1e-6)
+    assert m.param3 == pytest.approx(21.03, abs=0.01)
+    # right turn from north: the course leads clockwise by atan(2/g) / (5000 cdeg/rad)
+    assert m.param2 == pytest.approx(math.degrees(math.atan(2.0 / G) / math.radians(50.0)), rel=1e-5)
+
+
+def test_arduplane_heading_lead_is_measured_from_the_measured_course_not_the_command():
+    profile = P.ArduPlaneProfile()
+    (m,) = profile.encode(sp(a=0.0, course=math.radians(80.0), measured=math.radians(20.0)), "heading", 1, 1)
+    assert m.param2 == pytest.approx(70.0, abs=1e-4)  # NED course of the measured 20 deg, no lead
+
+
+@pytest.mark.parametrize("guided_p_cdeg,roll_limit_deg,a,bank_deg", [
+    (5000.0, 65.0, 30.0, 65.0),    # far beyond the roll limit: the lead stops where ArduPlane clips
+    (4000.0, 45.0, 15.0, 45.0),
+    (4000.0, 45.0, 5.0, math.degrees(math.atan(5.0 / G))),
+])
+def test_arduplane_heading_lead_is_bank_over_guided_p_clipped_at_the_roll_limit(guided_p_cdeg, roll_limit_deg,
+                                                                                 a, bank_deg):
+    guided_p = math.radians(guided_p_cdeg / 100.0)
+    profile = P.ArduPlaneProfile(guided_p_rad_per_rad=guided_p, roll_limit_rad=math.radians(roll_limit_deg))
+    (m,) = profile.encode(sp(a=a, measured=math.radians(90.0), speed=22.0), "heading", 1, 1)  # NED north
+    lead_deg = -angle_difference(math.radians(m.param2), 0.0) * 180.0 / math.pi
+    assert lead_deg == pytest.approx(bank_deg / guided_p, rel=1e-5)  # left turn: counter-clockwise lead
+    assert guided_p * math.radians(lead_deg) == pytest.approx(math.radians(bank_deg), rel=1e-5)
+    assert m.param3 == pytest.approx(G * math.tan(math.radians(roll_limit_deg)), rel=1e-6)
+
+
+def test_arduplane_turn_coordination_asks_for_the_bank_the_airframe_needs():
+    ratio, a = 0.74, 3.0
+    profile = P.ArduPlaneProfile(turn_coordination=ratio)
+    (m,) = profile.encode(sp(a=a, measured=math.radians(90.0), speed=22.0), "heading", 1, 1)
+    bank = math.radians(50.0) * math.radians(360.0 - m.param2)   # GUIDED_P x course error
+    assert ratio * G * math.tan(bank) == pytest.approx(a, rel=1e-5)  # the acceleration the airframe gets
+    (att,) = profile.encode(sp(a=a, speed=22.0), "turn_rate", 1, 1)
+    roll, _, _ = euler_from_quaternion(att.q)
+    assert roll == pytest.approx(-math.atan(a / (ratio * G)), rel=1e-6)
+
+
+def test_arduplane_turn_rate_bank_is_clipped_at_the_roll_limit():
+    profile = P.ArduPlaneProfile(roll_limit_rad=math.radians(45.0))
+    (att,) = profile.encode(sp(a=-40.0, speed=22.0), "turn_rate", 1, 1)
+    roll, _, _ = euler_from_quaternion(att.q)
+    assert roll == pytest.approx(math.radians(45.0), rel=1e-6)  # right turn banks right, at the limit
+
+
 def test_arduplane_course_stays_in_0_360():
     setpoint = sp(a=-5.0, measured=math.radians(90.0) + 1e-9, speed=22.0)
     (m,) = P.ArduPlaneProfile().encode(setpoint, "heading", 1, 1)
@@ -121,12 +170,25 @@ def test_arduplane_airspeed_is_do_change_speed():
     assert m.command == 178 and (m.param1, m.param2, m.param3) == (0.0, 22.0, -1.0)
 
 
-def test_px4_multicopter_velocity_yaw_rate_fields():
-    (m,) = P.Px4Profile().encode(sp(a=-1.5, course=math.radians(-90.0)), "turn_rate", 1, 1)
-    assert m.coordinate_frame == 1 and m.type_mask == 1479
+def test_px4_multicopter_velocity_acceleration_yaw_rate_fields():
+    (m,) = P.Px4Profile().encode(sp(a=-1.5, course=math.radians(-90.0), climb=0.5), "turn_rate", 1, 1)
+    assert m.coordinate_frame == 1 and m.type_mask == 1031   # velocity + acceleration + yaw rate
     assert m.vx == pytest.approx(-8.0, abs=1e-6) and m.vy == pytest.approx(0.0, abs=1e-6)  # heading south
-    assert (m.afx, m.afy, m.afz) == (0.0, 0.0, 0.0)
+    assert m.vz == pytest.approx(-0.5)
+    # a right turn while heading south accelerates west: NED east component -1.5, on the right of v
+    assert m.afx == pytest.approx(0.0, abs=1e-6) and m.afy == pytest.approx(-1.5, abs=1e-6)
+    assert m.afz == 0.0
+    assert m.vx * m.afy - m.vy * m.afx > 0                     # right of the velocity
     assert m.yaw_rate == pytest.approx(1.5 / 8.0, rel=1e-6)  # right turn: positive NED yaw rate
+
+
+def test_px4_multicopter_without_feed_forward_is_velocity_and_yaw_rate_only():
+    (m,) = P.Px4Profile(accel_feedforward=False).encode(sp(a=-1.5, course=math.radians(-90.0)),
+                                                        "turn_rate", 1, 1)
+    assert m.type_mask == 1479
+    assert (m.afx, m.afy, m.afz) == (0.0, 0.0, 0.0)
+    assert m.vx == pytest.approx(-8.0, abs=1e-6)
+    assert m.yaw_rate == pytest.approx(1.5 / 8.0, rel=1e-6)
 
 
 def test_px4_fixed_wing_attitude_target_fields():

@@ -14,11 +14,13 @@ arducopter     SET_POSITION_TARGET_LOCAL_NED frame 1,  same, mask 2055 (velocity
                mask 1031 (velocity + acceleration +    yaw): yaw = commanded course
                yaw rate)
 arduplane      SET_ATTITUDE_TARGET, mask 7 (attitude   COMMAND_INT MAV_CMD_GUIDED_CHANGE_HEADING
-               + thrust), roll = atan(-a/g) in NED,    (43002), frame 0, p1 = 0 (course over
-               quaternion yaw 0                        ground), p2 = course + lead (deg, [0, 360)),
-                                                       p3 = lateral acceleration limit (m/s^2)
+               + thrust), roll = bank for a (below),   (43002), frame 0, p1 = 0 (course over
+               quaternion yaw 0                        ground), p2 = measured course + bank / GUIDED_P
+                                                       (deg, [0, 360)), p3 = g tan(ROLL_LIMIT_DEG)
 px4            SET_POSITION_TARGET_LOCAL_NED frame 1,  (same as turn-rate)
-(multicopter)  mask 1479 (velocity + yaw rate)
+(multicopter)  mask 1031 (velocity + acceleration
+               feed-forward + yaw rate); 1479 without
+               the feed-forward
 px4_fw         SET_ATTITUDE_TARGET, mask 7, roll =     (same as turn-rate)
 (fixed wing)   atan(-a/g), yaw = current heading
 =============  ======================================  ============================================
@@ -30,8 +32,19 @@ ArduPlane ``mode.h`` (``Mode::Number``), ArduCopter ``GCS_Mavlink.cpp``
 (``handle_message_set_position_target_local_ned``: which ignore-bit
 combinations it flies), ArduPlane ``mode_guided.cpp`` / ``GCS_Mavlink.cpp``
 (the GUIDED heading loop, SET_ATTITUDE_TARGET in GUIDED), PX4
-``px4_custom_mode.h`` (main and sub modes) and the PX4 offboard-mode guide
-(setpoint stream > 2 Hz before OFFBOARD; COM_OF_LOSS_T).
+``px4_custom_mode.h`` (main and sub modes), PX4 ``mavlink_receiver.cpp``
+(``handle_message_set_position_target_local_ned``: every field whose ignore
+bit is clear goes into the trajectory setpoint) and ``PositionControl.cpp``
+(``_velocityControl``: the acceleration setpoint is added to the velocity
+loop's output, a feed-forward), and the PX4 offboard-mode guide (setpoint
+stream > 2 Hz before OFFBOARD; COM_OF_LOSS_T).
+
+The ArduPlane bank for a lateral acceleration ``a`` is
+``atan(a / (turn_coordination g))`` limited to ROLL_LIMIT_DEG:
+``turn_coordination`` is the lateral acceleration the airframe actually gets
+per ``g tan(bank)`` (1 for an ideal level coordinated turn; the stock
+ArduPlane SITL plane gets about 0.74, measured from its own bank angle and
+course rate).
 """
 
 from __future__ import annotations
@@ -46,8 +59,8 @@ __all__ = [
     "GuidanceSetpoint", "Profile", "ArduCopterProfile", "ArduPlaneProfile", "Px4Profile",
     "Px4FixedWingProfile", "PROFILES", "get_profile", "CONTROL_MODES", "STANDARD_GRAVITY_M_S2",
     "TYPE_MASK_VEL_ACCEL_YAW_RATE", "TYPE_MASK_VEL_ACCEL_YAW", "TYPE_MASK_VEL_YAW_RATE",
-    "ATTITUDE_MASK_ATTITUDE_THRUST", "ARDUPLANE_GUIDED_P_RAD_PER_RAD",
-    "coordinated_turn_roll_ned_rad", "arduplane_course_lead_rad",
+    "ATTITUDE_MASK_ATTITUDE_THRUST", "ARDUPLANE_GUIDED_P_RAD_PER_RAD", "ARDUPLANE_ROLL_LIMIT_RAD",
+    "coordinated_turn_roll_ned_rad", "arduplane_bank_rad", "arduplane_course_lead_rad",
 ]
 
 STANDARD_GRAVITY_M_S2 = 9.80665
@@ -67,7 +80,10 @@ TYPE_MASK_VEL_ACCEL_YAW_RATE = _POSITION | _YAW                 # 1031
 # Velocity + acceleration feed-forward + yaw: ignore position and yaw rate. ArduCopter's handler flies
 # any mask with position ignored and velocity used (set_velaccel), with yaw taken when YAW_IGNORE is clear.
 TYPE_MASK_VEL_ACCEL_YAW = _POSITION | _YAW_RATE                 # 2055
-# Velocity + yaw rate, acceleration ignored: the PX4 offboard velocity setpoint (1479).
+# Velocity + yaw rate, acceleration ignored (1479): the PX4 velocity setpoint without feed-forward, which
+# PX4 SIH flies with its velocity loop's lag (about 0.47 s, 0.68 of the turn asked for). PX4 takes 1031 as
+# well: MavlinkReceiver fills each trajectory-setpoint field whose ignore bit is clear, and
+# PositionControl::_velocityControl adds the acceleration setpoint to the velocity PID's output.
 TYPE_MASK_VEL_YAW_RATE = _POSITION | _ACCEL | _YAW              # 1479
 
 # --- ATTITUDE_TARGET_TYPEMASK (common.xml) ----------------------------------------------------------
@@ -85,8 +101,10 @@ MAV_FRAME_GLOBAL = mavlink2.MAV_FRAME_GLOBAL        # 0: frame of GUIDED_CHANGE_
 _CUSTOM_MODE_ENABLED = mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED  # 1
 
 # ArduPlane GUIDED heading loop (mode_guided.cpp): bank demand = GUIDED_P x course error, GUIDED_P =
-# 5000 centidegrees of bank per radian of error (default) = 0.873 rad/rad, limited to atan(p3 / g).
+# 5000 centidegrees of bank per radian of error (default) = 0.873 rad/rad, limited to atan(p3 / g) and
+# to ROLL_LIMIT_DEG (65 deg in the stock plane.parm; also the value ArduPlane SITL reports).
 ARDUPLANE_GUIDED_P_RAD_PER_RAD = math.radians(50.0)
+ARDUPLANE_ROLL_LIMIT_RAD = math.radians(65.0)
 
 # MAV_CMD_GUIDED_CHANGE_HEADING (ardupilotmega.xml, 43002): p1 HEADING_TYPE, 0 = course over ground.
 MAV_CMD_GUIDED_CHANGE_HEADING = mavlink2.MAV_CMD_GUIDED_CHANGE_HEADING
@@ -131,16 +149,33 @@ def coordinated_turn_roll_ned_rad(lateral_accel_m_s2: float, speed_m_s: float) -
     return math.atan(speed_m_s * yaw_rate / STANDARD_GRAVITY_M_S2)
 
 
+def arduplane_bank_rad(lateral_accel_m_s2: float, roll_limit_rad: float = ARDUPLANE_ROLL_LIMIT_RAD,
+                       turn_coordination: float = 1.0) -> float:
+    """Bank angle that gives the lateral acceleration ``a`` on ArduPlane, signed as ``a`` (left positive).
+
+    A level coordinated turn gets ``g tan(bank)``; an airframe that gets only
+    ``turn_coordination`` of it needs ``atan(a / (turn_coordination g))``. The
+    result is limited to the roll limit, beyond which ArduPlane clips the
+    demand anyway.
+    """
+    bank = math.atan(lateral_accel_m_s2 / (turn_coordination * STANDARD_GRAVITY_M_S2))
+    return max(-roll_limit_rad, min(roll_limit_rad, bank))
+
+
 def arduplane_course_lead_rad(lateral_accel_m_s2: float,
-                              guided_p_rad_per_rad: float = ARDUPLANE_GUIDED_P_RAD_PER_RAD) -> float:
-    """Course lead (guidance frame, positive CCW) that makes ArduPlane bank ``atan(|a|/g)`` into the turn.
+                              guided_p_rad_per_rad: float = ARDUPLANE_GUIDED_P_RAD_PER_RAD,
+                              roll_limit_rad: float = ARDUPLANE_ROLL_LIMIT_RAD,
+                              turn_coordination: float = 1.0) -> float:
+    """Course lead (guidance frame, positive CCW) that makes ArduPlane bank for ``a`` at once.
 
     ArduPlane's GUIDED heading loop banks ``GUIDED_P x course error``; asking
-    for the measured course plus ``atan(a / g) / GUIDED_P`` therefore demands
-    the coordinated-turn bank of the wanted acceleration at once. A fixed
-    small lead would get only part of the acceleration asked for.
+    for the measured course plus ``bank / GUIDED_P`` (:func:`arduplane_bank_rad`)
+    therefore demands the bank of the wanted acceleration at once, and the
+    lead is never larger than the one at which the roll limit clips. A fixed
+    small lead, or a lead from an integrated course command, gets only part of
+    the acceleration asked for.
     """
-    return math.atan(lateral_accel_m_s2 / STANDARD_GRAVITY_M_S2) / guided_p_rad_per_rad
+    return arduplane_bank_rad(lateral_accel_m_s2, roll_limit_rad, turn_coordination) / guided_p_rad_per_rad
 
 
 class Profile:
@@ -262,13 +297,22 @@ class ArduPlaneProfile(_ArduPilotProfile):
     default_stale_action = "safe_command"
     setpoint_timeout_s = math.inf
 
-    def __init__(self, lateral_accel_limit_m_s2: float = 9.8, cruise_thrust: float = 0.6,
+    def __init__(self, lateral_accel_limit_m_s2: float | None = None, cruise_thrust: float = 0.6,
                  pitch_trim_rad: float = 0.0,
-                 guided_p_rad_per_rad: float = ARDUPLANE_GUIDED_P_RAD_PER_RAD) -> None:
-        self.lateral_accel_limit_m_s2 = lateral_accel_limit_m_s2
+                 guided_p_rad_per_rad: float = ARDUPLANE_GUIDED_P_RAD_PER_RAD,
+                 roll_limit_rad: float = ARDUPLANE_ROLL_LIMIT_RAD,
+                 turn_coordination: float = 1.0) -> None:
+        # GUIDED_CHANGE_HEADING p3 caps the bank at atan(p3 / g); by default the roll limit's own
+        # acceleration, so that the vehicle's ROLL_LIMIT_DEG is the only bank limit.
+        self.lateral_accel_limit_m_s2 = (
+            STANDARD_GRAVITY_M_S2 * math.tan(roll_limit_rad) if lateral_accel_limit_m_s2 is None
+            else lateral_accel_limit_m_s2
+        )
         self.cruise_thrust = cruise_thrust
         self.pitch_trim_rad = pitch_trim_rad
         self.guided_p_rad_per_rad = guided_p_rad_per_rad
+        self.roll_limit_rad = roll_limit_rad
+        self.turn_coordination = turn_coordination
 
     def engage_messages(self, target_system: int, target_component: int, speed_m_s: float) -> list[Any]:
         # MAV_CMD_DO_CHANGE_SPEED (178): p1 = 0 airspeed, p2 = m/s, p3 = -1 throttle unchanged.
@@ -276,7 +320,8 @@ class ArduPlaneProfile(_ArduPilotProfile):
                              0.0, speed_m_s, -1.0)]
 
     def heading_command(self, sp: GuidanceSetpoint, target_system: int, target_component: int) -> Any:
-        lead = arduplane_course_lead_rad(sp.lateral_accel_m_s2, self.guided_p_rad_per_rad)
+        lead = arduplane_course_lead_rad(sp.lateral_accel_m_s2, self.guided_p_rad_per_rad,
+                                         self.roll_limit_rad, self.turn_coordination)
         course_deg = units.course_deg_from_guidance(sp.measured_course_rad + lead)
         return command_int(
             target_system, target_component, MAV_FRAME_GLOBAL, MAV_CMD_GUIDED_CHANGE_HEADING,
@@ -288,7 +333,9 @@ class ArduPlaneProfile(_ArduPilotProfile):
         _check_control_mode(control_mode)
         if control_mode == "heading":
             return [self.heading_command(sp, target_system, target_component)]
-        roll = coordinated_turn_roll_ned_rad(sp.lateral_accel_m_s2, sp.speed_m_s)
+        # The coordinated-turn roll of a / turn_coordination (its NED sign from units), clipped at the limit.
+        roll = coordinated_turn_roll_ned_rad(sp.lateral_accel_m_s2 / self.turn_coordination, sp.speed_m_s)
+        roll = max(-self.roll_limit_rad, min(self.roll_limit_rad, roll))
         # Quaternion yaw 0: ArduPlane feeds the quaternion's yaw to the rudder, so the current heading
         # there would cross the controls.
         q = units.quaternion_from_euler(roll, self.pitch_trim_rad, 0.0)
@@ -299,7 +346,11 @@ class ArduPlaneProfile(_ArduPilotProfile):
 
 
 class Px4Profile(Profile):
-    """PX4 multicopter in OFFBOARD (main mode 6): velocity + yaw rate in MAV_FRAME_LOCAL_NED."""
+    """PX4 multicopter in OFFBOARD (main mode 6): velocity, acceleration feed-forward and yaw rate, LOCAL_NED.
+
+    ``accel_feedforward = False`` sends the velocity + yaw-rate setpoint (mask
+    1479) that leaves the turn to PX4's velocity loop alone.
+    """
 
     name = "px4"
     autopilot = mavlink2.MAV_AUTOPILOT_PX4  # 12
@@ -335,14 +386,21 @@ class Px4Profile(Profile):
         return command_long(target_system, target_component, mavlink2.MAV_CMD_DO_SET_MODE,
                             _CUSTOM_MODE_ENABLED, self.MAIN_AUTO, self.SUB_AUTO_LOITER)
 
+    def __init__(self, accel_feedforward: bool = True) -> None:
+        self.accel_feedforward = accel_feedforward
+
     def encode(self, sp: GuidanceSetpoint, control_mode: str, target_system: int,
                target_component: int) -> list[Any]:
         _check_control_mode(control_mode)
-        vn, ve, _, _ = _velocity_accel_ned(sp)
+        vn, ve, an, ae = _velocity_accel_ned(sp)
         yaw_rate = units.lateral_accel_to_ned_yaw_rate(sp.lateral_accel_m_s2, sp.speed_m_s)
+        if self.accel_feedforward:
+            mask = TYPE_MASK_VEL_ACCEL_YAW_RATE
+        else:
+            mask, an, ae = TYPE_MASK_VEL_YAW_RATE, 0.0, 0.0
         return [mavlink2.MAVLink_set_position_target_local_ned_message(
-            sp.time_boot_ms, target_system, target_component, MAV_FRAME_LOCAL_NED, TYPE_MASK_VEL_YAW_RATE,
-            0.0, 0.0, 0.0, vn, ve, -sp.climb_rate_m_s, 0.0, 0.0, 0.0, 0.0, yaw_rate,
+            sp.time_boot_ms, target_system, target_component, MAV_FRAME_LOCAL_NED, mask,
+            0.0, 0.0, 0.0, vn, ve, -sp.climb_rate_m_s, an, ae, 0.0, 0.0, yaw_rate,
         )]
 
     def hold_velocity(self, time_boot_ms: int, velocity_ned_m_s: tuple[float, float, float],
@@ -361,6 +419,7 @@ class Px4FixedWingProfile(Px4Profile):
     name = "px4_fw"
 
     def __init__(self, cruise_thrust: float = 0.6, pitch_trim_rad: float = 0.0) -> None:
+        super().__init__(accel_feedforward=False)
         self.cruise_thrust = cruise_thrust
         self.pitch_trim_rad = pitch_trim_rad
 
@@ -392,8 +451,8 @@ PROFILES: dict[str, type[Profile]] = {
 }
 
 
-def get_profile(name: str, **options: float) -> Profile:
-    """A profile by name with its options (only the plane profiles take any)."""
+def get_profile(name: str, **options: Any) -> Profile:
+    """A profile by name with its options (the plane profiles' and PX4's; ArduCopter takes none)."""
     try:
         cls = PROFILES[name]
     except KeyError:
