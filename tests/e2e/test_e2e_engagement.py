@@ -104,9 +104,12 @@ def test_the_setpoint_stream_is_one_the_firmware_accepts(engagement):
     if profile in ("arducopter", "px4"):
         sps = [m for m in sent if m.get_type() == "SET_POSITION_TARGET_LOCAL_NED"]
         assert len(sps) > 500
-        allowed = {1031, 2055} if profile == "arducopter" else {1479}
+        # PX4: the velocity-hold stream before OFFBOARD is 1479, guidance adds the feed-forward (1031).
+        allowed = {1031, 2055} if profile == "arducopter" else {1031, 1479}
         assert {m.coordinate_frame for m in sps} == {1}
         assert {m.type_mask for m in sps} <= allowed
+        if profile == "px4":
+            assert sum(m.type_mask == 1031 for m in sps) > 500
         for m in sps:
             values = (m.vx, m.vy, m.vz, m.afx, m.afy, m.afz, m.yaw_rate)
             assert all(math.isfinite(v) for v in values)
