@@ -141,7 +141,7 @@ class VehicleConfig:
     min_speed_m_s: float = 1.0
     max_course_lead_deg: float = 45.0
     course_reference: str = "measured"
-    course_lead_s: float = 0.2
+    course_lead_s: float = 0.5
     altitude_hold: bool = True
     altitude_gain_per_s: float = 0.5
     max_climb_rate_m_s: float = 1.0
