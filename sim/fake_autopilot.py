@@ -760,8 +760,11 @@ class ArduCopterFirmware(Firmware):
             mavlink.MAV_FRAME_BODY_NED,
             mavlink.MAV_FRAME_BODY_OFFSET_NED,
         ):
-            # unsupported frame (e.g. 4, LOCAL_ENU): "input is not valid so stop" -> mode_guided.init(true)
+            # unsupported frame (e.g. 4, LOCAL_ENU): "input is not valid so stop" -> mode_guided.init(true):
+            # the position controller brings the vehicle to its stopping point at the configured
+            # acceleration (observed: the copter stops and holds), as after GUID_TIMEOUT.
             self.on_mode_entered(self.mode)
+            v.command_brake()
             return
         mask = msg.type_mask
         pos_ignore = bool(mask & TM_POS)
