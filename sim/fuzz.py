@@ -63,7 +63,9 @@ class SetpointCheck:
         v, law = config.vehicle, config.law
         self.speed_max = max(v.speed_m_s, v.min_speed_m_s) * (1 + 1e-6) + 1e-6
         self.accel_max = law.a_max_m_s2 * (1 + 1e-6) + 1e-6
-        self.lateral_limit = v.lateral_accel_limit_m_s2 * (1 + 1e-6) + 1e-6
+        # The GUIDED_CHANGE_HEADING limit the profile sends (from the roll limit unless configured).
+        lateral = getattr(config.make_profile(), "lateral_accel_limit_m_s2", v.lateral_accel_limit_m_s2)
+        self.lateral_limit = (lateral if lateral is not None else math.inf) * (1 + 1e-6) + 1e-6
         self.climb_max = v.max_climb_rate_m_s * (1 + 1e-6) + 1e-6
         self.yaw_rate_max = law.a_max_m_s2 / v.min_speed_m_s * (1 + 1e-6) + 1e-6
         self.setpoints = 0
