@@ -38,6 +38,7 @@ from collections.abc import Callable, Sequence
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from multiprocessing import get_context
+from typing import Any
 
 import numpy as np
 
@@ -201,6 +202,7 @@ def simulate_batch(
     record: bool = False,
     workers: int = 1,
     progress: Callable[[float], None] | None = None,
+    params: Sequence[Any] | None = None,
 ) -> BatchResult:
     """Run ``len(cases)`` engagements at once and return their metrics.
 
@@ -223,9 +225,22 @@ def simulate_batch(
         each engagement's arithmetic is element-wise).
     progress : callable, optional
         Called with the fraction done, from the first chunk of engagements.
+    params : sequence, optional
+        One parameter object of ``law``'s type per engagement (a sweep tunes every engagement for
+        its own vehicle and sensing); ``law.params`` then only says which law flies. Numeric
+        parameters that differ become arrays in the vectorised law, element by element the scalar
+        law's arithmetic.
     """
     cases = list(cases)
     _check_common(cases)
+    if params is not None:
+        params = list(params)
+        if law is None or len(params) != len(cases):
+            raise ValueError("per-engagement params need the law object and one entry per case")
+        for i, p in enumerate(params):
+            if type(p) is not type(law.params):
+                raise ValueError(f"params[{i}] is a {type(p).__name__}, the law takes "
+                                 f"{type(law.params).__name__}")
     if law is None:
         for i, case in enumerate(cases):
             if case.law != cases[0].law:
@@ -239,7 +254,8 @@ def simulate_batch(
     # Contiguous chunks of at most CHUNK engagements, dealt to the workers in turn.
     n_chunks = max(workers, -(-len(cases) // CHUNK))
     bounds = np.linspace(0, len(cases), n_chunks + 1).astype(int)
-    chunks = [cases[a:b] for a, b in zip(bounds[:-1], bounds[1:], strict=True)]
+    chunks = [(cases[a:b], None if params is None else params[a:b])
+              for a, b in zip(bounds[:-1], bounds[1:], strict=True)]
     mine = chunks[::workers]
     if workers == 1:
         results = [_run(chunk, law, duration_s, record, _sub_progress(progress, i, len(mine)))
@@ -278,8 +294,42 @@ def _start_methods() -> list[str]:
     return multiprocessing.get_all_start_methods() if os.name == "posix" else []
 
 
-def _run(cases: list[CaseConfig], law_proto: GuidanceLaw, duration_s: float | None, record: bool,
-         progress: Callable[[float], None] | None) -> BatchResult:
+class StackedParams:
+    """The parameter objects of N engagements seen as one: equal values stay scalars, others are arrays.
+
+    The vectorised laws read their parameters as attributes and combine them element by element with
+    arrays of shape (N,), so an array of per-engagement values broadcasts where a shared value did.
+    Attributes are resolved on first use (properties such as ``kp`` included) and cached.
+    """
+
+    def __init__(self, params: Sequence[Any]) -> None:
+        self._params = list(params)
+
+    def __getattr__(self, name: str) -> Any:
+        if name.startswith("_"):
+            raise AttributeError(name)
+        values = [getattr(p, name) for p in self._params]
+        first = values[0]
+        if all(v == first for v in values):
+            out = first
+        elif all(isinstance(v, int | float) and not isinstance(v, bool) for v in values):
+            out = np.array(values, dtype=float)
+        else:
+            raise ValueError(f"parameter {name!r} differs between engagements and is not a number")
+        self.__dict__[name] = out
+        return out
+
+
+def _batch_law(law_proto: GuidanceLaw, params: Sequence[Any] | None, n: int):
+    law = make_batch_law(law_proto, n)
+    if params is None:
+        return law
+    return type(law)(StackedParams(params), n)
+
+
+def _run(chunk: tuple[list[CaseConfig], Sequence[Any] | None], law_proto: GuidanceLaw,
+         duration_s: float | None, record: bool, progress: Callable[[float], None] | None) -> BatchResult:
+    cases, params = chunk
     n = len(cases)
     sim = cases[0].sim
     h = sim.dt_s
@@ -306,7 +356,7 @@ def _run(cases: list[CaseConfig], law_proto: GuidanceLaw, duration_s: float | No
     reference = _SinusoidBank([c.reference.signal for c in cases])
     maneuver = _SinusoidBank([c.maneuver for c in cases])
 
-    law = make_batch_law(law_proto, n)
+    law = _batch_law(law_proto, params, n)
     law.reset()
     a_max = law.params.a_max_m_s2
     pursuer_rot = _Rotator(hh * a_max / vp)

@@ -18,6 +18,10 @@ either one number (fixed) or ``[low, high]`` (uniform draw).
                   (all default to 0, ideal); each run gets its own noise seed.
 ``[law]``         the enclosing law's parameters, as in a case file.
 ``[baselines.<name>]``  optional overrides of a baseline's tuning.
+``[tune]``        optional: tune every law for each drawn engagement (:mod:`sim.sweep_tuning`);
+                  then ``[engagement]`` may draw ``a_max_m_s2`` (else the [law] value) and
+                  ``[reference]`` may set ``max_turn_fraction``: ``c`` is raised where the steady
+                  turn ``v_P^2 / (c - A)`` would exceed that share of ``a_max``.
 ``[failure]``     a run fails if ``rho_rms_m`` (t >= 20 s) exceeds
                   ``rho_rms_max_m``, if the range falls below
                   ``min_range_min_m``, if ``require_settle`` and it never
@@ -26,7 +30,8 @@ either one number (fixed) or ``[low, high]`` (uniform draw).
 Every draw comes from one ``numpy.random.Generator`` seeded with the sweep's
 seed, in a fixed order and always for all runs (a fixed value still consumes
 its draws), so the same seed gives the same engagements, and every law flies
-the same engagements.
+the same engagements. The draws added later (``a_max_m_s2``) come after all the others, so a
+sweep without them draws what it always drew.
 """
 
 from __future__ import annotations
@@ -48,6 +53,7 @@ from companion.guidance.registry import LAW_NAMES, baseline_params_type, make_la
 from companion.metrics import STEADY_FROM_S, Metrics
 from sim.cases import CaseConfig, EngagementConfig, SimConfig, parse_sim
 from sim.sensing import SensingConfig
+from sim.sweep_tuning import TuneConfig, design_inputs, feasible_radius, parse_tune, tuned_params
 
 __all__ = ["SweepConfig", "FailureCriteria", "load_sweep", "parse_sweep", "draw_cases", "run_sweep",
            "summarise", "SUMMARY_KEYS", "LawRuns"]
@@ -103,6 +109,9 @@ class SweepConfig:
     law: LawParams
     baselines: dict[str, dict[str, Any]] = field(default_factory=dict)
     failure: FailureCriteria = field(default_factory=FailureCriteria)
+    a_max_m_s2: Range | None = None
+    max_turn_fraction: float | None = None
+    tune: TuneConfig | None = None
 
 
 def _range(table: Table, key: str, default: float | None = None, *, minimum: float | None = None,
@@ -151,6 +160,7 @@ def parse_sweep(root: Table, name: str) -> SweepConfig:
         "pursuer_heading_deg": _range(e, "pursuer_heading_deg"),
         "target_heading_deg": _range(e, "target_heading_deg", 0.0),
     }
+    a_max = _range(e, "a_max_m_s2", positive=True) if "a_max_m_s2" in e else None
     e.done()
     if not engagement["target_speed_m_s"][1] < engagement["pursuer_speed_m_s"][0]:
         raise ConfigError(f"{e.where}: the paper assumes v_P > v_T; the highest target speed "
@@ -161,6 +171,9 @@ def parse_sweep(root: Table, name: str) -> SweepConfig:
     constant = _range(r, "constant_m", positive=True)
     amplitude = _range(r, "amplitude_m", 0.0, minimum=0.0)
     omega = r.number("omega_rad_s", 1.0)
+    turn_fraction = r.number("max_turn_fraction", positive=True) if "max_turn_fraction" in r else None
+    if turn_fraction is not None and turn_fraction > 1.0:
+        raise ConfigError(f"{r.where}.max_turn_fraction: must be in (0, 1], got {turn_fraction}")
     r.done()
     if not constant[0] > amplitude[1]:
         raise ConfigError(f"{r.where}: r_d(t) must stay positive: the lowest constant_m {constant[0]} m "
@@ -185,6 +198,10 @@ def parse_sweep(root: Table, name: str) -> SweepConfig:
         raise ConfigError(f"{s.where}.drop_probability: must stay below 1, got {sensing['drop_probability']}")
 
     law = parse_law(root.table("law", required=False))
+    tune = parse_tune(root.table("tune")) if "tune" in root else None
+    if tune is None and (a_max is not None or turn_fraction is not None):
+        raise ConfigError(f"{root.where}: engagement.a_max_m_s2 and reference.max_turn_fraction need a "
+                          "[tune] table (each run is then tuned for the limit it draws)")
 
     b = root.table("baselines", required=False)
     baselines: dict[str, dict[str, Any]] = {}
@@ -210,7 +227,8 @@ def parse_sweep(root: Table, name: str) -> SweepConfig:
     f.done()
     root.done()
     return SweepConfig(name, sim, engagement, constant, amplitude, omega, probability, man_constant,
-                       man_amplitude, tuple(float(v) for v in omegas_raw), sensing, law, baselines, failure)
+                       man_amplitude, tuple(float(v) for v in omegas_raw), sensing, law, baselines, failure,
+                       a_max, turn_fraction, tune)
 
 
 def load_sweep(path: str | Path) -> SweepConfig:
@@ -245,6 +263,13 @@ def draw_cases(sweep: SweepConfig, n: int, seed: int) -> tuple[list[CaseConfig],
         drawn[key] = uniform(sweep.sensing[key])
     seeds = rng.integers(0, 2**63 - 1, n)
     drawn["sensing_seed"] = seeds
+    a_max = sweep.a_max_m_s2 if sweep.a_max_m_s2 is not None else (sweep.law.a_max_m_s2,) * 2
+    drawn["a_max_m_s2"] = uniform(a_max)
+    if sweep.max_turn_fraction is not None:
+        drawn["r_d_constant_m"] = feasible_radius(drawn["r_d_constant_m"], drawn["r_d_amplitude_m"],
+                                                  drawn["pursuer_speed_m_s"], drawn["a_max_m_s2"],
+                                                  sweep.max_turn_fraction)
+    laws = tuned_params(sweep, drawn, "sdre-ismc", sweep.law) if sweep.tune is not None else None
 
     cases = []
     omega_r = sweep.reference_omega_rad_s
@@ -262,8 +287,8 @@ def draw_cases(sweep: SweepConfig, n: int, seed: int) -> tuple[list[CaseConfig],
         else:
             maneuver = SumOfSinusoids(0.0)
         sensing = SensingConfig(**{key: float(drawn[key][i]) for key in _SENSING_KEYS}, seed=int(seeds[i]))
-        cases.append(CaseConfig(f"{sweep.name}-{i:05d}", engagement, reference, maneuver, sweep.law,
-                                sweep.sim, sensing))
+        cases.append(CaseConfig(f"{sweep.name}-{i:05d}", engagement, reference, maneuver,
+                                sweep.law if laws is None else laws[i], sweep.sim, sensing))
     return cases, drawn
 
 
@@ -283,12 +308,16 @@ class LawRuns:
 
 
 def _run_law(name: str, sweep: SweepConfig, cases: list[CaseConfig], workers: int,
-             progress: Callable[[float], None] | None) -> LawRuns:
+             progress: Callable[[float], None] | None, drawn: dict[str, np.ndarray] | None = None,
+             designed: dict[str, Any] | None = None) -> LawRuns:
     from companion.guidance.batch import make_batch_law
     from sim.batch import simulate_batch
     from sim.engagement import simulate
 
     law = make_law(name, sweep.law, sweep.baselines.get(name))
+    params = None
+    if sweep.tune is not None and drawn is not None:
+        params = tuned_params(sweep, drawn, name, law.params, designed)
     start = time.perf_counter()
     metrics: list[Metrics | None] = []
     try:
@@ -298,12 +327,15 @@ def _run_law(name: str, sweep: SweepConfig, cases: list[CaseConfig], workers: in
         vectorised = False  # e.g. the scipy Riccati backend: the scalar path runs it
     if vectorised:
         try:
-            metrics = list(simulate_batch(cases, law, workers=workers, progress=progress).metrics)
+            metrics = list(simulate_batch(cases, law, workers=workers, progress=progress,
+                                          params=params).metrics)
         except GuidanceError:
             vectorised = False  # an engagement the law cannot act on: find it one by one
     path = "batch" if vectorised else "scalar"
     if not vectorised:
         for i, case in enumerate(cases):
+            if params is not None:
+                law = type(law)(params[i])
             law.reset()
             try:
                 metrics.append(simulate(case, law=law).metrics())
@@ -322,11 +354,16 @@ def run_sweep(sweep: SweepConfig, n: int, seed: int, laws: list[str], *, workers
         if name not in LAW_NAMES:
             raise ValueError(f"unknown law {name!r}; choose from {', '.join(LAW_NAMES)}")
     cases, drawn = draw_cases(sweep, n, seed)
+    designed = None
+    if sweep.tune is not None:
+        from companion.guidance.tuning import design_arrays
+
+        designed = design_arrays(design_inputs(sweep, drawn), sweep.tune.goals)
     workers = workers if workers is not None else max(1, min(os.cpu_count() or 1, n))
     out = []
     for k, name in enumerate(laws):
         sub = None if progress is None else (lambda f, k=k: progress((k + f) / len(laws)))
-        out.append(_run_law(name, sweep, cases, workers, sub))
+        out.append(_run_law(name, sweep, cases, workers, sub, drawn, designed))
     return drawn, out
 
 

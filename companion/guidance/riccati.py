@@ -133,12 +133,14 @@ def _closed_form_gain_entries(sqrt: Callable, a, s, c, lam, q1, q2, r) -> tuple:
 
 
 def closed_form_gains_batch(
-    a: np.ndarray, s: np.ndarray, c: np.ndarray, lam: float, q1: float, q2: float, r: float
+    a: np.ndarray, s: np.ndarray, c: np.ndarray, lam: float, q1: float | np.ndarray,
+    q2: float | np.ndarray, r: float | np.ndarray
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Gain rows ``K = R^-1 B^T P`` of [ARE] for arrays of states, by the closed form.
 
     Element by element the same arithmetic as :func:`solve_closed_form`
-    (``a``, ``s``, ``c`` are arrays of one shape; the weights are shared).
+    (``a``, ``s``, ``c`` are arrays of one shape; the weights are shared floats, or arrays of that
+    shape when every element has its own tuning).
     Returns ``(k_rho, k_rhodot, k_eta)``.
 
     Raises
@@ -154,8 +156,15 @@ def closed_form_gains_batch(
     if not (np.isfinite(np.sum(a) + np.sum(s) + np.sum(c)) and np.all(s != 0.0) and np.all(a >= 0.0)):
         bad = ~(np.isfinite(a) & np.isfinite(s) & np.isfinite(c) & (s != 0.0) & (a >= 0.0))
         i = int(np.flatnonzero(bad.ravel())[0]) if np.any(bad) else 0
-        _check_inputs(float(a.ravel()[i]), float(s.ravel()[i]), float(c.ravel()[i]), lam, q1, q2, r)
-    _check_inputs(0.0, 1.0, 0.0, lam, q1, q2, r)  # the shared weights
+        _check_inputs(float(a.ravel()[i]), float(s.ravel()[i]), float(c.ravel()[i]), lam,
+                      *(float(np.broadcast_to(w, a.shape).ravel()[i]) for w in (q1, q2, r)))
+    if np.ndim(q1) or np.ndim(q2) or np.ndim(r):
+        # Weights per element (a sweep tunes every engagement): check them all at once.
+        if not (lam > 0.0 and np.all(np.asarray(q1) > 0.0) and np.all(np.asarray(q2) >= 0.0)
+                and np.all(np.asarray(r) > 0.0)):
+            raise RiccatiError(f"need Lambda > 0, q1 > 0, q2 >= 0, R > 0 in every element; got Lambda={lam}")
+    else:
+        _check_inputs(0.0, 1.0, 0.0, lam, q1, q2, r)  # the shared weights
     _, _, p12, p22, p23 = _closed_form_gain_entries(np.sqrt, a, s, c, lam, q1, q2, r)
     g = s / r
     return g * p12, g * p22, g * p23
