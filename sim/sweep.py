@@ -20,8 +20,8 @@ either one number (fixed) or ``[low, high]`` (uniform draw).
 ``[baselines.<name>]``  optional overrides of a baseline's tuning.
 ``[tune]``        optional: tune every law for each drawn engagement (:mod:`sim.sweep_tuning`);
                   then ``[engagement]`` may draw ``a_max_m_s2`` (else the [law] value) and
-                  ``[reference]`` may set ``max_turn_fraction``: ``c`` is raised where the steady
-                  turn ``v_P^2 / (c - A)`` would exceed that share of ``a_max``.
+                  ``[reference]`` may set ``max_turn_fraction``: ``c`` is raised where the turn
+                  ``(v_P + v_T)^2 / (c - A)`` would exceed that share of ``a_max``.
 ``[failure]``     a run fails if ``rho_rms_m`` (t >= 20 s) exceeds
                   ``rho_rms_max_m``, if the range falls below
                   ``min_range_min_m``, if ``require_settle`` and it never
@@ -267,8 +267,8 @@ def draw_cases(sweep: SweepConfig, n: int, seed: int) -> tuple[list[CaseConfig],
     drawn["a_max_m_s2"] = uniform(a_max)
     if sweep.max_turn_fraction is not None:
         drawn["r_d_constant_m"] = feasible_radius(drawn["r_d_constant_m"], drawn["r_d_amplitude_m"],
-                                                  drawn["pursuer_speed_m_s"], drawn["a_max_m_s2"],
-                                                  sweep.max_turn_fraction)
+                                                  drawn["pursuer_speed_m_s"], drawn["target_speed_m_s"],
+                                                  drawn["a_max_m_s2"], sweep.max_turn_fraction)
     laws = tuned_params(sweep, drawn, "sdre-ismc", sweep.law) if sweep.tune is not None else None
 
     cases = []

@@ -112,9 +112,14 @@ def tuned_params(sweep: Any, drawn: dict[str, np.ndarray], law_name: str,
     raise ValueError(f"no design procedure for law {law_name!r}")
 
 
-def feasible_radius(r_d: np.ndarray, amplitude: np.ndarray, speed: np.ndarray, a_max: np.ndarray,
-                    turn_fraction: float) -> np.ndarray:
-    """``r_d`` raised where the steady turn ``v^2 / (r_d - A)`` would exceed ``turn_fraction a_max``."""
+def feasible_radius(r_d: np.ndarray, amplitude: np.ndarray, speed: np.ndarray, target_speed: np.ndarray,
+                    a_max: np.ndarray, turn_fraction: float) -> np.ndarray:
+    """``r_d`` raised where the turn ``(v_P + v_T)^2 / (r_d - A)`` would exceed ``turn_fraction a_max``.
+
+    Circling a target that moves at ``v_T`` the pursuer's turn rate about it peaks near ``(v_P + v_T)
+    / r``: a circle tighter than that asks for more than the vehicle has at some point of every orbit.
+    """
     if not 0.0 < turn_fraction <= 1.0 or not math.isfinite(turn_fraction):
         raise ValueError(f"turn fraction must be in (0, 1], got {turn_fraction!r}")
-    return np.maximum(r_d, speed * speed / (turn_fraction * a_max) + amplitude)
+    fastest = speed + target_speed
+    return np.maximum(r_d, fastest * fastest / (turn_fraction * a_max) + amplitude)

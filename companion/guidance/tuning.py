@@ -144,6 +144,7 @@ class DesignGoals:
     sta_margin: float = 2.0
     curvature: Literal["known", "unknown"] = "unknown"
     heading_gain_max_rad_s: float = 10.0
+    turn_build_s: float = 10.0
 
     def __post_init__(self) -> None:
         checks = [
@@ -349,6 +350,13 @@ def sta_gains(bound: Any, margin: float, alpha1_cap: Any) -> tuple[Any, Any, Any
     return alpha1, margin * certified, certified
 
 
+def _certified(alpha1: Any, alpha2: Any) -> Any:
+    """The largest C with ``alpha2 > C`` and ``alpha1^2 >= 4 C (alpha2 + C) / (alpha2 - C)`` (Levant)."""
+    # 4 C^2 + (4 alpha2 + alpha1^2) C - alpha1^2 alpha2 <= 0: the positive root.
+    b = 4.0 * alpha2 + alpha1 * alpha1
+    return (-b + np.sqrt(b * b + 16.0 * alpha1 * alpha1 * alpha2)) / 8.0
+
+
 def sta_limit_cycle(tau: Any, delay: Any, gain: Any, kappa: float) -> Any:
     """Command amplitude (m/s^2) of the super-twisting limit cycle per unit ``alpha1^2``.
 
@@ -432,6 +440,10 @@ def design_arrays(v: dict[str, Any], goals: DesignGoals) -> dict[str, Any]:
                          np.inf)
     bound = disturbance_rate_bound(v, goals.curvature)
     alpha1, alpha2, certified = sta_gains(bound, m, np.minimum(noise_cap, cycle_cap))
+    if goals.curvature == "unknown" and goals.turn_build_s > 0.0:
+        # The twisting integral w starts at 0 and must reach the steady turn v^2 / r_d, at the rate alpha2.
+        alpha2 = np.maximum(alpha2, (v["speed"] * v["speed"] / v["r_d"]) / goals.turn_build_s)
+        certified = np.minimum(certified, _certified(alpha1, alpha2))
     return {"a": a, "bandwidth": w, "limited_by": limit, "q1": q1, "q2": q2, "alpha1": alpha1,
             "alpha2": alpha2, "bound": bound, "certified": certified, "chatter": alpha1 * np.sqrt(eps),
             "limit_cycle": alpha1 * alpha1 * per_alpha1_sq,
