@@ -27,6 +27,7 @@ SUBCOMMANDS = (
     "companion.commands.demo",
     "companion.commands.sweep",
     "companion.commands.replay",
+    "companion.commands.tune",
 )
 
 
@@ -45,6 +46,8 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    # What was typed, for commands that print the command line that produced their output.
+    args.raw_argv = list(argv) if argv is not None else sys.argv[1:]
     try:
         return int(args.func(args) or 0)
     except (ConfigError, UserError) as exc:

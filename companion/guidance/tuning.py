@@ -167,6 +167,7 @@ class DesignReport:
     """What the design predicts for the range loop of the enclosing law (rad/s, s, m/s^2)."""
 
     bandwidth_rad_s: float
+    damping: float
     limited_by: str
     effective_delay_s: float
     crossover_rad_s: float
@@ -177,6 +178,7 @@ class DesignReport:
     disturbance_rate_bound_m_s3: float
     certified_rate_bound_m_s3: float
     sta_chatter_m_s2: float
+    limit_cycle_m_s2: float
     fblin_bandwidth_rad_s: float
     heading_gain_rad_s: float
     heading_phase_margin_deg: float
@@ -382,7 +384,7 @@ def sta_limit_cycle(tau: Any, delay: Any, gain: Any, kappa: float) -> Any:
     for _ in range(_BISECTIONS + 12):
         mid = 0.5 * (lo + hi)
         w = np.exp(mid)
-        f = phi(w)
+        f = np.maximum(phi(w), 1e-150)  # no lag and no delay: no cycle (masked below)
         above = 0.9727 * gain * np.sqrt(1.0 + f * f) / (kappa * f * f) > np.sqrt(1.0 + (tau * w) ** 2)
         lo = np.where(above, mid, lo)
         hi = np.where(above, hi, mid)
@@ -515,11 +517,14 @@ def design(vehicle: VehicleSensing, goals: DesignGoals | None = None,
     noise = math.hypot(k_rho * math.sqrt(2.0) * vehicle.position_noise_m,
                        k_rhodot * math.sqrt(2.0) * vehicle.velocity_noise_m_s)
     report = DesignReport(
-        bandwidth_rad_s=out["bandwidth"], limited_by=str(out["limited_by"]), effective_delay_s=delay,
+        bandwidth_rad_s=float(out["bandwidth"]), damping=float(out["damping"]),
+        limited_by=str(out["limited_by"]), effective_delay_s=float(delay),
         crossover_rad_s=wc, phase_margin_deg=math.degrees(pm), delay_margin_s=dm,
-        poles=range_loop_poles(k_rho, k_rhodot, a, g, tau, delay), command_noise_m_s2=noise,
-        disturbance_rate_bound_m_s3=out["bound"], certified_rate_bound_m_s3=out["certified"],
-        sta_chatter_m_s2=out["chatter"], fblin_bandwidth_rad_s=out["fblin_bandwidth"],
+        poles=tuple(complex(p) for p in range_loop_poles(k_rho, k_rhodot, a, g, tau, delay)),
+        command_noise_m_s2=noise,
+        disturbance_rate_bound_m_s3=float(out["bound"]), certified_rate_bound_m_s3=float(out["certified"]),
+        sta_chatter_m_s2=float(out["chatter"]), limit_cycle_m_s2=float(out["limit_cycle"]),
+        fblin_bandwidth_rad_s=float(out["fblin_bandwidth"]),
         heading_gain_rad_s=vf.heading_gain_rad_s, heading_phase_margin_deg=math.degrees(hpm),
     )
     return Design(law, fblin, vf, report)
