@@ -12,11 +12,12 @@ from companion.cli import main
 from sim.sweep import SUMMARY_KEYS, draw_cases, load_sweep
 
 ROOT = Path(__file__).resolve().parents[1]
-DEFAULT = ROOT / "configs" / "sweeps" / "default.toml"
+# The paper-scale sweep: its 40 m/s pursuer and 50-300 m ranges are what the draws below check.
+DEFAULT = ROOT / "configs" / "sweeps" / "paper-scale.toml"
 
 
 def short_sweep(tmp_path: Path, extra: str = "", duration: float = 21.0) -> Path:
-    """The default sweep, shortened to just over the 20 s steady-state window."""
+    """The paper-scale sweep, shortened to just over the 20 s steady-state window."""
     text = DEFAULT.read_text().replace("duration_s = 60.0", f"duration_s = {duration}")
     path = tmp_path / "short.toml"
     path.write_text(text + extra)
@@ -88,7 +89,7 @@ def test_a_bad_sweep_config_gives_a_clear_error(tmp_path, capsys, extra, message
     ("target_speed_m_s = [0.0, 20.0]", "target_speed_m_s = [0.0, 45.0]", "v_P > v_T"),
     ("initial_range_m = [50.0, 300.0]", "initial_range_m = [300.0, 50.0]", "low 300.0 is above high 50.0"),
     ("amplitude_m = [0.0, 15.0]", "amplitude_m = [0.0, 60.0]", "r_d(t) must stay positive"),
-    ("heading_gain_rad_s = 2.0", "heading_gain = 2.0", "lyapunov-vf: unknown parameter(s) heading_gain"),
+    ('circulation = "auto"', "heading_gain = 2.0", "lyapunov-vf: unknown parameter(s) heading_gain"),
     ("delay_s = [0.0, 0.1]", "delay_s = 'soon'", "sensing.delay_s: expected a number or [low, high]"),
 ])
 def test_bad_values_name_the_key(tmp_path, capsys, old, new, message):
