@@ -1,7 +1,7 @@
-"""Benchmark (not a test): batch simulator against the scalar one on the default sweep's engagements.
+"""Benchmark (not a test): batch simulator against the scalar one on the paper-scale sweep's engagements.
 
 Times ``--n`` engagements (default 10,000) of 60 s at a 10 ms control step
-(the default sweep's ``[sim]``) through :func:`sim.batch.simulate_batch`, and
+(the paper-scale sweep's ``[sim]``) through :func:`sim.batch.simulate_batch`, and
 a sample of the same engagements through :func:`sim.engagement.simulate`, in
 the same run. Reports medians over ``--repeats`` and the ratio of throughput
 per engagement. By default the engagements keep ideal sensing (the paper's
@@ -43,7 +43,7 @@ def main() -> int:
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args()
 
-    sweep = load_sweep(ROOT / "configs" / "sweeps" / "default.toml")
+    sweep = load_sweep(ROOT / "configs" / "sweeps" / "paper-scale.toml")
     cases, _ = draw_cases(sweep, args.n, args.seed)
     if not args.sensing:
         cases = [dataclasses.replace(c, sensing=SensingConfig()) for c in cases]

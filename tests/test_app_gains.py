@@ -78,18 +78,20 @@ def test_that_the_shipped_gains_are_stable_with_the_vehicle_lag(profile):
     cfg = load_companion_config(ROOT / "configs" / "companion" / f"fake-{profile}.toml")
     v = described_vehicle(profile)
     r_d = cfg.reference.at(0.0).r_d_m
-    assert (v.speed_m_s, v.r_d_m, v.a_max_m_s2) == (cfg.vehicle.speed_m_s, r_d, cfg.law.a_max_m_s2)
+    assert (v.speed_m_s, v.r_d_m) == (cfg.vehicle.speed_m_s, r_d)
+    assert cfg.law.a_max_m_s2 == pytest.approx(v.a_max_m_s2 / v.gain, rel=1e-3)
     poles = closed_loop_poles(cfg.law, cfg.vehicle.speed_m_s, r_d, v.lag_s, v.effective_delay_s, v.gain)
     assert all(p.real < -0.2 for p in poles), f"{profile}: poles {poles}"
     damping = min(-p.real / abs(p) for p in poles)
     assert damping > 0.4, f"{profile}: damping ratio {damping:.2f}"
-    # The paper's weights with the same lag leave a barely damped oscillation near 10 rad/s and ask for
-    # many times a_max per metre of range error: the reason the gains are per vehicle.
+    # The paper's weights with the same lag leave a barely damped oscillation near 10 rad/s, with a range
+    # gain well over an order of magnitude stiffer: the reason the gains are per vehicle.
     paper = closed_loop_poles(PAPER, cfg.vehicle.speed_m_s, r_d, v.lag_s, v.effective_delay_s, v.gain)
     assert min(-p.real / abs(p) for p in paper) < damping / 3.0
-    paper_gain = solve_closed_form((cfg.vehicle.speed_m_s / r_d) ** 2, 1.0, 0.0, PAPER.lam, PAPER.q1,
-                                   PAPER.q2, PAPER.r_weight).k_rho
-    assert paper_gain * 1.0 > 5.0 * cfg.law.a_max_m_s2
+    a = (cfg.vehicle.speed_m_s / r_d) ** 2
+    paper_gain = solve_closed_form(a, 1.0, 0.0, PAPER.lam, PAPER.q1, PAPER.q2, PAPER.r_weight).k_rho
+    shipped_gain = solve_closed_form(a, 1.0, 0.0, cfg.law.lam, cfg.law.q1, cfg.law.q2, cfg.law.r_weight).k_rho
+    assert paper_gain > 20.0 * shipped_gain
 
 
 def planar_with_lag(profile: str, duration_s: float = 100.0):

@@ -5,42 +5,54 @@ assumes a vehicle that applies its lateral acceleration at once and a state know
 module sizes every law against what the vehicle and the link actually are, by one procedure:
 
 **Range loop.** On the enclosing circle (``sin(sigma_P) = 1``) the SDC model of [augdynamics] reads
-``rho'' = a rho + u`` with ``a = thetadot^2 ~ (v_P / r_d)^2``. The vehicle realises ``gain`` times the
+``rho'' = a rho + u`` with ``a = thetadot^2 ~ (v_P / r_d)^2``, and the SDRE gain cancels that ``a rho``.
+The circle itself does not have it: with ``r thetadot = -v_P sin(sigma_P)`` for a still target,
+``r thetadot^2 = v_P^2 / r`` falls as r grows, and linearising [eddot] about the circle gives
+``rho'' = -a rho + u``. The design uses that true linearisation. The vehicle realises ``gain`` times the
 command through a first-order lag ``tau`` (bank or lean lag) after a transport delay; the telemetry's
 sample-and-hold and the control step's zero-order hold add half a period each, so the loop seen at the
 command is
 
-    L(s) = gain (k_rho + k_rhodot s) e^(-s T) / ((tau s + 1)(s^2 - a)),
+    L(s) = gain (k_rho + k_rhodot s) e^(-s T) / ((tau s + 1)(s^2 + a)),
     T = delay + 1 / (2 f_telemetry) + 1 / (2 f_control).
 
 With ``R = 1`` the closed-form Riccati solution (:mod:`companion.guidance.riccati`, fact 1 of the
 guidance notes) gives ``k_rho = a + sqrt(a^2 + q1)`` and ``k_rhodot = sqrt(2 k_rho + q2)``; at
 ``a = 0`` this is the LQR of the double integrator, ``k1 = sqrt(q1/R)``, ``k2 = sqrt(2 sqrt(q1/R) +
 q2/R)``. The weights are chosen so that without lag and delay the loop is ``s^2 + 2 zeta w s + w^2``:
-``gain k_rho - a = w^2``, ``gain k_rhodot = 2 zeta w``. The bandwidth ``w`` is the largest in
-``[BANDWIDTH_MIN, bandwidth_max]`` for which the phase margin is at least ``phase_margin_deg``, the
-delay margin (phase margin over crossover frequency) at least ``delay_margin_factor`` times ``delay +
-1 / (2 f_telemetry)``, and the 1-sigma command noise from the position and velocity noise at most
-``noise_fraction a_max``. The feedback-linearising baseline gets the same ``w`` and ``zeta`` (its loop is
-the same with ``a = 0``: it cancels ``r thetadot^2``); the vector field's heading tracker ``a_P = v_P
-(psi_dot_d + k_psi e_psi)`` is the loop ``gain k_psi e^(-s T) / (s (tau s + 1))`` sized by the same
-margins and noise rule (heading noise ``sigma_v / v_P``).
+``gain k_rho + a = w^2``, ``gain k_rhodot = 2 zeta w`` (so ``q1 = (k_rho - a)^2 - a^2`` needs ``w^2 >
+(1 + 2 gain) a``: the SDRE loop can be no softer than that). For each damping ``zeta`` of a few
+candidates (``damping`` times 1 to 3: more damping buys phase lead against the lag) the bandwidth ``w``
+is the largest in ``[BANDWIDTH_MIN, bandwidth_max]`` for which the phase margin is at least
+``phase_margin_deg``, the delay margin (phase margin over crossover frequency) at least
+``delay_margin_factor`` times ``delay + 1 / (2 f_telemetry)``, and the 1-sigma command noise from the
+position and velocity noise at most ``noise_fraction a_max``; of these the pair whose slower ideal pole
+decays fastest is kept. The feedback-linearising baseline gets its loop from the same procedure (with
+``a = 0``: it cancels ``r thetadot^2`` exactly); the vector field's heading tracker ``a_P = v_P
+(psi_dot_d + k_psi e_psi)`` is the loop ``gain k_psi e^(-s T) / (s (tau s + 1))``, its gain the largest
+meeting the same margins and noise rule (heading noise ``sigma_v / v_P``).
 
 **Super-twisting gains.** With ``a_Pd = (L C B)^-1 (-alpha1 |S|^(1/2) sign S + w)`` and
 ``S' = l2 (sin(sigma_P) a_Pd + H2)`` (fact 3), ``z = w + l2 H2`` gives the standard form
-``S' = -alpha1 |S|^(1/2) sign S + z``, ``z' = -alpha2 sign S + l2 H2'``. Levant's sufficient condition
-for finite-time convergence when ``|l2 H2'| <= C`` (A. Levant, "Robust exact differentiation via sliding
-mode technique", Automatica 34(3), 1998, the super-twisting controller of his 1993 paper with unit
-control gain) is ``alpha2 > C`` and ``alpha1^2 >= 4 C (alpha2 + C) / (alpha2 - C)``. We take ``alpha2 =
-m C`` (``m = sta_margin > 1``) and ``alpha1`` at the bound, ``alpha1 = 2 sqrt(C (m + 1) / (m - 1))``. The
-bound ``C`` on the disturbance's derivative comes from the target (``H2 = -a_T sin(gamma_T - theta)``):
-``|H2'| <= j_T + a_T (omega_T + thetadot_max)``, plus, in the unknown-curvature mode where ``g = r_d
-thetadot^2 - r_d''`` is part of the disturbance (rmk:gxhx), ``r_d' thetadot^2 + 2 r_d thetadot
-thetadot' + r_d'''`` with ``r thetadot' = a_perp - 2 rdot thetadot`` evaluated on the circle.
-Noise sets the other side: S carries the measured ``rhodot`` one to one, so its noise is ``eps ~
-sqrt(2) sigma_v`` and the super-twisting term chatters by about ``alpha1 sqrt(eps)``. Where that exceeds
-``chatter_fraction a_max`` alpha1 is lowered to it and the report states the smaller bound ``C`` the
-gains still certify.
+``S' = -alpha1 |S|^(1/2) sign S + z``, ``z' = -alpha2 sign S + l2 H2'``: the law's alpha1, alpha2 are
+the standard ``k1``, ``k2``. Levant's sufficient condition for finite-time convergence when
+``|l2 H2'| <= C`` (A. Levant, "Robust exact differentiation via sliding mode technique", Automatica
+34(3), 1998, the super-twisting controller of his 1993 paper with unit control gain) is ``alpha2 > C``
+and ``alpha1^2 >= 4 C (alpha2 + C) / (alpha2 - C)``. We take ``alpha2 = m C`` (``m = sta_margin > 1``)
+and ``alpha1`` at the bound, ``alpha1 = 2 sqrt(C (m + 1) / (m - 1))``. The bound ``C`` on the
+disturbance's derivative comes from the target (``H2 = -a_T sin(gamma_T - theta)``): ``|H2'| <= j_T +
+a_T (omega_T + thetadot_max)``, plus, in the unknown-curvature mode where ``g = r_d thetadot^2 - r_d''``
+is part of the disturbance (rmk:gxhx), ``r_d' thetadot^2 + 2 r_d thetadot thetadot' + r_d'''`` with
+``r thetadot' = a_perp - 2 rdot thetadot`` evaluated on the circle.
+
+Two things cap alpha1, and the report then states the smaller bound ``C`` the gains still certify.
+Noise: S carries the measured ``rhodot`` one to one, so its noise is ``eps ~ sqrt(2) sigma_v`` and the
+term chatters by about ``alpha1 sqrt(eps)``. Lag and delay: they make the super-twisting loop oscillate
+with a command amplitude proportional to ``alpha1^2`` (:func:`sta_limit_cycle`). Each is held to
+``chatter_fraction a_max``. For a given limit-cycle amplitude ``m = 2`` certifies about the largest C
+(by that harmonic balance, m = 1.5, 2 and 3 certify 0.29, 0.33 and 0.28 times the allowed amplitude at
+a 0.5 s lag), hence the default. In the unknown-curvature mode w starts at 0 and must grow to the steady
+turn ``v_P^2 / r_d`` at the rate alpha2, so alpha2 is at least that turn over ``turn_build_s``.
 
 Everything here is pure arithmetic on floats or numpy arrays (the sweep designs thousands of
 engagements at once); :func:`design` is the scalar entry point with its :class:`DesignReport`.
@@ -58,6 +70,12 @@ import numpy as np
 
 from companion.guidance.baselines import FeedbackLinearisingParams, VectorFieldParams
 from companion.guidance.law import LawParams
+from companion.guidance.twisting_design import (
+    certified_bound,
+    disturbance_rate_bound,
+    sta_gains,
+    sta_limit_cycle,
+)
 
 __all__ = ["VehicleSensing", "DesignGoals", "DesignReport", "Design", "DesignError", "design",
            "design_arrays", "range_loop_margins", "range_loop_poles", "sta_gains", "disturbance_rate_bound"]
@@ -330,70 +348,6 @@ def _bandwidth(a: Any, v: dict[str, Any], goals: DesignGoals) -> tuple[np.ndarra
     return w, zeta, limit
 
 
-def disturbance_rate_bound(v: dict[str, Any], curvature: str) -> Any:
-    """Bound ``C`` on ``|H2'|`` (m/s^3): the target's maneuver, plus the curvature term when unknown."""
-    thetadot = (v["speed"] + v["target_speed"]) / v["r_d"]
-    bound = v["target_jerk"] + v["target_accel"] * (v["target_turn_rate"] + thetadot)
-    if curvature == "unknown":
-        # On the circle the pursuer's acceleration is normal to its velocity; the tangential part of
-        # the relative acceleration is the target's (twice, to cover the pursuer's correction).
-        thetaddot = (2.0 * v["target_accel"] + 2.0 * v["r_d_dot"] * thetadot) / v["r_d"]
-        bound = (bound + v["r_d_dot"] * thetadot ** 2 + 2.0 * v["r_d"] * thetadot * thetaddot
-                 + v["r_d_dddot"])
-    return bound
-
-
-def sta_gains(bound: Any, margin: float, alpha1_cap: Any) -> tuple[Any, Any, Any]:
-    """``(alpha1, alpha2, certified C)`` by Levant's condition, alpha1 capped by the chatter rules."""
-    factor = 4.0 * (margin + 1.0) / (margin - 1.0)   # alpha1^2 = factor C at alpha2 = margin C
-    bound = np.maximum(bound, 1e-3)                  # a still target: keep the term alive, tiny
-    alpha1 = np.minimum(np.sqrt(factor * bound), alpha1_cap)
-    certified = alpha1 * alpha1 / factor
-    return alpha1, margin * certified, certified
-
-
-def _certified(alpha1: Any, alpha2: Any) -> Any:
-    """The largest C with ``alpha2 > C`` and ``alpha1^2 >= 4 C (alpha2 + C) / (alpha2 - C)`` (Levant)."""
-    # 4 C^2 + (4 alpha2 + alpha1^2) C - alpha1^2 alpha2 <= 0: the positive root.
-    b = 4.0 * alpha2 + alpha1 * alpha1
-    return (-b + np.sqrt(b * b + 16.0 * alpha1 * alpha1 * alpha2)) / 8.0
-
-
-def sta_limit_cycle(tau: Any, delay: Any, gain: Any, kappa: float) -> Any:
-    """Command amplitude (m/s^2) of the super-twisting limit cycle per unit ``alpha1^2``.
-
-    A lag and a delay between command and response make the super-twisting loop oscillate
-    (I. Boiko and L. Fridman, "Analysis of chattering in continuous sliding-mode controllers", IEEE
-    TAC 50(9), 2005). Harmonic balance on ``S' = gain e^(-sT) / (tau s + 1) u``: the describing
-    function of ``alpha1 |S|^(1/2) sign S + alpha2 int sign S`` at amplitude A and frequency omega is
-    ``N = 1.1128 alpha1 / sqrt(A) - j 4 alpha2 / (pi A omega)``, and ``1 + N W(j omega) = 0`` with
-    ``W = gain e^(-j omega T) / (j omega (1 + j tau omega))``. With ``alpha2 = kappa alpha1^2`` the
-    frequency does not depend on alpha1 and the amplitude of the command scales with ``alpha1^2``.
-    Let ``Phi = tan(atan(tau omega) + omega T)``; the phase balance gives ``sqrt(A) = 4 kappa
-    alpha1 Phi / (3.496 omega)`` and the gain balance ``0.9727 gain sqrt(1 + Phi^2) / (kappa Phi^2) =
-    sqrt(1 + tau^2 omega^2)``, solved for omega by bisection.
-    """
-    tau, delay, gain = (np.asarray(x, dtype=float) for x in (tau, delay, gain))
-    shape = np.shape(tau + delay + gain)
-    lo = np.full(shape, math.log(1e-4))
-    hi = np.full(shape, math.log(1e4))
-
-    def phi(w):
-        return np.tan(np.minimum(np.arctan(tau * w) + w * delay, 0.5 * math.pi - 1e-9))
-
-    for _ in range(_BISECTIONS + 12):
-        mid = 0.5 * (lo + hi)
-        w = np.exp(mid)
-        f = np.maximum(phi(w), 1e-150)  # no lag and no delay: no cycle (masked below)
-        above = 0.9727 * gain * np.sqrt(1.0 + f * f) / (kappa * f * f) > np.sqrt(1.0 + (tau * w) ** 2)
-        lo = np.where(above, mid, lo)
-        hi = np.where(above, hi, mid)
-    w = np.exp(0.5 * (lo + hi))
-    amplitude_s = (4.0 * kappa * phi(w) / (3.496 * w)) ** 2
-    command = amplitude_s * w * np.sqrt(1.0 + (tau * w) ** 2) / gain
-    return np.where((tau > 0.0) | (delay > 0.0), command, 0.0)
-
-
 def _as_dict(vehicle: VehicleSensing) -> dict[str, Any]:
     return {
         "speed": vehicle.speed_m_s, "a_max": vehicle.a_max_m_s2, "r_d": vehicle.r_d_m, "lag": vehicle.lag_s,
@@ -445,7 +399,7 @@ def design_arrays(v: dict[str, Any], goals: DesignGoals) -> dict[str, Any]:
     if goals.curvature == "unknown" and goals.turn_build_s > 0.0:
         # The twisting integral w starts at 0 and must reach the steady turn v^2 / r_d, at the rate alpha2.
         alpha2 = np.maximum(alpha2, (v["speed"] * v["speed"] / v["r_d"]) / goals.turn_build_s)
-        certified = np.minimum(certified, _certified(alpha1, alpha2))
+        certified = np.minimum(certified, certified_bound(alpha1, alpha2))
     return {"a": a, "bandwidth": w, "limited_by": limit, "q1": q1, "q2": q2, "alpha1": alpha1,
             "alpha2": alpha2, "bound": bound, "certified": certified, "chatter": alpha1 * np.sqrt(eps),
             "limit_cycle": alpha1 * alpha1 * per_alpha1_sq,
@@ -496,18 +450,25 @@ def range_loop_poles(k_rho: float, k_rhodot: float, a: float, gain: float, tau: 
 
 def design(vehicle: VehicleSensing, goals: DesignGoals | None = None,
            base: LawParams | None = None) -> Design:
-    """Gains for every law for ``vehicle``; ``base`` supplies the [law] keys the design does not set."""
+    """Gains for every law for ``vehicle``; ``base`` supplies the [law] keys the design does not set.
+
+    ``vehicle.a_max_m_s2`` is what the vehicle can apply; the laws' command limit is that over the
+    response gain.
+    """
     goals = goals if goals is not None else DesignGoals()
     base = base if base is not None else LawParams()
     v = _as_dict(vehicle)
     out = {k: (val.item() if isinstance(val, np.ndarray) else val)
            for k, val in design_arrays(v, goals).items()}
+    # The vehicle applies gain times the command: a command limit of a_max / gain lets it reach its own
+    # limit a_max (and no further).
+    limit = _round(vehicle.a_max_m_s2 / vehicle.gain)
     law = dataclasses.replace(base, q1=_round(out["q1"]), q2=_round(out["q2"]), r_weight=1.0,
                               alpha1=_round(out["alpha1"]), alpha2=_round(out["alpha2"]),
-                              a_max_m_s2=vehicle.a_max_m_s2, curvature=goals.curvature, l2=1.0)
+                              a_max_m_s2=limit, curvature=goals.curvature, l2=1.0)
     fblin = FeedbackLinearisingParams(omega_n_rad_s=_round(out["omega_n"]), zeta=_round(out["zeta"]),
-                                      a_max_m_s2=vehicle.a_max_m_s2, min_abs_sin_look=law.min_abs_sin_look)
-    vf = VectorFieldParams(heading_gain_rad_s=_round(out["heading_gain"]), a_max_m_s2=vehicle.a_max_m_s2)
+                                      a_max_m_s2=limit, min_abs_sin_look=law.min_abs_sin_look)
+    vf = VectorFieldParams(heading_gain_rad_s=_round(out["heading_gain"]), a_max_m_s2=limit)
     a = out["a"]
     k_rho = a + math.sqrt(a * a + law.q1)
     k_rhodot = math.sqrt(2.0 * k_rho + law.q2)
