@@ -116,7 +116,6 @@ class VehicleSensing:
     target_jerk_max_m_s3: float = 0.0
     target_turn_rate_max_rad_s: float = 0.0
     r_d_dot_max_m_s: float = 0.0
-    r_d_ddot_max_m_s2: float = 0.0
     r_d_dddot_max_m_s3: float = 0.0
 
     def __post_init__(self) -> None:
