@@ -8,7 +8,9 @@ answered it with a setpoint (:data:`ANSWER_TYPES`; one that carries a non-zero `
 for that position or a later one), or until ``timeout_s`` of wall time has passed. Only a link whose peer
 answered its previous position is waited for: before the companion engages, after a pilot takes the mode,
 while its data is stale, or on a link that never answers (the target emitter's), the fake runs free, and
-the first unanswered position costs one timeout. The companion is timed by the vehicle's
+the first unanswered positions cost a few timeouts (:data:`MISSES_BEFORE_FREE`: a companion late once
+on a busy machine is still waited for). Between two timeouts the fake sends a position, so the
+companion hears from it at least every ``timeout_s``. The companion is timed by the vehicle's
 ``time_boot_ms``, so simulated time may stall safely; the timeout is kept well below the companion's
 silent-link limit (1 s of host time by default) so that a stall is never taken for a lost link.
 
@@ -21,13 +23,14 @@ from __future__ import annotations
 from collections.abc import Hashable
 from typing import Any
 
-__all__ = ["ANSWER_TYPES", "Lockstep", "DEFAULT_TIMEOUT_S"]
+__all__ = ["ANSWER_TYPES", "Lockstep", "DEFAULT_TIMEOUT_S", "MISSES_BEFORE_FREE"]
 
 # What a companion sends in answer to a position: the guidance setpoints of every profile.
 ANSWER_TYPES = frozenset({"SET_POSITION_TARGET_LOCAL_NED", "SET_POSITION_TARGET_GLOBAL_INT",
                           "SET_ATTITUDE_TARGET", "COMMAND_INT"})
 
-DEFAULT_TIMEOUT_S = 0.25  # wall time; a quarter of the companion's default silent-link limit
+DEFAULT_TIMEOUT_S = 0.5  # wall time; half the companion's default silent-link limit
+MISSES_BEFORE_FREE = 3  # consecutive timeouts after which a peer is taken to have stopped answering
 
 
 class Lockstep:
@@ -41,7 +44,8 @@ class Lockstep:
         if not timeout_s > 0:
             raise ValueError(f"lockstep timeout must be > 0 s, got {timeout_s!r}")
         self.timeout_s = float(timeout_s)
-        self._answers: dict[Hashable, bool] = {}          # link -> its peer answered the last position
+        self._answers: dict[Hashable, bool] = {}          # link -> its peer answers positions
+        self._misses: dict[Hashable, int] = {}            # link -> consecutive timeouts
         self._waiting: dict[Hashable, tuple[int, float]] = {}  # link -> (time_boot_ms, wall time sent)
         self.answered = 0
         self.timeouts = 0
@@ -57,6 +61,7 @@ class Lockstep:
         if message.get_type() not in ANSWER_TYPES:
             return
         self._answers[link] = True
+        self._misses[link] = 0
         waiting = self._waiting.get(link)
         if waiting is None:
             return
@@ -74,7 +79,9 @@ class Lockstep:
         for link, (_, since) in list(self._waiting.items()):
             if wall_s - since >= self.timeout_s:
                 del self._waiting[link]
-                self._answers[link] = False
+                self._misses[link] = self._misses.get(link, 0) + 1
+                if self._misses[link] >= MISSES_BEFORE_FREE:
+                    self._answers[link] = False
                 self.timeouts += 1
                 self.waited_s += self.timeout_s
         return bool(self._waiting)
@@ -89,6 +96,7 @@ class Lockstep:
         """The peer of ``link`` went away: nothing is waited for there."""
         self._waiting.pop(link, None)
         self._answers.pop(link, None)
+        self._misses.pop(link, None)
 
     def stats(self) -> dict[str, float]:
         return {"answered": self.answered, "timeouts": self.timeouts, "waited_s": self.waited_s}

@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
-from sim.pacing import Lockstep
+from sim.pacing import MISSES_BEFORE_FREE, Lockstep
 
 
 def _setpoint(time_boot_ms: int):
@@ -54,18 +54,34 @@ def test_that_a_setpoint_stamped_zero_counts_as_unstamped():
     assert not ls.holding(0.12)
 
 
-def test_that_a_wait_ends_at_the_timeout_and_the_silent_peer_then_runs_free():
+def test_that_a_wait_ends_at_the_timeout_and_a_peer_silent_three_times_then_runs_free():
     ls = Lockstep(0.25)
     ls.received("vehicle", _setpoint(950), wall_s=0.0)
-    ls.position_sent("vehicle", 1000, wall_s=1.0)
-    assert ls.holding(1.2)
-    assert not ls.holding(1.25)
-    assert ls.timeouts == 1
-    ls.position_sent("vehicle", 1050, wall_s=1.3)
-    assert not ls.holding(1.3), "a peer that stopped answering (pilot mode, stale data) is not waited for"
-    ls.received("vehicle", _setpoint(1050), wall_s=1.31)
-    ls.position_sent("vehicle", 1100, wall_s=1.35)
-    assert ls.holding(1.35), "answering again brings the lockstep back"
+    wall = 1.0
+    for k in range(MISSES_BEFORE_FREE):
+        ls.position_sent("vehicle", 1000 + 50 * k, wall_s=wall)
+        assert ls.holding(wall + 0.2), "a late answer is still waited for"
+        assert not ls.holding(wall + 0.25)
+        wall += 0.3
+    assert ls.timeouts == MISSES_BEFORE_FREE
+    ls.position_sent("vehicle", 2000, wall_s=wall)
+    assert not ls.holding(wall), "a peer that stopped answering (pilot mode, stale data) is not waited for"
+    ls.received("vehicle", _setpoint(2000), wall_s=wall + 0.01)
+    ls.position_sent("vehicle", 2050, wall_s=wall + 0.05)
+    assert ls.holding(wall + 0.05), "answering again brings the lockstep back"
+
+
+def test_that_one_answer_between_timeouts_keeps_the_peer_in_lockstep():
+    ls = Lockstep(0.25)
+    ls.received("vehicle", _setpoint(950), wall_s=0.0)
+    for k in range(2 * MISSES_BEFORE_FREE):
+        ls.position_sent("vehicle", 1000 + 50 * k, wall_s=k)
+        if k % 2:
+            ls.received("vehicle", _setpoint(1000 + 50 * k), wall_s=k + 0.1)
+        else:
+            assert not ls.holding(k + 0.3)
+    ls.position_sent("vehicle", 9000, wall_s=100.0)
+    assert ls.holding(100.0)
 
 
 def test_that_links_are_independent_and_a_lost_peer_is_forgotten():

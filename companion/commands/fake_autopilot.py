@@ -70,7 +70,7 @@ def register(sub) -> None:
         type=float,
         default=None,
         metavar="S",
-        help="with --lockstep: wall seconds one position is waited for (default 0.25)",
+        help="with --lockstep: wall seconds one position is waited for (default 0.5)",
     )
     p.add_argument("-v", "--verbose", action="store_true", help="log events and a status line to stderr")
     p.add_argument(
