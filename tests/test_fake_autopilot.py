@@ -141,8 +141,9 @@ class Client:
 
 # The scripted clients answer positions with setpoints, as a companion does: the fake runs in lockstep with
 # them (sim.pacing) so that a busy machine, which delays the client thread, does not change what is flown.
-# A client thread shares the interpreter with the fake and has no silent-link limit: it may take a second.
-LOCKSTEP_S = 1.0
+# The fake's default wait (0.5 s); a client that stops streaming costs three of them (sim.pacing), within
+# the 3 s the tests give a reply.
+LOCKSTEP_S = 0.5
 
 
 class FakeThread:
