@@ -48,7 +48,7 @@ def wait_tcp_listening(port: int, timeout_s: float) -> bool:
 def record_engagement(record_dir: Path, duration_s: float, speedup: float, *,
                       log_dir: Path | None = None, profile: str = "arducopter",
                       scenario: Path | None = None, companion_config: Path | None = None,
-                      truth_dir: Path | None = None) -> Path:
+                      truth_dir: Path | None = None, lockstep: bool = False) -> Path:
     """Record one engagement: the fake autopilot and ``enclose run --engage`` on loopback.
 
     The fake (``profile``, default ArduCopter) flies ``scenario`` (default its maneuvering-target
@@ -57,7 +57,8 @@ def record_engagement(record_dir: Path, duration_s: float, speedup: float, *,
     (a clean close of its logs) once the fake has finished. With ``truth_dir`` the fake records there
     too (``fake-PROFILE.tlog``, ``truth.csv``) and writes its report as ``report.json``. Standard error
     of both goes to ``fake.err`` and ``companion.err`` in ``log_dir`` if given, else nowhere. Returns
-    the companion's telemetry log. Both processes are killed if anything goes wrong.
+    the companion's telemetry log. Both processes are killed if anything goes wrong. ``lockstep`` runs the
+    fake with ``--lockstep`` (docs/fake-autopilot.md), so a busy host does not change what is recorded.
     """
     record_dir.mkdir(parents=True, exist_ok=True)
     port = free_port()
@@ -82,7 +83,7 @@ def record_engagement(record_dir: Path, duration_s: float, speedup: float, *,
         fake = subprocess.Popen(enclose + [
             "fake-autopilot", "--profile", profile, "--listen", f"tcpin:127.0.0.1:{port}",
             "--scenario", str(scenario), "--speedup", f"{speedup:g}", "--duration", f"{duration_s:g}",
-            *extra],
+            *extra, *(["--lockstep"] if lockstep else [])],
             cwd=ROOT, env=env, stdout=subprocess.DEVNULL, stderr=stderr("fake"), start_new_session=True)
         procs.append(fake)
         if not wait_tcp_listening(port, 10.0):
