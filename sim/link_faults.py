@@ -319,7 +319,7 @@ def run_probe(out_dir, *, faults: Faults = Faults(), hostile: tuple[dict, ...] =
     import sys
     from pathlib import Path
 
-    from sim.loopback import ROOT, free_port
+    from sim.loopback import ROOT, free_port, stop_processes
     from sim.scenario import load_scenario
 
     out = Path(out_dir)
@@ -384,12 +384,7 @@ def run_probe(out_dir, *, faults: Faults = Faults(), hostile: tuple[dict, ...] =
         for s in senders:
             s.close()
         proxy.close()
-        for p in procs:
-            if p.poll() is None:
-                os.killpg(p.pid, signal.SIGKILL)
-                p.wait(5.0)
-        for f in files:
-            f.close()
+        stop_processes(procs, files)
     events = (out / "events.log").read_text() if (out / "events.log").exists() else ""
     found = re.findall(r"(\d+) guidance setpoints sent; dropped: ([^;]*);", events)
     counts = {}

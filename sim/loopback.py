@@ -45,6 +45,17 @@ def wait_tcp_listening(port: int, timeout_s: float) -> bool:
     return False
 
 
+def stop_processes(procs, files=()) -> None:
+    """Kill what is still running of ``procs`` (each started with ``start_new_session=True``, so its whole
+    process group goes) and close ``files``: the one cleanup of every loopback run."""
+    for p in procs:
+        if p.poll() is None:
+            os.killpg(p.pid, signal.SIGKILL)
+            p.wait(5.0)
+    for f in files:
+        f.close()
+
+
 def record_engagement(record_dir: Path, duration_s: float, speedup: float, *,
                       log_dir: Path | None = None, profile: str = "arducopter",
                       scenario: Path | None = None, companion_config: Path | None = None,
@@ -98,10 +109,5 @@ def record_engagement(record_dir: Path, duration_s: float, speedup: float, *,
         os.killpg(companion.pid, signal.SIGINT)
         companion.wait(10.0)
     finally:
-        for p in procs:
-            if p.poll() is None:
-                os.killpg(p.pid, signal.SIGKILL)
-                p.wait(5.0)
-        for f in files:
-            f.close()
+        stop_processes(procs, files)
     return record_dir / "companion.tlog"
