@@ -91,6 +91,7 @@ from companion.mavlink.profiles import (
     PROFILES,
     GuidanceSetpoint,
     Profile,
+    Px4VelocityYawProfile,
     get_profile,
 )
 from companion.mavlink.targets import _MESSAGE_OF_KIND as TARGET_MESSAGE_TYPES  # the one type each kind reads
@@ -124,6 +125,8 @@ CSV_COLUMNS = (
 
 _RECEIPT_COLUMN, _SENT_COLUMN = CSV_COLUMNS.index("receipt_s"), CSV_COLUMNS.index("sent_s")
 
+BACKENDS = ("pymavlink", "mavsdk")
+
 # Accepted ranges of the physical quantities of a companion configuration: beyond them a value is a typo
 # or a unit mistake (a fixed wing at 200 m/s, 10 g of lateral acceleration, a stream at 100 Hz).
 MAX_RATE_HZ = 100.0
@@ -152,6 +155,9 @@ class LinkConfig:
     # folder; empty: that link is not signed.
     signing_key_file: str = ""
     target_signing_key_file: str = ""
+    # The autopilot edge: "pymavlink" (companion.mavlink.link) or "mavsdk" (PX4 only, the optional
+    # extra; companion.mavlink.mavsdk_backend). The target always comes over a pymavlink link.
+    backend: str = "pymavlink"
 
 
 @dataclass(frozen=True)
@@ -251,6 +257,8 @@ class CompanionConfig:
             return get_profile("px4_fw", cruise_thrust=v.cruise_thrust,
                                pitch_trim_rad=math.radians(v.pitch_trim_deg))
         if v.profile == "px4":
+            if self.link.backend == "mavsdk":
+                return Px4VelocityYawProfile()  # what MAVSDK's offboard plugin can carry
             return get_profile("px4", accel_feedforward=v.accel_feedforward)
         return get_profile(v.profile)
 
@@ -276,6 +284,7 @@ def _parse_link(t: Table) -> LinkConfig:
                                    maximum=MAX_RATE_HZ, unit="Hz"),
         signing_key_file=t.string("signing_key_file", d.signing_key_file),
         target_signing_key_file=t.string("target_signing_key_file", d.target_signing_key_file),
+        backend=t.string("backend", d.backend, choices=BACKENDS),
     )
     t.done()
     for key in ("system_id", "component_id", "vehicle_system_id", "vehicle_component_id"):
@@ -440,6 +449,12 @@ def parse_companion_config(root: Table, name: str) -> CompanionConfig:
         )
     if target.link == "target" and not link.target_connect:
         raise ConfigError(f"{root.where}: [target] link = 'target' needs [link] target_connect")
+    if link.backend == "mavsdk":
+        from companion.mavlink.mavsdk_backend import config_problem
+
+        problem = config_problem(link, vehicle.profile, target)
+        if problem:
+            raise ConfigError(f"{root.where}: {problem}")
     if stale.limit_s * link.position_rate_hz < 2.0:
         raise ConfigError(
             f"{root.where}: [stale] limit_s = {stale.limit_s} s is shorter than two position updates at "

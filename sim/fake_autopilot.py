@@ -130,6 +130,7 @@ MSG_GLOBAL_POSITION_INT = 33
 MSG_AUTOPILOT_VERSION = 148
 MSG_EKF_STATUS_REPORT = 193
 MSG_HOME_POSITION = 242
+MSG_EXTENDED_SYS_STATE = 245
 
 # truth.csv (--log-dir): one row per ground-truth sample (run.truth_rate_hz of simulated time), the samples
 # the report is computed from. Positions in the local frame about the origin (east, north, up), altitude
@@ -1338,6 +1339,10 @@ class FakeAutopilot:
         }
         if self.profile.autopilot == mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA:
             streams[MSG_EKF_STATUS_REPORT] = r.status_rate_hz
+        else:
+            # PX4's mavlink module streams EXTENDED_SYS_STATE (landed state) on every link; MAVSDK's
+            # telemetry asks for it at 1 Hz (SET_MESSAGE_INTERVAL 245) as soon as it finds the autopilot.
+            streams[MSG_EXTENDED_SYS_STATE] = 1.0
         return streams
 
     def _on_connect(self, link: Link) -> None:
@@ -1440,6 +1445,11 @@ class FakeAutopilot:
             # pos horiz abs 16, pos vert abs 32, const pos mode 128, pred pos horiz rel 256 / abs 512.
             flags = (1 | 2 | 4 | 8 | 16 | 32 | 256 | 512) if self.ekf_ready else (1 | 128)
             return mav.ekf_status_report_encode(flags, 0.02, 0.02, 0.02, 0.02, 0.0)
+        if msg_id == MSG_EXTENDED_SYS_STATE:
+            # Not a VTOL (MAV_VTOL_STATE_UNDEFINED); the simulated vehicle is always flying.
+            return mav.extended_sys_state_encode(
+                mavlink.MAV_VTOL_STATE_UNDEFINED, mavlink.MAV_LANDED_STATE_IN_AIR
+            )
         if msg_id == MSG_HOME_POSITION:
             o = self.scenario.origin
             return mav.home_position_encode(
@@ -1482,6 +1492,7 @@ class FakeAutopilot:
         MSG_GLOBAL_POSITION_INT,
         MSG_EKF_STATUS_REPORT,
         MSG_HOME_POSITION,
+        MSG_EXTENDED_SYS_STATE,
     )
 
     def send_once(self, link: Link, msg_id: int) -> bool:
@@ -1500,7 +1511,7 @@ class FakeAutopilot:
     def set_message_interval(self, link: Link, msg_id: int, interval_us: float) -> int:
         if msg_id not in self.STREAMABLE or (
             msg_id == MSG_EKF_STATUS_REPORT and self.profile.autopilot != mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA
-        ):
+        ) or (msg_id == MSG_EXTENDED_SYS_STATE and self.profile.autopilot != mavlink.MAV_AUTOPILOT_PX4):
             return FAILED
         if interval_us == -1:
             link.streams.pop(msg_id, None)

@@ -62,7 +62,8 @@ def _config(args):
                 config, engage=dataclasses.replace(
                     config.engage, engage=bool(run.get("engage", config.engage.engage)),
                     arm=bool(run.get("arm", config.engage.arm))),
-                link=dataclasses.replace(config.link, target_connect=str(run.get("target_connect") or "")))
+                link=dataclasses.replace(config.link, target_connect=str(run.get("target_connect") or ""),
+                                         backend=str(run.get("backend") or config.link.backend)))
         except (ValueError, AttributeError):
             pass
     link, target = config.link, config.target

@@ -32,6 +32,9 @@ def register(sub) -> None:
                    help="companion configuration, e.g. configs/companion/sitl-arducopter.toml")
     p.add_argument("--connect", metavar="URL", help="autopilot link (overrides [link] connect)")
     p.add_argument("--target-connect", metavar="URL", help="second link carrying the target")
+    p.add_argument("--backend", choices=("pymavlink", "mavsdk"),
+                   help="autopilot edge (overrides [link] backend; mavsdk: PX4 through MAVSDK's offboard "
+                        "plugin, the optional extra; the target then needs its own link)")
     p.add_argument("--engage", action="store_true", help="request the guided/offboard mode (engage = true)")
     p.add_argument("--arm", action="store_true", help="arm the vehicle if it is disarmed (never otherwise)")
     p.add_argument("--log-dir", metavar="DIR",
@@ -61,6 +64,16 @@ def run(args) -> int:
         link_cfg = dataclasses.replace(link_cfg, connect=args.connect)
     if args.target_connect:
         link_cfg = dataclasses.replace(link_cfg, target_connect=args.target_connect)
+    if args.backend:
+        link_cfg = dataclasses.replace(link_cfg, backend=args.backend)
+    if link_cfg.backend == "mavsdk":
+        from companion.mavlink.mavsdk_backend import config_problem
+
+        problem = config_problem(link_cfg, config.vehicle.profile, config.target)
+        if problem or not link_cfg.target_connect:
+            raise UserError(f"{args.config}: " + (
+                problem or "the mavsdk backend takes the target from its own link: give --target-connect URL "
+                "or [link] target_connect"))
     engage = dataclasses.replace(config.engage, engage=config.engage.engage or args.engage,
                                  arm=config.engage.arm or args.arm)
     config = dataclasses.replace(config, link=link_cfg, engage=engage)
@@ -95,9 +108,16 @@ def run(args) -> int:
     target_only = frozenset({config.target.system_id}) if split else None
     vehicle_drop = target_only if split and config.target.link == "target" else frozenset()
     try:
-        vehicle = MavLink(link_cfg.connect, name="vehicle", peer_system_id=link_cfg.vehicle_system_id,
-                          peer_component_id=link_cfg.vehicle_component_id, signing_key=vehicle_key,
-                          signing_link_id=0, drop_systems=vehicle_drop, **ids)
+        if link_cfg.backend == "mavsdk":
+            from companion.mavlink.mavsdk_backend import MavsdkLink
+
+            vehicle = MavsdkLink(link_cfg.connect, profile=config.make_profile(),
+                                 peer_system_id=link_cfg.vehicle_system_id,
+                                 peer_component_id=link_cfg.vehicle_component_id, **ids)
+        else:
+            vehicle = MavLink(link_cfg.connect, name="vehicle", peer_system_id=link_cfg.vehicle_system_id,
+                              peer_component_id=link_cfg.vehicle_component_id, signing_key=vehicle_key,
+                              signing_link_id=0, drop_systems=vehicle_drop, **ids)
     except LinkError as exc:
         raise UserError(str(exc)) from None
     target = None
@@ -148,6 +168,7 @@ def _run(args, config, links, stop) -> int:
             (folder / "run.json").write_text(json.dumps({
                 "config": str(args.config), "engage": engage.engage, "arm": engage.arm,
                 "connect": link_cfg.connect, "target_connect": link_cfg.target_connect,
+                "backend": link_cfg.backend,
                 "start_unix_s": clock(), "tlog": lc.tlog}, indent=1) + "\n", encoding="utf-8")
         except OSError as exc:
             recorder.close()
@@ -187,6 +208,7 @@ def _run(args, config, links, stop) -> int:
         if recorder.paths:
             log("enclose run: recording " + ", ".join(str(p) for p in recorder.paths))
         log(f"enclose run: {config.name}, profile {config.vehicle.profile} ({config.vehicle.control_mode}), "
+            f"backend {link_cfg.backend}, "
             f"autopilot {link_cfg.connect}" + (f", target {link_cfg.target_connect}" if target else "")
             + (", engage" if engage.engage else ", waiting for the pilot") + (", arm" if engage.arm else "")
             + "".join(f", {link.name} link signed" for link in links.links if link.signed))

@@ -58,7 +58,8 @@ from companion.mavlink.messages import command_int, command_long, mavlink2
 __all__ = [
     "GuidanceSetpoint", "Profile", "ArduCopterProfile", "ArduPlaneProfile", "Px4Profile",
     "Px4FixedWingProfile", "PROFILES", "get_profile", "CONTROL_MODES", "STANDARD_GRAVITY_M_S2",
-    "TYPE_MASK_VEL_ACCEL_YAW_RATE", "TYPE_MASK_VEL_ACCEL_YAW", "TYPE_MASK_VEL_YAW_RATE",
+    "TYPE_MASK_VEL_ACCEL_YAW_RATE", "TYPE_MASK_VEL_ACCEL_YAW", "TYPE_MASK_VEL_YAW_RATE", "TYPE_MASK_VEL_YAW",
+    "Px4VelocityYawProfile", "PX4_CUSTOM_MODE_OF_FLIGHT_MODE",
     "ATTITUDE_MASK_ATTITUDE_THRUST", "ARDUPLANE_GUIDED_P_RAD_PER_RAD", "ARDUPLANE_ROLL_LIMIT_RAD",
     "coordinated_turn_roll_ned_rad", "arduplane_bank_rad", "arduplane_course_lead_rad",
 ]
@@ -85,6 +86,9 @@ TYPE_MASK_VEL_ACCEL_YAW = _POSITION | _YAW_RATE                 # 2055
 # well: MavlinkReceiver fills each trajectory-setpoint field whose ignore bit is clear, and
 # PositionControl::_velocityControl adds the acceleration setpoint to the velocity PID's output.
 TYPE_MASK_VEL_YAW_RATE = _POSITION | _ACCEL | _YAW              # 1479
+# Velocity + yaw angle (2503): what MAVSDK's Offboard.set_velocity_ned puts on the wire (VelocityNedYaw;
+# MAVSDK has no NED velocity with a yaw rate and no velocity with an acceleration feed-forward).
+TYPE_MASK_VEL_YAW = _POSITION | _ACCEL | _YAW_RATE              # 2503
 
 # --- ATTITUDE_TARGET_TYPEMASK (common.xml) ----------------------------------------------------------
 # bit 1/2/3 ignore body roll/pitch/yaw rate, bit 7 (64) ignore throttle, bit 8 (128) ignore attitude.
@@ -411,6 +415,40 @@ class Px4Profile(Profile):
             time_boot_ms, target_system, target_component, MAV_FRAME_LOCAL_NED, TYPE_MASK_VEL_YAW_RATE,
             0.0, 0.0, 0.0, vn, ve, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
         )
+
+
+class Px4VelocityYawProfile(Px4Profile):
+    """PX4 multicopter driven through MAVSDK's offboard plugin: velocity NED + yaw (mask 2503).
+
+    The yaw is the commanded course (a multicopter flies its velocity whatever its yaw, as ArduCopter's
+    ``heading`` encoding). No acceleration feed-forward: PX4 turns with its velocity loop's lag, as with
+    mask 1479. The pre-OFFBOARD hold keeps mask 1479 with a zero yaw rate, which the MAVSDK backend sends as
+    the vehicle's present yaw (holding it).
+    """
+
+    def __init__(self) -> None:
+        super().__init__(accel_feedforward=False)
+
+    def encode(self, sp: GuidanceSetpoint, control_mode: str, target_system: int,
+               target_component: int) -> list[Any]:
+        _check_control_mode(control_mode)
+        vn, ve, _, _ = _velocity_accel_ned(sp)
+        return [mavlink2.MAVLink_set_position_target_local_ned_message(
+            sp.time_boot_ms, target_system, target_component, MAV_FRAME_LOCAL_NED, TYPE_MASK_VEL_YAW,
+            0.0, 0.0, 0.0, vn, ve, -sp.climb_rate_m_s, 0.0, 0.0, 0.0,
+            units.guidance_heading_to_ned(sp.course_rad), 0.0,
+        )]
+
+
+# MAVSDK Telemetry.FlightMode (by name) -> PX4 custom_mode (px4_custom_mode.h: main << 16 | sub << 24),
+# the inverse of MAVSDK's own table; FlightMode.UNKNOWN is 0 (no PX4 mode).
+PX4_CUSTOM_MODE_OF_FLIGHT_MODE = {
+    "MANUAL": 1 << 16, "ALTCTL": 2 << 16, "POSCTL": 3 << 16, "ACRO": 5 << 16, "OFFBOARD": 6 << 16,
+    "STABILIZED": 7 << 16, "RATTITUDE": 8 << 16, "READY": (4 << 16) | (1 << 24),
+    "TAKEOFF": (4 << 16) | (2 << 24), "HOLD": (4 << 16) | (3 << 24), "MISSION": (4 << 16) | (4 << 24),
+    "RETURN_TO_LAUNCH": (4 << 16) | (5 << 24), "LAND": (4 << 16) | (6 << 24),
+    "FOLLOW_ME": (4 << 16) | (8 << 24),
+}
 
 
 class Px4FixedWingProfile(Px4Profile):

@@ -137,3 +137,12 @@ def euler_from_quaternion(q: tuple[float, float, float, float]) -> tuple[float, 
     pitch = math.asin(max(-1.0, min(1.0, 2.0 * (w * y - z * x))))
     yaw = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
     return roll, pitch, yaw
+
+
+def rad_to_deg(value_rad: float) -> float:
+    """Radians to degrees (MAVSDK's offboard and telemetry types are in degrees)."""
+    return math.degrees(value_rad)
+
+
+def deg_to_rad(value_deg: float) -> float:
+    return math.radians(value_deg)
