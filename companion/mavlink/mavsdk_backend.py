@@ -36,9 +36,10 @@ Offboard stream. MAVSDK re-sends the last setpoint at 20 Hz by itself until ``Of
 own offboard-loss failsafe (COM_OF_LOSS_T) never fires while the process lives. Where the pymavlink path
 simply stops sending (stale data, ``stale.action = "autopilot_timeout"``) and PX4 flies the last setpoint
 for COM_OF_LOSS_T before its failsafe, this link stops the plugin once the companion has sent no setpoint
-for the profile's ``setpoint_timeout_s`` while the vehicle is in OFFBOARD: the vehicle sees the same last
-setpoint for the same time, then Hold. A pilot's mode change ends MAVSDK's re-sending by itself, and the
-companion stops at the first HEARTBEAT in another mode, as with pymavlink.
+for the profile's ``setpoint_timeout_s`` of vehicle time (of host time if no position arrives either)
+while the vehicle is in OFFBOARD: the vehicle sees the same last setpoint for the same time, then Hold.
+A pilot's mode change ends MAVSDK's re-sending by itself, and the companion stops at the first HEARTBEAT
+in another mode, as with pymavlink.
 
 mavsdk is an optional dependency (``pip install -e '.[mavsdk]'``): this module imports it only when a
 link is opened, and :func:`mavsdk_available` says why it cannot be.
@@ -157,7 +158,10 @@ class MavsdkLink:
         os.set_blocking(self._wake_r, False)
         os.set_blocking(self._wake_w, False)
         mavsdk_module.log_subscribe(self._on_log)
-        cfg = mavsdk_module.Configuration.create_manual(system_id, component_id, True)
+        # A companion computer (its HEARTBEAT: MAV_TYPE_ONBOARD_CONTROLLER) with our ids.
+        cfg = mavsdk_module.Configuration.create_with_component_type(
+            mavsdk_module.ComponentType.COMPANION_COMPUTER)
+        cfg.system_id, cfg.component_id = system_id, component_id
         self._mavsdk = mavsdk_module.Mavsdk(cfg)
         result = self._mavsdk.add_any_connection(mavsdk_url(url))
         if getattr(result, "name", "SUCCESS") != "SUCCESS":
@@ -168,7 +172,9 @@ class MavsdkLink:
         self._flight_mode = None        # last Telemetry.FlightMode name
         self._armed = False
         self._heading_rad = 0.0          # yaw of the last position (the hold setpoint keeps it)
-        self._last_setpoint_s: float | None = None
+        self._last_setpoint_s: float | None = None   # host time of the companion's last setpoint
+        self._vehicle_t_s: float | None = None       # time_boot_ms of the newest position, s
+        self._last_setpoint_vehicle_s: float | None = None
         self._streaming = False          # the offboard plugin re-sends a setpoint
         self.mavsdk_setpoints = 0        # setpoints handed to the offboard plugin
         # Wall time from MAVSDK's callback to the loop's read of each frame (benchmarks set a list).
@@ -222,8 +228,10 @@ class MavsdkLink:
             self.counts["bad"] += 1
             self._event(f"MAVSDK frame not understood ({message.message_name}): {exc}", once="bad")
             return
-        if message.message_name == "GLOBAL_POSITION_INT" and msg.hdg != 65535:
-            self._heading_rad = units.cdeg_to_rad(msg.hdg)
+        if message.message_name == "GLOBAL_POSITION_INT":
+            self._vehicle_t_s = units.ms_to_s(msg.time_boot_ms)
+            if msg.hdg != 65535:
+                self._heading_rad = units.cdeg_to_rad(msg.hdg)
         self._push(msg)
 
     def _heartbeat(self) -> Any:
@@ -290,7 +298,11 @@ class MavsdkLink:
         """End MAVSDK's re-sending once the companion has stopped (see the module docstring)."""
         if not self._streaming or self._flight_mode != "OFFBOARD" or self._last_setpoint_s is None:
             return
+        # Silent for the timeout in vehicle time (as PX4 counts it), or in host time when no position
+        # arrives either (the autopilot's real-time rate).
         silent_s = self.clock() - self._last_setpoint_s
+        if self._vehicle_t_s is not None and self._last_setpoint_vehicle_s is not None:
+            silent_s = max(silent_s, self._vehicle_t_s - self._last_setpoint_vehicle_s)
         if silent_s > self.profile.setpoint_timeout_s:
             self._streaming = False
             self.offboard.stop_async(lambda result, _u=None: None)
@@ -320,6 +332,7 @@ class MavsdkLink:
 
     def _setpoint_sent(self) -> None:
         self._last_setpoint_s = self.clock()
+        self._last_setpoint_vehicle_s = self._vehicle_t_s
         self._streaming = True
         self.mavsdk_setpoints += 1
 

@@ -213,12 +213,15 @@ def config_variant(base: Path, out: Path, replacements: dict[str, str]) -> Path:
 def run_engagement(profile: str, out_dir: Path, *, speedup: float = 10.0, scenario: Path | None = None,
                    companion_config: Path | None = None, external_target: bool = False,
                    extra_run_args: tuple[str, ...] = (), fake_args_extra: tuple[str, ...] = (),
-                   wall_timeout_s: float = 120.0, lockstep: bool = True) -> RunResult:
+                   wall_timeout_s: float = 120.0, lockstep: bool = True,
+                   own_target_link: bool = False) -> RunResult:
     """One closed-loop engagement; returns the fake's report, what passed the proxy and the companion CSV.
 
     ``lockstep`` (the default): the fake autopilot holds simulated time after each vehicle position until
     the companion's setpoint arrives (``enclose fake-autopilot --lockstep``, docs/fake-autopilot.md), so
     the loop flown is the same on a busy machine as on an idle one; the wall time is then not fixed.
+    ``own_target_link``: the companion reads the fake's internal target from a second link of the fake
+    (``--target-connect``), as the mavsdk backend needs.
     """
     out_dir.mkdir(parents=True, exist_ok=True)
     scenario = scenario or SCENARIOS / f"{profile}-maneuvering.toml"
@@ -233,6 +236,9 @@ def run_engagement(profile: str, out_dir: Path, *, speedup: float = 10.0, scenar
                                "--speedup", str(speedup), "--report", str(report)]
         if external_target:
             fake_args += ["--listen", f"tcpin:127.0.0.1:{target_port}", "--target", "external"]
+        elif own_target_link:
+            fake_args += ["--listen", f"tcpin:127.0.0.1:{target_port}"]
+            extra_run_args = ("--target-connect", f"tcp:127.0.0.1:{target_port}", *extra_run_args)
         if lockstep:
             fake_args += ["--lockstep"]
         fake_args += list(fake_args_extra)

@@ -1,0 +1,161 @@
+"""End to end over loopback with the mavsdk backend: `enclose run --backend mavsdk` beside the fake PX4.
+
+MAVSDK owns the vehicle link (through the harness's recording proxy, so every frame PX4 receives is seen);
+the companion reads the fake's internal target from a second link of the fake. Lockstep as in the other
+end-to-end tests: MAVSDK stamps its setpoints with its own clock, which is later than the vehicle's, so
+any setpoint answers the position waited for (MAVSDK's re-sends too: they come only while the companion
+is silent, at 20 Hz of wall time).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from pathlib import Path
+
+import pytest
+from harness import SCENARIOS, heartbeat_modes, run_engagement, scenario_with_faults, statustexts
+
+from companion.mavlink.mavsdk_backend import mavsdk_available
+from companion.mavlink.profiles import TYPE_MASK_VEL_YAW
+
+pytestmark = [pytest.mark.e2e,
+              pytest.mark.skipif(mavsdk_available() is not None, reason=str(mavsdk_available()))]
+
+SPEEDUP = 5.0  # as the pymavlink PX4 tests: COM_OF_LOSS_T is 1 s of simulated time
+BACKEND = ("--backend", "mavsdk")
+OFFBOARD = 6 << 16
+CONTROL_PERIOD_S = 0.05
+
+
+def _out_dir(tmp_path_factory, name: str) -> Path:
+    root = os.environ.get("ENCLOSE_E2E_OUT")
+    if root:
+        path = Path(root) / name
+        path.mkdir(parents=True, exist_ok=True)
+        return path
+    return tmp_path_factory.mktemp(name)
+
+
+def _run(out: Path, **kwargs):
+    return run_engagement("px4", out, speedup=SPEEDUP, extra_run_args=BACKEND, own_target_link=True, **kwargs)
+
+
+def _setpoints(result):
+    return [s for s in result.capture.to_vehicle if s.message.get_type() == "SET_POSITION_TARGET_LOCAL_NED"]
+
+
+def _fresh(setpoints):
+    """The setpoints whose content changed (MAVSDK's re-sends repeat the last one)."""
+    out, last = [], None
+    for s in setpoints:
+        key = (s.message.vx, s.message.vy, s.message.vz, s.message.yaw)
+        if key != last:
+            out.append(s)
+        last = key
+    return out
+
+
+@pytest.fixture(scope="module")
+def engagement(tmp_path_factory):
+    return _run(_out_dir(tmp_path_factory, "e2e-px4-mavsdk"))
+
+
+def test_mavsdk_backend_converges_on_the_ground_truth(engagement):
+    report = engagement.report
+    print(f"\npx4 via mavsdk: settle {report['settle_time_s']} s, RMS |rho| {report['rho_rms_m']:.3f} m")
+    # The bounds of the pymavlink PX4 test (test_e2e_engagement.BOUNDS["px4"]).
+    assert report["settle_time_s"] is not None and report["settle_time_s"] < 40.0
+    assert report["rho_rms_m"] < 0.6
+    assert "backend mavsdk" in engagement.companion_log
+    assert "autopilot system 1 discovered" in engagement.companion_log
+
+
+def test_px4_receives_velocity_ned_and_yaw_from_mavsdk_at_the_law_rate(engagement):
+    sent = [s.message for s in engagement.capture.to_vehicle]
+    hb = next(m for m in sent if m.get_type() == "HEARTBEAT")
+    # MAVSDK's own heartbeat as a companion computer, with the configured ids.
+    assert (hb.get_srcSystem(), hb.get_srcComponent(), hb.type) == (1, 191, 18)
+    sps = _setpoints(engagement)
+    assert {s.message.coordinate_frame for s in sps} == {1}  # MAV_FRAME_LOCAL_NED
+    assert {s.message.type_mask for s in sps} == {TYPE_MASK_VEL_YAW}  # velocity + yaw (2503)
+    assert not [m for m in sent if m.get_type() == "SET_ATTITUDE_TARGET"]
+    for s in sps:
+        m = s.message
+        assert all(math.isfinite(v) for v in (m.vx, m.vy, m.vz, m.yaw)) and math.hypot(m.vx, m.vy) < 15.0
+    modes = heartbeat_modes(engagement.capture)
+    on = next(t for t, m in modes if (m >> 16) & 0xFF == 6)
+    engaged = [s.vehicle_t_s for s in _fresh(sps) if s.vehicle_t_s is not None and s.vehicle_t_s > on + 1.0]
+    span = engaged[-1] - engaged[0]
+    rate_hz = (len(engaged) - 1) / span
+    print(f"\nmask {TYPE_MASK_VEL_YAW}, frame 1: {len(sps)} setpoints at PX4, {rate_hz:.1f} Hz of vehicle "
+          "time while engaged")
+    assert 19.0 < rate_hz < 21.0  # one per vehicle position (20 Hz)
+    # Every setpoint the companion computed reached PX4 (the recorded ones are the companion's); MAVSDK's
+    # re-sends of the last one, while the companion is silent, only add to them.
+    assert len(sps) >= engagement.replay["setpoints_recorded"]
+    # MAVSDK's offboard start: DO_SET_MODE OFFBOARD, after the pre-OFFBOARD stream; every interval accepted.
+    requests = [s for s in engagement.capture.to_vehicle if s.message.get_type() == "COMMAND_LONG"
+                and s.message.command == 176 and int(s.message.param2) == 6]
+    assert requests
+    before = [s.vehicle_t_s for s in sps
+              if s.vehicle_t_s is not None and s.vehicle_t_s < requests[0].vehicle_t_s]
+    assert before and requests[0].vehicle_t_s - before[0] >= 1.0
+    acks = [s.message.result for s in engagement.capture.from_vehicle
+            if s.message.get_type() == "COMMAND_ACK" and s.message.command == 511]
+    assert acks and all(r == 0 for r in acks)
+
+
+def test_replay_of_a_mavsdk_engagement_reproduces_its_setpoints(engagement):
+    replayed = engagement.replay
+    assert replayed["setpoints_recorded"] > 1500
+    assert replayed["setpoints_matched"] == replayed["setpoints_recorded"]
+    assert replayed["max_setpoint_rel_diff"] == 0.0
+
+
+def test_mavsdk_stream_stops_at_a_pilot_mode_change(tmp_path_factory):
+    """The pilot takes POSCTL: nothing more reaches PX4 and the companion does not take OFFBOARD back (PX4
+    would not let the pilot select OFFBOARD again without a stream either, with either backend)."""
+    out = _out_dir(tmp_path_factory, "e2e-px4-mavsdk-pilot")
+    scenario = scenario_with_faults(SCENARIOS / "px4-maneuvering.toml", out,
+                                    'pilot_mode_s = [[30.0, "POSCTL"]]', duration_s=45.0)
+    result = _run(out, scenario=scenario)
+    modes = heartbeat_modes(result.capture)
+    left = next(t for t, m in modes if t >= 29.9 and m != OFFBOARD)
+    assert left < 30.2 and not [t for t, m in modes if t > left and m == OFFBOARD]
+    stamps = [s.vehicle_t_s for s in _setpoints(result) if s.vehicle_t_s is not None]
+    assert [t for t in stamps if 20.0 < t < left], "no guidance before the pilot took over"
+    # The companion stops at the first HEARTBEAT in another mode and MAVSDK stops re-sending when it sees
+    # it: nothing reaches PX4 after one control period (and the capture's 10 ms of resolution).
+    late = [t for t in stamps if t > left + CONTROL_PERIOD_S + 0.011]
+    assert not late, f"setpoints after the pilot took over ({left:.2f} s): {late[:5]}"
+    texts = [text for _, text in statustexts(result.capture)]
+    assert any("pilot selected POSCTL" in text for text in texts), texts
+    requests = [s.vehicle_t_s for s in result.capture.to_vehicle
+                if s.message.get_type() == "COMMAND_LONG" and s.message.command == 176]
+    assert not [t for t in requests if t >= left], "OFFBOARD or HOLD requested while the pilot flew"
+
+
+def test_mavsdk_stream_ends_on_stale_data_and_guidance_resumes(tmp_path_factory):
+    out = _out_dir(tmp_path_factory, "e2e-px4-mavsdk-stale")
+    scenario = scenario_with_faults(SCENARIOS / "px4-maneuvering.toml", out,
+                                    "target_dropout_s = [40.0, 45.0]", duration_s=75.0)
+    result = _run(out, scenario=scenario)
+    limit_s, timeout_s = 1.0, 1.0  # [stale] limit_s; COM_OF_LOSS_T (Px4Profile.setpoint_timeout_s)
+    sps = _setpoints(result)
+    fresh = [s.vehicle_t_s for s in _fresh(sps) if s.vehicle_t_s is not None]
+    last = max(t for t in fresh if t < 45.0)
+    # The companion's own setpoints stop within the stale limit of the last target fix (before 40 s).
+    assert 40.0 < last <= 40.0 + limit_s + CONTROL_PERIOD_S + 0.011
+    # MAVSDK re-sends the last setpoint until the companion has been silent for COM_OF_LOSS_T of vehicle
+    # time, then ends the stream and asks for Hold: what PX4 itself does when a pymavlink stream stops.
+    stream = [s.vehicle_t_s for s in sps if s.vehicle_t_s is not None and last < s.vehicle_t_s < 45.0]
+    assert not stream or max(stream) <= last + timeout_s + 2 * CONTROL_PERIOD_S + 0.011
+    modes = heartbeat_modes(result.capture)
+    hold = [t for t, m in modes if last < t < 46.0 and m != OFFBOARD]
+    assert hold, "PX4 never left OFFBOARD while the companion was silent"
+    assert any(t > 46.0 for t in fresh), "guidance did not resume"
+    assert any(t > 46.0 and m == OFFBOARD for t, m in modes), "OFFBOARD not taken back"
+    assert any("MAVSDK offboard stopped" in line for line in result.companion_log.splitlines())
+    rows = [abs(r["rho"]) for r in result.csv_rows if r["t"] >= 65.0]
+    assert rows and max(rows) < 1.0, f"not re-converged: max |rho| after 65 s = {max(rows):.2f} m"
