@@ -14,6 +14,16 @@ GLOBAL_POSITION_INT (system 2) at 10 Hz. Reported:
   ``/proc/<pid>/stat`` (user + system time).
 
 Usage: ``python benchmarks/bench_latency.py [--seconds 20] [--rate 50]``
+
+``--backends pymavlink,mavsdk`` measures the two PX4 autopilot edges side by side in one run instead:
+the script plays a minimal PX4 (HEARTBEAT in OFFBOARD, autopilot 12, quadrotor) on one TCP port and the
+target on a second one, as the mavsdk backend needs (and the pymavlink one is given the same), and runs
+``enclose run --config configs/companion/fake-px4.toml --backend B`` against it, one backend after the
+other. The round trip is then from writing a position to reading the first copy of its setpoint, found by
+its velocity in the companion's record (MAVSDK stamps its setpoints with its own clock, not the
+position's ``time_boot_ms``); with the mavsdk backend the
+companion's own figure starts when its loop reads the frame MAVSDK handed over, so MAVSDK's receive path
+shows in the round trip only.
 """
 
 from __future__ import annotations
@@ -60,7 +70,14 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--seconds", type=float, default=20.0, help="measurement window (s of wall time)")
     ap.add_argument("--rate", type=float, default=50.0, help="vehicle position rate (Hz)")
+    ap.add_argument("--backends", metavar="LIST",
+                    help="comma-separated PX4 backends to compare (pymavlink,mavsdk): see the docstring")
     args = ap.parse_args()
+    if args.backends:
+        from bench_latency_px4 import compare_backends
+
+        return compare_backends([b.strip() for b in args.backends.split(",") if b.strip()], args.seconds,
+                                args.rate)
 
     frame = LocalFrame(ORIGIN)
     server = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
