@@ -159,3 +159,25 @@ def test_mavsdk_stream_ends_on_stale_data_and_guidance_resumes(tmp_path_factory)
     assert any("MAVSDK offboard stopped" in line for line in result.companion_log.splitlines())
     rows = [abs(r["rho"]) for r in result.csv_rows if r["t"] >= 65.0]
     assert rows and max(rows) < 1.0, f"not re-converged: max |rho| after 65 s = {max(rows):.2f} m"
+
+
+def test_px4_fixed_wing_attitude_through_mavsdk_offboard_encloses(tmp_path_factory):
+    """PX4 fixed wing through ``Offboard.set_attitude``: the same SET_ATTITUDE_TARGET (mask 7) as the
+    pymavlink path (test_e2e_engagement.test_px4_fixed_wing_attitude_encoding_encloses), same bounds."""
+    from harness import COMPANION_CONFIGS, config_variant
+
+    out = _out_dir(tmp_path_factory, "e2e-px4-fixed-wing-mavsdk")
+    config = config_variant(COMPANION_CONFIGS / "fake-arduplane.toml", out, {
+        "profile": 'profile = "px4_fw"', "control_mode": 'control_mode = "turn_rate"',
+        "action": 'action = "autopilot_timeout"'})
+    scenario = scenario_with_faults(SCENARIOS / "arduplane-maneuvering.toml", out, "", duration_s=70.0)
+    result = _run(out, scenario=scenario, companion_config=config)
+    sent = result.capture.to_vehicle
+    att = [s for s in sent if s.message.get_type() == "SET_ATTITUDE_TARGET"]
+    assert len(att) > 500 and {s.message.type_mask for s in att} == {7}
+    assert not _setpoints(result)
+    rolls = [abs(s.message.q[1]) for s in att]  # the bank is in the quaternion: some turn is commanded
+    assert max(rolls) > 0.05
+    print(f"\npx4 fixed wing via mavsdk: {result.report}")
+    assert result.report["settle_time_s"] is not None and result.report["rho_rms_m"] < 0.6
+    assert result.replay["setpoints_matched"] == result.replay["setpoints_recorded"] > 500
