@@ -25,6 +25,7 @@ import statistics
 import subprocess
 import sys
 import tempfile
+import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -42,7 +43,9 @@ def one_run(backend: str, out: Path) -> dict:
     config = out / "fake-px4-target-link.toml"
     text = CONFIG.read_text()
     assert 'link = "any"' in text
-    config.write_text(text.replace('link = "any"', 'link = "target"', 1))
+    text = text.replace('link = "any"', 'link = "target"', 1)
+    # [target] link = "target" needs a target link in the file; the command line gives the real one.
+    config.write_text(text.replace("[link]\n", '[link]\ntarget_connect = "tcp:127.0.0.1:1"\n', 1))
     enclose = [sys.executable, "-m", "companion.cli"]
     vehicle_port, target_port = free_port(), free_port()
     env = dict(os.environ, PYTHONUNBUFFERED="1")
@@ -64,7 +67,11 @@ def one_run(backend: str, out: Path) -> dict:
             "--log-dir", str(out / "record")],
             cwd=ROOT, env=env, stdout=subprocess.DEVNULL, stderr=files[1], start_new_session=True)
         procs.append(companion)
-        fake.wait(300.0)
+        deadline = time.monotonic() + 300.0
+        while fake.poll() is None:
+            if companion.poll() is not None or time.monotonic() > deadline:
+                raise RuntimeError(f"the companion stopped early or the run hung; see {out}")
+            time.sleep(0.2)
         os.killpg(companion.pid, signal.SIGINT)
         companion.wait(10.0)
     finally:
