@@ -327,7 +327,7 @@ class MavsdkLink:
                 pass
             else:
                 self._direct_send(message)
-        except self._m.MavsdkError as exc:
+        except (self._m.MavsdkError, LinkError) as exc:
             self._event(f"MAVSDK refused {mtype}: {exc}", once=f"refused {mtype}")
 
     def _setpoint_sent(self) -> None:
@@ -395,10 +395,9 @@ class MavsdkLink:
 
     def close(self) -> None:
         if self._mavsdk is not None:
-            if self._streaming:
-                # The pymavlink path stops sending at exit and PX4's failsafe takes over after
-                # COM_OF_LOSS_T; MAVSDK would stop mid-stream as well when destroyed.
-                self._streaming = False
+            # Destroying MAVSDK ends its re-sending without a mode request: as at the exit of a pymavlink
+            # run, PX4's own offboard-loss failsafe takes over after COM_OF_LOSS_T.
+            self._streaming = False
             self._mavsdk.destroy()
             self._mavsdk = None
         self._close_pipe()
