@@ -89,11 +89,10 @@ def test_a_lossy_or_duplicating_link_still_converges(tmp_path, faults):
     r = run_probe(tmp_path, faults=faults, duration_s=DURATION_S)
     assert "pilot selected" not in r["events"]
     _law_rate_within_10_percent(r)
-    # With 30 % duplicated and 30 % reordered packets the companion with its estimator, entry phase and
-    # measured-course encoding settles in 40-54 s (five runs), against 16 s on a clean link and within
-    # the 40 s of a clean link's bound before them: the bound here is only "settles within the run"
-    # (|rho| < 1 m to the end, RMS <= 1 m), and the slower settle is an open defect (docs/companion.md).
-    _converged(r, settle_s=SETTLE_S if faults.duplicate == 0.0 else DURATION_S)
+    # Measured at 10x (benchmarks/link_probes.py, docs/companion.md): 20 % loss settles in 16.8-20.5 s over
+    # five seeds and 30 % duplication + reordering in 16.7-18.2 s, against 16-17 s on a clean link: the
+    # 40 s of the other ArduCopter end-to-end tests leaves twice the worst for a loaded host.
+    _converged(r)
 
 
 def test_signing_on_both_links_converges_and_the_wrong_key_sends_nothing(tmp_path):
