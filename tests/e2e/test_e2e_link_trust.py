@@ -89,9 +89,9 @@ def test_a_lossy_or_duplicating_link_still_converges(tmp_path, faults):
     r = run_probe(tmp_path, faults=faults, duration_s=DURATION_S)
     assert "pilot selected" not in r["events"]
     _law_rate_within_10_percent(r)
-    # Measured at 10x (benchmarks/link_probes.py, docs/companion.md): 20 % loss settles in 16.8-20.5 s over
-    # five seeds and 30 % duplication + reordering in 16.7-18.2 s, against 16-17 s on a clean link: the
-    # 40 s of the other ArduCopter end-to-end tests leaves twice the worst for a loaded host.
+    # Measured at 10x (benchmarks/link_probes.py --seeds 5, docs/companion.md): 20 % loss settles in
+    # 17.0-25.0 s and 30 % duplication + reordering in 16.5-17.5 s, against 16-17 s on a clean link: the
+    # 40 s of the other ArduCopter end-to-end tests is 1.6 times the worst, for a loaded host.
     _converged(r)
 
 
