@@ -36,6 +36,8 @@ from companion.mavlink.trust import enable_signing  # noqa: E402
 
 __all__ = ["Faults", "FaultyProxy", "HostileSender"]
 
+FLOOD_GAP_MAX_MS = 100  # forged floods span at most this much vehicle time after a real position
+
 
 @dataclass(frozen=True)
 class Faults:
@@ -66,7 +68,8 @@ class FaultyProxy:
         self.down = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)   # faces the companion
         self.down.bind(("127.0.0.1", 0))
         self.autopilot: tuple[str, int] | None = None
-        self.counts = {"forwarded": 0, "dropped": 0, "duplicated": 0, "reordered": 0, "forged": 0}
+        self.counts = {"forwarded": 0, "dropped": 0, "duplicated": 0, "reordered": 0, "forged": 0,
+                       "superseded": 0}
         self._queue: list[tuple[float, int, socket.socket, tuple[str, int], bytes]] = []
         self._held: dict[int, list[tuple[socket.socket, tuple[str, int], bytes]]] = {0: [], 1: []}
         self._n = 0
@@ -74,6 +77,8 @@ class FaultyProxy:
         self._parser.robust_parsing = True
         self._forger = mavlink.MAVLink(None, srcSystem=vehicle_sysid, srcComponent=1)
         self._last_position: tuple[int, object] | None = None
+        self._newest_real_ms = -1  # the newest real vehicle position seen (time_boot_ms)
+        self._forged_ms: dict[int, int] = {}  # queued forged positions: queue number -> stamp (ms)
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, daemon=True)
         self._thread.start()
@@ -98,12 +103,13 @@ class FaultyProxy:
             self._push(now + rng.uniform(0.0, f.delay_s) + 1e-4, *item)
         held.clear()
 
-    def _push(self, at: float, sock: socket.socket, dest: tuple[str, int], data: bytes) -> None:
+    def _push(self, at: float, sock: socket.socket, dest: tuple[str, int], data: bytes) -> int:
         self._n += 1
         heapq.heappush(self._queue, (at, self._n, sock, dest, data))
+        return self._n
 
-    def _forgeries(self, data: bytes) -> list[tuple[float, bytes]]:
-        """Forged positions with their wall-clock delay after the real one they are made from."""
+    def _forgeries(self, data: bytes) -> list[tuple[float, int, bytes]]:
+        """Forged positions: wall-clock delay after the real one they are made from, stamp (ms), frame."""
         f = self.faults
         if not (f.jump_m or f.flood):
             return []
@@ -112,20 +118,26 @@ class FaultyProxy:
             if m.get_type() != "GLOBAL_POSITION_INT" or m.get_srcSystem() != self.vehicle_sysid:
                 continue
             last, self._last_position = self._last_position, (m.time_boot_ms, m)
+            self._newest_real_ms = max(self._newest_real_ms, m.time_boot_ms)
             if f.jump_m:
                 sign = 1.0 if (m.time_boot_ms // 50) % 2 else -1.0
                 forged = self._position(m, m.time_boot_ms + 25, 0.0, sign * f.jump_m)
-                out.append((0.025 / self.speedup, forged))
+                # Sent right behind the real one: on a starved host a copy held back to its stamp would be
+                # overtaken by the next real position and only ever be seen as an old one.
+                out.append((0.0, m.time_boot_ms + 25, forged))
             if f.flood and last is not None:
                 # Plausible and right: the vehicle moved along its reported velocity to each new stamp.
-                gap = m.time_boot_ms - last[0]
+                # Between the positions of a steady stream: after a stall of the autopilot (a starved
+                # host) the gap is long, and copies spread over it would be stamped up to seconds ahead of
+                # the real positions still to come, which would then look like a clock that went back.
+                gap = min(m.time_boot_ms - last[0], FLOOD_GAP_MAX_MS)
                 for k in range(1, f.flood + 1):
                     dt_ms = (k * gap) // (f.flood + 1)
                     if dt_ms > 0:
                         dt_s = units.ms_to_s(dt_ms)
                         forged = self._position(m, m.time_boot_ms + dt_ms, units.cm_s_to_m_s(m.vx) * dt_s,
                                                 units.cm_s_to_m_s(m.vy) * dt_s)
-                        out.append((dt_s / self.speedup, forged))
+                        out.append((dt_s / self.speedup, m.time_boot_ms + dt_ms, forged))
         self.counts["forged"] += len(out)
         return out
 
@@ -157,13 +169,19 @@ class FaultyProxy:
                     self.autopilot = addr
                     self._schedule(0, self.down, self.companion, data)
                     now = time.monotonic()
-                    for delay_s, forged in self._forgeries(data):
-                        self._push(now + delay_s, self.down, self.companion, forged)
+                    for delay_s, stamp_ms, forged in self._forgeries(data):
+                        n = self._push(now + delay_s, self.down, self.companion, forged)
+                        self._forged_ms[n] = stamp_ms
                 elif self.autopilot is not None:
                     self._schedule(1, self.up, self.autopilot, data)
             now = time.monotonic()
             while self._queue and self._queue[0][0] <= now:
-                _, _, sock, dest, data = heapq.heappop(self._queue)
+                _, n, sock, dest, data = heapq.heappop(self._queue)
+                if self._forged_ms.pop(n, self._newest_real_ms) < self._newest_real_ms:
+                    # A forger slips its copies in between real positions: one still queued when a newer
+                    # real one has gone (this thread was descheduled) is not sent.
+                    self.counts["superseded"] += 1
+                    continue
                 try:
                     sock.sendto(data, dest)
                     self.counts["forwarded"] += 1
