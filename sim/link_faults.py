@@ -322,12 +322,15 @@ def law_rate(rows: list[dict]) -> dict:
 def run_probe(out_dir, *, faults: Faults = Faults(), hostile: tuple[dict, ...] = (), speedup: float = 10.0,
               duration_s: float | None = None, fake_key: str | None = None,
               companion_config: str | None = None, fake_listen_extra: tuple[str, ...] = (),
-              wall_timeout_s: float = 120.0) -> dict:
+              wall_timeout_s: float = 120.0, lockstep: bool = False) -> dict:
     """Fly the fake ArduCopter's maneuvering scenario through a :class:`FaultyProxy` with hostile senders.
 
     ``hostile``: keyword arguments of :class:`HostileSender` (without the port). Returns the fake's
     ground-truth report, the companion's counters (its exit summary), its law rate, what every hostile
-    sender received, and the proxy's counts. Every process is killed if anything goes wrong.
+    sender received, and the proxy's counts. ``lockstep``: the fake waits for the companion's answer to
+    each position (``--lockstep``, :mod:`sim.pacing`), so a busy host does not change the loop flown; on a
+    link that loses or holds back datagrams it waits out a timeout for each unanswered position. Every
+    process is killed if anything goes wrong.
     """
     import csv
     import json
@@ -378,6 +381,8 @@ def run_probe(out_dir, *, faults: Faults = Faults(), hostile: tuple[dict, ...] =
             fake_args += ["--duration", f"{duration_s:g}"]
         if fake_key is not None:
             fake_args += ["--signing-key", fake_key]
+        if lockstep:
+            fake_args += ["--lockstep"]
         for url in fake_listen_extra:
             fake_args += ["--listen", url]
         fake = start("fake", enclose + fake_args)

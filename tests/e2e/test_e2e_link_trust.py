@@ -8,6 +8,11 @@ companion's exit summary; its record replays bit for bit; the engagement converg
 within the bounds of the other ArduCopter end-to-end tests; with signing on both links it converges, and
 with the wrong key the companion sends no setpoint. The runs over more seeds are in
 benchmarks/link_probes.py.
+
+The runs on a link that loses nothing hold the fake in lockstep with the companion (``--lockstep``:
+simulated time waits for the setpoint answering each position), so a busy host does not change the loop
+flown. A lossy or reordering link cannot be flown so (each position left unanswered would cost a lockstep
+timeout): those runs are free-running at 10x, held to bounds with a margin over their measured spread.
 """
 
 from __future__ import annotations
@@ -62,7 +67,7 @@ def test_impostors_and_garbage_get_nothing_and_do_not_disturb_the_engagement(tmp
     hostile = ({"kind": "autopilot", "offset_m": 283.0, "rate_hz": 100.0},
                {"kind": "target", "system_id": 2, "offset_m": 500.0, "rate_hz": 50.0},
                {"kind": "garbage", "rate_hz": 500.0})
-    r = run_probe(tmp_path, hostile=hostile, duration_s=DURATION_S)
+    r = run_probe(tmp_path, hostile=hostile, duration_s=DURATION_S, lockstep=True)
     for h in r["hostile"]:
         assert h["sent"] > 100, h
         assert h["received"] == {}, h  # not one frame: setpoints go only to the pinned autopilot
@@ -75,7 +80,8 @@ def test_impostors_and_garbage_get_nothing_and_do_not_disturb_the_engagement(tmp
 
 
 def test_forged_jumps_and_a_position_flood_are_rejected_or_paced(tmp_path):
-    r = run_probe(tmp_path, faults=Faults(jump_m=10_000.0, flood=9, seed=3), duration_s=DURATION_S)
+    r = run_probe(tmp_path, faults=Faults(jump_m=10_000.0, flood=9, seed=3), duration_s=DURATION_S,
+                  lockstep=True)
     assert r["proxy"]["forged"] > 1000
     assert r["counts"]["fix"] > 300, r["counts"]
     assert "implausible vehicle fix rejected" in r["events"]
@@ -96,7 +102,7 @@ def test_a_lossy_or_duplicating_link_still_converges(tmp_path, faults):
 
 
 def test_signing_on_both_links_converges_and_the_wrong_key_sends_nothing(tmp_path):
-    good = run_probe(tmp_path / "good", duration_s=DURATION_S, **_signed(tmp_path, KEY, KEY))
+    good = run_probe(tmp_path / "good", duration_s=DURATION_S, lockstep=True, **_signed(tmp_path, KEY, KEY))
     assert "vehicle link signed, target link signed" in good["events"]
     assert good["counts"]["unsigned"] == good["counts"]["badsig"] == 0
     # The target on a link of its own is stamped against a vehicle clock that arrives through the proxy:
