@@ -543,7 +543,9 @@ class Engagement:
                                               "guidance stopped",))
                 if early and self.engage:
                     self.state = "waiting"
-                    self._t_request = t_s  # retry after retry_s
+                    # The drop is the vehicle ending its initialisation: the mode is accepted for good
+                    # now, so ask again at once (a refusal or a silence after that still waits retry_s).
+                    self._t_request = t_s - self.retry_s
                     after = t_s - self._t_engaged
                     return Decision(messages=(f"{self.label} dropped to {other} {after:.1f} s after our "
                                               "request (vehicle still initialising?): requesting it again",))

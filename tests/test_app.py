@@ -59,7 +59,9 @@ def test_that_an_early_drop_after_our_request_is_the_startup_trap_and_is_request
     d = e.on_mode(False, 3.0, mode_name="STABILIZE")  # ArduCopter drops GUIDED when its EKF is ready
     assert not e.commanding and e.state == "waiting"
     assert "again" in d.messages[0]
-    assert not e.decide(3.5, True).request_mode
+    assert e.decide(3.0, True).request_mode  # at once: the drop says the initialisation is over
+    e.on_ack(True, 3.0)
+    assert not e.decide(3.5, True).request_mode  # then once per retry_s until HEARTBEAT shows it
     assert e.decide(4.1, True).request_mode
 
 
