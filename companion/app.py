@@ -175,6 +175,12 @@ class VehicleConfig:
     roll_limit_deg: float = 65.0
     turn_coordination: float = 1.0
     accel_feedforward: bool = True
+    # Speed keeping in the acceleration feed-forward (velocity encodings): along the course
+    # speed_gain_per_s x (speed_m_s - measured speed), within what speed_accel_m_s2 leaves beside a_P
+    # (|a_P, along| <= speed_accel_m_s2); 0: the vehicle's velocity loop alone keeps the speed.
+    speed_accel_m_s2: float = 0.0
+    speed_gain_per_s: float = 2.0
+    speed_jerk_m_s3: float = 0.0  # > 0: the feed-forward eases off as a vehicle of that jerk limit must
     # A vehicle fix is implausible (rejected, counted) if it is farther from the last accepted one than
     # plausible_speed_m_s x dt + plausible_margin_m, or reports a faster speed; 0: 3 x speed_m_s.
     plausible_speed_m_s: float = 0.0
@@ -316,6 +322,12 @@ def _parse_vehicle(t: Table) -> VehicleConfig:
         roll_limit_deg=t.number("roll_limit_deg", d.roll_limit_deg, positive=True, maximum=89.0, unit="deg"),
         turn_coordination=t.number("turn_coordination", d.turn_coordination, positive=True, maximum=1.0),
         accel_feedforward=t.boolean("accel_feedforward", d.accel_feedforward),
+        speed_accel_m_s2=t.number("speed_accel_m_s2", d.speed_accel_m_s2, minimum=0.0,
+                                  maximum=MAX_LATERAL_ACCEL_M_S2, unit="m/s^2"),
+        speed_gain_per_s=t.number("speed_gain_per_s", d.speed_gain_per_s, positive=True, maximum=20.0,
+                                  unit="1/s"),
+        speed_jerk_m_s3=t.number("speed_jerk_m_s3", d.speed_jerk_m_s3, minimum=0.0, maximum=1000.0,
+                                 unit="m/s^3"),
         plausible_speed_m_s=t.number("plausible_speed_m_s", d.plausible_speed_m_s, minimum=0.0),
         plausible_margin_m=t.number("plausible_margin_m", d.plausible_margin_m, minimum=0.0),
     )
@@ -721,6 +733,25 @@ class CourseCommand:
         if abs(lead) > self.max_lead_rad:
             self.course_rad = wrap_angle(measured_rad + math.copysign(self.max_lead_rad, lead))
         return self.course_rad
+
+
+def along_course_accel(vehicle: VehicleConfig, lateral_accel_m_s2: float, speed_m_s: float) -> float:
+    """The along-course acceleration that brings the measured speed to ``speed_m_s`` (m/s^2).
+
+    A velocity loop alone closes a speed error at its own time constant (1.5 s on ArduCopter from a
+    hover: 8 m/s is reached about 5 s after engaging); fed forward, the speed error is closed at
+    ``speed_gain_per_s`` with what the acceleration budget ``speed_accel_m_s2`` leaves beside the
+    law's ``a_P``, so the turn keeps priority.
+    """
+    if vehicle.speed_accel_m_s2 <= 0.0:
+        return 0.0
+    room = math.sqrt(max(0.0, vehicle.speed_accel_m_s2 ** 2 - lateral_accel_m_s2 ** 2))
+    error = vehicle.speed_m_s - speed_m_s
+    want = vehicle.speed_gain_per_s * error
+    if vehicle.speed_jerk_m_s3 > 0.0:
+        # No faster than a jerk-limited vehicle can take back before the speed is reached: a <= sqrt(2 J e).
+        want = math.copysign(min(abs(want), math.sqrt(2.0 * vehicle.speed_jerk_m_s3 * abs(error))), error)
+    return max(-room, min(room, want))
 
 
 def _climb_rate(vehicle: VehicleConfig, altitude_ref_m: float | None, altitude_m: float) -> float:
@@ -1227,6 +1258,7 @@ class Companion:
             climb_rate_m_s=_climb_rate(v, self.altitude_ref_m, fix.relative_alt_m),
             heading_ned_rad=fix.heading_ned_rad if fix.heading_ned_rad is not None
             else units.guidance_heading_to_ned(course),
+            along_accel_m_s2=along_course_accel(v, a_p, ground_speed) if self._commands_speed else 0.0,
         )
         for message in self.profile.encode(sp, v.control_mode, *self.vehicle_ids):
             self._send(message)

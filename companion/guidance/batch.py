@@ -146,6 +146,12 @@ class BatchEnclosingLaw:
     """
 
     def __init__(self, params: LawParams, n: int) -> None:
+        if params.entry_turn != "law":
+            raise ValueError(f"the batch law sizes the entry turn by the law; entry_turn = "
+                             f"{params.entry_turn!r} runs through the scalar simulator")
+        if params.entry_handover_w != "hold":
+            raise ValueError(f"the batch law holds w at the entry's hand-over; entry_handover_w = "
+                             f"{params.entry_handover_w!r} runs through the scalar simulator")
         if params.riccati != "closed_form":
             raise ValueError(
                 f"the batch enclosing law vectorises only the closed-form Riccati solution; got "

@@ -76,7 +76,8 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["turn_sense", "hold_accel", "turn_accel", "blend", "SCALAR", "ARRAY"]
+__all__ = ["turn_sense", "hold_accel", "turn_accel", "blend", "approach_range_rate", "approach_demand",
+           "approach_accel", "SCALAR", "ARRAY"]
 
 
 class _Scalar:
@@ -102,6 +103,8 @@ class _Scalar:
     def maximum(a: float, b: float) -> float:
         return a if a > b else b
 
+    sqrt = staticmethod(math.sqrt)
+
 
 class _Array:
     """The same operations on numpy arrays, element by element."""
@@ -118,6 +121,7 @@ class _Array:
 
     minimum = staticmethod(np.minimum)
     maximum = staticmethod(np.maximum)
+    sqrt = staticmethod(np.sqrt)
 
 
 SCALAR = _Scalar()
@@ -155,3 +159,34 @@ def blend(start: Any, law: Any, elapsed_s: Any, duration_s: float, ops: Any) -> 
     """``start + lambda (law - start)`` with ``lambda = min(1, elapsed / duration)``; also lambda."""
     lam = ops.minimum(elapsed_s / duration_s, 1.0) if duration_s > 0.0 else elapsed_s * 0.0 + 1.0
     return start + lam * (law - start), lam
+
+
+def approach_range_rate(rho_m: Any, braking_m_s2: float, gain_per_s: float, ops: Any) -> Any:
+    """Range-rate reference of the approach: ``-(sqrt(2 b rho + (b/k)^2) - b/k)`` for ``rho > 0``, else 0.
+
+    Far out it is the minimum-time braking curve ``-sqrt(2 b rho)`` of a range deceleration ``b``; near
+    the circle it becomes ``-k rho`` (``k = gain_per_s / 4``, the slope that a range-acceleration loop
+    of gain ``gain_per_s`` follows critically damped), so the pursuer arrives on the circle with the
+    range rate going to zero instead of on a linear loop's exponential tail from far out.
+    """
+    slope = gain_per_s / 4.0
+    knee = braking_m_s2 / slope
+    ahead = ops.maximum(rho_m, 0.0)
+    return -(ops.sqrt(2.0 * braking_m_s2 * ahead + knee * knee) - knee)
+
+
+def approach_demand(rho_m: Any, rhodot_m_s: Any, range_m: Any, thetadot: Any, abs_sin: Any,
+                    braking_m_s2: float, gain_per_s: float, ops: Any) -> Any:
+    """Turn-out demand (m/s^2, positive turns away from the target) that tracks
+    :func:`approach_range_rate`: the range acceleration ``gain (ref - rhodot)`` less the ``r thetadot^2``
+    the LOS rotation already gives, over the input's share ``|sin sigma_P|`` of [eddot]."""
+    ref = approach_range_rate(rho_m, braking_m_s2, gain_per_s, ops)
+    wanted = gain_per_s * (ref - rhodot_m_s) - range_m * thetadot * thetadot
+    return wanted / abs_sin
+
+
+def approach_accel(sense: Any, demand: Any, limit: float, ops: Any) -> Any:
+    """``sense`` times the signed demand, clipped to ``+-limit``. The demand is the whole command's share
+    of the range acceleration (no pure-pursuit term under it), and unlike :func:`turn_accel` it may turn
+    back in when the pursuer is short of the circle."""
+    return ops.clip(sense * demand, limit)

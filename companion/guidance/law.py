@@ -50,7 +50,15 @@ import math
 from dataclasses import dataclass, fields
 from typing import Literal, NamedTuple
 
-from companion.guidance.entry import SCALAR, blend, hold_accel, turn_accel, turn_sense
+from companion.guidance.entry import (
+    SCALAR,
+    approach_accel,
+    approach_demand,
+    blend,
+    hold_accel,
+    turn_accel,
+    turn_sense,
+)
 from companion.guidance.kinematics import RelativeState
 from companion.guidance.reference import ReferenceSample
 from companion.guidance.riccati import BACKENDS, RiccatiError
@@ -103,6 +111,29 @@ class LawParams:
         ``k`` of the look-angle hold ``v_P (thetadot - k sin(sigma_P) cos(sigma_P))``, >= 0 (1/s).
     entry_blend_s : float
         Duration of the blend from the last entry command to the law's, >= 0 (0: no blend).
+    entry_handover_w : {"hold", "curvature"}
+        The twisting integral ``w`` at hand-over: ``"hold"`` (default) resumes it from its held value;
+        ``"curvature"`` (``curvature = "unknown"`` only) starts it at the equilibrium the circle needs,
+        ``w = -l2 (r_d thetadot^2 - r_d'')`` with the circle's LOS rate ``v_P / r_d`` (the ``g`` of
+        rmk:gxhx, which the super-twisting term would otherwise learn at ``alpha2``: seconds with
+        tuned gains); ``w`` then adapts as always. The scalar law only.
+    entry_turn : {"law", "approach"}
+        What sizes the entry turn. ``"law"`` (default): the turn starts when the law first asks for
+        one and is as hard as it asks (its linear range loop, slow far out at small ``|sin sigma_P|``).
+        ``"approach"``: the turn tracks the range-rate reference of
+        :func:`companion.guidance.entry.approach_range_rate` (braking at ``entry_approach_braking``
+        of the entry bound far out, ``-entry_approach_gain_per_s / 4 rho`` near the circle), acting
+        on the range rate predicted ``entry_approach_lead_s`` ahead, may turn back in, and the phase hands
+        over once ``|sin sigma_P|`` is usable and ``rho <= entry_handover_m`` (or the range opens).
+        The scalar law only.
+    entry_approach_gain_per_s : float
+        Gain of the approach's range-acceleration loop, > 0 (1/s).
+    entry_approach_braking : float
+        Range deceleration of the approach's braking curve as a fraction of the entry bound, in (0, 1].
+    entry_approach_lead_s : float
+        The approach acts on the range rate predicted this far ahead from the last command, >= 0 (s).
+    entry_handover_m : float
+        Range error below which the approach hands over to the law, > 0 (m).
     """
 
     q1: float = 1e8
@@ -126,6 +157,12 @@ class LawParams:
     entry_accel_fraction: float = 0.5
     entry_look_gain_per_s: float = 1.0
     entry_blend_s: float = 0.5
+    entry_handover_w: Literal["hold", "curvature"] = "hold"
+    entry_turn: Literal["law", "approach"] = "law"
+    entry_approach_gain_per_s: float = 2.0
+    entry_approach_braking: float = 0.5
+    entry_approach_lead_s: float = 0.5
+    entry_handover_m: float = 1.0
 
     def __post_init__(self) -> None:
         for f in fields(self):
@@ -153,6 +190,15 @@ class LawParams:
             (0.0 < self.entry_accel_fraction <= 1.0, "entry_accel_fraction must be in (0, 1]"),
             (self.entry_look_gain_per_s >= 0.0, "entry_look_gain_per_s must be >= 0"),
             (self.entry_blend_s >= 0.0, "entry_blend_s must be >= 0"),
+            (self.entry_handover_w in ("hold", "curvature"),
+             "entry_handover_w must be 'hold' or 'curvature'"),
+            (self.entry_handover_w == "hold" or self.curvature == "unknown",
+             "entry_handover_w = 'curvature' needs curvature = 'unknown'"),
+            (self.entry_turn in ("law", "approach"), "entry_turn must be 'law' or 'approach'"),
+            (self.entry_approach_gain_per_s > 0.0, "entry_approach_gain_per_s must be > 0"),
+            (self.entry_handover_m > 0.0, "entry_handover_m must be > 0"),
+            (0.0 < self.entry_approach_braking <= 1.0, "entry_approach_braking must be in (0, 1]"),
+            (self.entry_approach_lead_s >= 0.0, "entry_approach_lead_s must be >= 0"),
         ]
         for ok, message in checks:
             if not ok:
@@ -310,8 +356,13 @@ class EnclosingLaw:
 
         entry = False
         if p.entry_mode == "hysteresis":
+            was_in_entry = self._in_entry
             a_p, saturated, entry = self._entry(dt_s, rel, total * s * cos_true, s_true, s, cos_true,
-                                                a_p, saturated)
+                                                a_p, saturated, rho, rhodot)
+            if was_in_entry and not self._in_entry and p.entry_handover_w == "curvature":
+                # On the circle the LOS turns at about v_P / r_d (a target slower than the pursuer).
+                circle_rate = rel.pursuer_speed_m_s / ref.r_d_m
+                self._w = -p.l2 * (ref.r_d_m * circle_rate * circle_rate - ref.r_d_ddot_m_s2)
         if not rel.course_valid:
             entry = True
         self._last_a, self._has_last = a_p, True
@@ -322,7 +373,8 @@ class EnclosingLaw:
         )
 
     def _entry(self, dt_s: float, rel: RelativeState, wish: float, s_true: float, s_clamped: float,
-               cos_true: float, a_law: float, law_saturated: bool) -> tuple[float, bool, bool]:
+               cos_true: float, a_law: float, law_saturated: bool, rho: float = 0.0,
+               rhodot: float = 0.0) -> tuple[float, bool, bool]:
         """The entry phase of :mod:`companion.guidance.entry`: (command, at the limit, entry flag).
 
         ``wish`` is ``a_law s cos(sigma_P)`` with the unsaturated law command: > 0 iff a turn away
@@ -331,8 +383,10 @@ class EnclosingLaw:
         p = self.params
         limit = p.a_max_m_s2
         abs_s = abs(s_true)
+        approach = p.entry_turn == "approach"
         if self._in_entry:
-            if abs_s > p.entry_exit_abs_sin and rel.course_valid:
+            arrived = not approach or rho <= p.entry_handover_m or (self._turn != 0.0 and rhodot >= 0.0)
+            if abs_s > p.entry_exit_abs_sin and rel.course_valid and arrived:
                 self._in_entry = False
                 self._blend = (self._last_a, 0.0)
         elif abs_s < p.entry_enter_abs_sin:
@@ -340,9 +394,21 @@ class EnclosingLaw:
         if self._in_entry:
             bound = p.entry_accel_fraction * limit
             thetadot = rel.los_rate_rad_s
-            if self._turn == 0.0 and wish > 0.0:
+            if approach:
+                # The range rate the commands already sent will give once the vehicle has flown them
+                # (lag, delay, jerk limit): without the lead the approach over-brakes.
+                rhodot_ahead = rhodot + p.entry_approach_lead_s * (
+                    rel.range_m * thetadot * thetadot + s_true * self._last_a)
+                demand = approach_demand(rho, rhodot_ahead, rel.range_m, thetadot, abs(s_clamped),
+                                         p.entry_approach_braking * bound, p.entry_approach_gain_per_s,
+                                         SCALAR)
+                if self._turn == 0.0 and demand > 0.0:
+                    self._turn = turn_sense(thetadot, s_true, cos_true, SCALAR)
+            if self._turn == 0.0 and wish > 0.0 and not approach:
                 self._turn = turn_sense(thetadot, s_true, cos_true, SCALAR)
-            if self._turn != 0.0:
+            if self._turn != 0.0 and approach:
+                a_p = approach_accel(self._turn, demand, bound, SCALAR)
+            elif self._turn != 0.0:
                 demand = wish / abs(s_clamped * cos_true)
                 a_p = turn_accel(self._turn, demand, rel.pursuer_speed_m_s, thetadot, bound, SCALAR)
             else:

@@ -124,6 +124,9 @@ class GuidanceSetpoint(NamedTuple):
     lateral_accel_m_s2           m/s^2   a_P, positive turns left (CCW)
     climb_rate_m_s               m/s     vertical speed wanted, positive up (altitude hold)
     heading_ned_rad              rad     vehicle yaw (NED), for encodings that carry a yaw
+    along_accel_m_s2             m/s^2   acceleration along the commanded course (speed keeping),
+                                         added to the acceleration feed-forward of the velocity
+                                         encodings; 0 leaves the speed to the vehicle's velocity loop
     ===========================  ======  ===========================================================
     """
 
@@ -134,6 +137,7 @@ class GuidanceSetpoint(NamedTuple):
     lateral_accel_m_s2: float
     climb_rate_m_s: float = 0.0
     heading_ned_rad: float = 0.0
+    along_accel_m_s2: float = 0.0
 
 
 def coordinated_turn_roll_ned_rad(lateral_accel_m_s2: float, speed_m_s: float) -> float:
@@ -223,10 +227,13 @@ def _check_control_mode(control_mode: str) -> None:
 
 
 def _velocity_accel_ned(sp: GuidanceSetpoint) -> tuple[float, float, float, float]:
-    """Velocity along the commanded course and a_P along its left normal, both (north, east)."""
-    vx, vy = sp.speed_m_s * math.cos(sp.course_rad), sp.speed_m_s * math.sin(sp.course_rad)
+    """Velocity along the commanded course; a_P along its left normal plus the along-course
+    acceleration, both (north, east)."""
+    c, s = math.cos(sp.course_rad), math.sin(sp.course_rad)
+    vx, vy = sp.speed_m_s * c, sp.speed_m_s * s
     # Left normal of the course in the guidance frame: (-sin, cos); a_P > 0 points left.
-    ax, ay = -sp.lateral_accel_m_s2 * math.sin(sp.course_rad), sp.lateral_accel_m_s2 * math.cos(sp.course_rad)
+    ax = -sp.lateral_accel_m_s2 * s + sp.along_accel_m_s2 * c
+    ay = sp.lateral_accel_m_s2 * c + sp.along_accel_m_s2 * s
     vn, ve = units.guidance_vector_to_ned(vx, vy)
     an, ae = units.guidance_vector_to_ned(ax, ay)
     return vn, ve, an, ae
