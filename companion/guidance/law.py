@@ -120,7 +120,8 @@ class LawParams:
     entry_turn : {"law", "approach"}
         What sizes the entry turn. ``"law"`` (default): the turn starts when the law first asks for
         one and is as hard as it asks (its linear range loop, slow far out at small ``|sin sigma_P|``).
-        ``"approach"``: the turn tracks the range-rate reference of
+        ``"approach"``: while the pursuer closes (``cos sigma_P > 0``; flying away the law's rule
+        turns it) the turn tracks the range-rate reference of
         :func:`companion.guidance.entry.approach_range_rate` (braking at ``entry_approach_braking``
         of the entry bound far out, ``-entry_approach_gain_per_s / 4 rho`` near the circle), acting
         on the range rate predicted ``entry_approach_lead_s`` ahead, may turn back in, and the phase hands
@@ -383,7 +384,8 @@ class EnclosingLaw:
         p = self.params
         limit = p.a_max_m_s2
         abs_s = abs(s_true)
-        approach = p.entry_turn == "approach"
+        # The approach brakes a closing pursuer; flying away (cos sigma_P < 0) the law's rule turns it.
+        approach = p.entry_turn == "approach" and cos_true > 0.0
         if self._in_entry:
             arrived = not approach or rho <= p.entry_handover_m or (self._turn != 0.0 and rhodot >= 0.0)
             if abs_s > p.entry_exit_abs_sin and rel.course_valid and arrived:
