@@ -61,11 +61,23 @@ def test_that_the_approach_hands_over_near_the_circle_with_w_at_the_circles_curv
     frozen = np.flatnonzero(entry & (w != 0.0))
     assert frozen.size > 0
     first = int(frozen[0])
-    # The hand-over step set w to -l2 v_P^2 / r_d (r_d constant): 8 m/s on 35 m.
-    assert w[first] == pytest.approx(-APPROACH.l2 * 8.0 ** 2 / 35.0, rel=0.05)
+    # The hand-over step set w to -l2 r_d thetadot^2 (r_d constant) with the LOS rate it measured (noisy
+    # telemetry: the true rate within a tenth), which on the circle is about v_P / r_d.
+    r_d, rate = res.series["r_d"][first], res.series["los_rate"][first]
+    assert w[first] == pytest.approx(-APPROACH.l2 * r_d * rate ** 2, rel=0.2)
+    assert w[first] == pytest.approx(-APPROACH.l2 * 8.0 ** 2 / 35.0, rel=0.3)
     # ... near the circle, not from far out as the law's own entry does.
     assert abs(res.rho[first]) <= APPROACH.entry_handover_m + 0.5
     assert np.all(w[:first] == 0.0)
+
+
+def test_that_the_approach_takes_a_first_step_inside_the_band_and_the_laws_entry_does_not(case_path):
+    # sigma_P(0) = 12 deg: |sin| = 0.21, between the thresholds (0.1, 0.3).
+    base = _copter_case(load_case(case_path(4)), 12.0, APPROACH, duration_s=2.0)
+    assert 0.1 < abs(math.sin(simulate(base).sigma[0])) < 0.3
+    assert simulate(base).series["entry"][0]
+    law = simulate(dataclasses.replace(base, law=COPTER))
+    assert not law.series["entry"][0]
 
 
 def test_that_the_batch_law_refuses_the_scalar_only_options():

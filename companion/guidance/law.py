@@ -114,9 +114,10 @@ class LawParams:
     entry_handover_w : {"hold", "curvature"}
         The twisting integral ``w`` at hand-over: ``"hold"`` (default) resumes it from its held value;
         ``"curvature"`` (``curvature = "unknown"`` only) starts it at the equilibrium the circle needs,
-        ``w = -l2 (r_d thetadot^2 - r_d'')`` with the circle's LOS rate ``v_P / r_d`` (the ``g`` of
-        rmk:gxhx, which the super-twisting term would otherwise learn at ``alpha2``: seconds with
-        tuned gains); ``w`` then adapts as always. The scalar law only.
+        ``w = -l2 (r_d thetadot^2 - r_d'')`` with the measured LOS rate (the ``g`` of rmk:gxhx,
+        which the super-twisting term would otherwise learn at ``alpha2``: seconds with tuned gains);
+        ``w`` then adapts as always. Meant for the approach, which hands over on the circle, where
+        the LOS rate is the circle's. The scalar law only.
     entry_turn : {"law", "approach"}
         What sizes the entry turn. ``"law"`` (default): the turn starts when the law first asks for
         one and is as hard as it asks (its linear range loop, slow far out at small ``|sin sigma_P|``).
@@ -124,7 +125,8 @@ class LawParams:
         turns it) the turn tracks the range-rate reference of
         :func:`companion.guidance.entry.approach_range_rate` (braking at ``entry_approach_braking``
         of the entry bound far out, ``-entry_approach_gain_per_s / 4 rho`` near the circle), acting
-        on the range rate predicted ``entry_approach_lead_s`` ahead, may turn back in, and the phase hands
+        on the range rate predicted ``entry_approach_lead_s`` ahead, may turn back in (it also takes a
+        first step with ``|sin sigma_P|`` inside the hysteresis band), and the phase hands
         over once ``|sin sigma_P|`` is usable and ``rho <= entry_handover_m`` (or the range opens).
         The scalar law only.
     entry_approach_gain_per_s : float
@@ -361,9 +363,7 @@ class EnclosingLaw:
             a_p, saturated, entry = self._entry(dt_s, rel, total * s * cos_true, s_true, s, cos_true,
                                                 a_p, saturated, rho, rhodot)
             if was_in_entry and not self._in_entry and p.entry_handover_w == "curvature":
-                # On the circle the LOS turns at about v_P / r_d (a target slower than the pursuer).
-                circle_rate = rel.pursuer_speed_m_s / ref.r_d_m
-                self._w = -p.l2 * (ref.r_d_m * circle_rate * circle_rate - ref.r_d_ddot_m_s2)
+                self._w = -p.l2 * (ref.r_d_m * a - ref.r_d_ddot_m_s2)
         if not rel.course_valid:
             entry = True
         self._last_a, self._has_last = a_p, True
@@ -391,7 +391,9 @@ class EnclosingLaw:
             if abs_s > p.entry_exit_abs_sin and rel.course_valid and arrived:
                 self._in_entry = False
                 self._blend = (self._last_a, 0.0)
-        elif abs_s < p.entry_enter_abs_sin:
+        elif abs_s < p.entry_enter_abs_sin or (approach and not self._has_last
+                                                and abs_s < p.entry_exit_abs_sin):
+            # The approach also takes a first step inside the band (closing, nothing flown yet).
             self._in_entry, self._turn, self._blend = True, 0.0, None
         if self._in_entry:
             bound = p.entry_accel_fraction * limit
