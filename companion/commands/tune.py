@@ -51,7 +51,28 @@ def register(sub) -> None:
         else:
             goals.add_argument(_flag(f.name), dest=f.name, type=float, metavar="X",
                                help=f"default {f.default}")
+    p.add_argument("--entry", action="append", default=[], metavar="KEY=VALUE",
+                   help="an entry-phase key of [law] (entry_turn=approach, entry_accel_fraction=1, ...): "
+                        "the entry is chosen, not designed, so it is set as given (repeatable)")
     p.set_defaults(func=run)
+
+
+def entry_options(items: list[str]) -> dict[str, Any]:
+    """``--entry KEY=VALUE`` options as LawParams fields (numbers where they parse, else text)."""
+    from companion.commands import UserError
+
+    names = {f.name for f in dataclasses.fields(LawParams) if f.name.startswith("entry_")}
+    out: dict[str, Any] = {}
+    for item in items:
+        key, sep, text = item.partition("=")
+        key = key.strip()
+        if not sep or key not in names:
+            raise UserError(f"--entry {item}: expected KEY=VALUE with KEY one of {', '.join(sorted(names))}")
+        try:
+            out[key] = float(text)
+        except ValueError:
+            out[key] = text.strip()
+    return out
 
 
 def _from_toml(path: str) -> dict[str, Any]:
@@ -170,8 +191,11 @@ def run(args) -> int:
     from companion.commands import UserError
 
     vehicle, goals = inputs(args)
+    entry = entry_options(getattr(args, "entry", None) or [])
     try:
         d = design(vehicle, goals)
+        if entry:
+            d = dataclasses.replace(d, law=dataclasses.replace(d.law, **entry))
     except (DesignError, ValueError) as exc:
         raise UserError(str(exc)) from None
     raw = list(getattr(args, "raw_argv", None) or sys.argv[1:])
