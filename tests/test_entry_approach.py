@@ -71,13 +71,16 @@ def test_that_the_approach_hands_over_near_the_circle_with_w_at_the_circles_curv
     assert np.all(w[:first] == 0.0)
 
 
-def test_that_the_approach_takes_a_first_step_inside_the_band_and_the_laws_entry_does_not(case_path):
-    # sigma_P(0) = 12 deg: |sin| = 0.21, between the thresholds (0.1, 0.3).
-    base = _copter_case(load_case(case_path(4)), 12.0, APPROACH, duration_s=2.0)
-    assert 0.1 < abs(math.sin(simulate(base).sigma[0])) < 0.3
-    assert simulate(base).series["entry"][0]
+@pytest.mark.parametrize("offset_deg", [12.0, 45.0, -60.0])
+def test_that_the_approach_takes_a_first_step_that_closes_from_far_out_at_any_look_angle(case_path,
+                                                                                         offset_deg):
+    base = _copter_case(load_case(case_path(4)), offset_deg, APPROACH, duration_s=20.0)
+    res = simulate(base)
+    assert abs(math.sin(res.sigma[0])) > APPROACH.entry_enter_abs_sin  # outside the singular band
+    assert res.series["entry"][0]
     law = simulate(dataclasses.replace(base, law=COPTER))
     assert not law.series["entry"][0]
+    assert res.metrics().settle_time_s < law.metrics().settle_time_s
 
 
 def test_that_the_batch_law_refuses_the_scalar_only_options():

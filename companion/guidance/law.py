@@ -126,7 +126,7 @@ class LawParams:
         :func:`companion.guidance.entry.approach_range_rate` (braking at ``entry_approach_braking``
         of the entry bound far out, ``-entry_approach_gain_per_s / 4 rho`` near the circle), acting
         on the range rate predicted ``entry_approach_lead_s`` ahead, may turn back in (it also takes a
-        first step with ``|sin sigma_P|`` inside the hysteresis band), and the phase hands
+        first step that closes from outside ``entry_handover_m``, at any look angle), and the phase hands
         over once ``|sin sigma_P|`` is usable and ``rho <= entry_handover_m`` (or the range opens).
         The scalar law only.
     entry_approach_gain_per_s : float
@@ -392,8 +392,9 @@ class EnclosingLaw:
                 self._in_entry = False
                 self._blend = (self._last_a, 0.0)
         elif abs_s < p.entry_enter_abs_sin or (approach and not self._has_last
-                                                and abs_s < p.entry_exit_abs_sin):
-            # The approach also takes a first step inside the band (closing, nothing flown yet).
+                                                and rho > p.entry_handover_m):
+            # The approach also takes a first step that closes from outside the hand-over range, at any
+            # look angle: the law's loop is as slow from far out at 60 deg as at 6.
             self._in_entry, self._turn, self._blend = True, 0.0, None
         if self._in_entry:
             bound = p.entry_accel_fraction * limit
