@@ -97,7 +97,6 @@ def test_that_parse_law_reads_and_checks_the_approach_keys():
     assert (p.entry_turn, p.entry_handover_w, p.entry_approach_gain_per_s, p.entry_approach_braking,
             p.entry_approach_lead_s, p.entry_handover_m) == ("approach", "curvature", 2.5, 0.4, 0.7, 1.5)
     for bad, message in (({"entry_turn": "fast"}, "entry_turn"),
-                         ({"entry_handover_w": "curvature", "curvature": "known"}, "curvature"),
                          ({"entry_approach_braking": 1.5}, "entry_approach_braking"),
                          ({"entry_approach_gain_per_s": 0.0}, "entry_approach_gain_per_s"),
                          ({"entry_approach_lead_s": -0.1}, "entry_approach_lead_s"),

@@ -113,11 +113,12 @@ class LawParams:
         Duration of the blend from the last entry command to the law's, >= 0 (0: no blend).
     entry_handover_w : {"hold", "curvature"}
         The twisting integral ``w`` at hand-over: ``"hold"`` (default) resumes it from its held value;
-        ``"curvature"`` (``curvature = "unknown"`` only) starts it at the equilibrium the circle needs,
-        ``w = -l2 (r_d thetadot^2 - r_d'')`` with the measured LOS rate (the ``g`` of rmk:gxhx,
-        which the super-twisting term would otherwise learn at ``alpha2``: seconds with tuned gains);
-        ``w`` then adapts as always. Meant for the approach, which hands over on the circle, where
-        the LOS rate is the circle's. The scalar law only.
+        ``"curvature"`` starts it at the equilibrium the circle needs, ``w = -l2 (r_d thetadot^2 -
+        r_d'')`` with the measured LOS rate (the ``g`` of rmk:gxhx, which the super-twisting term
+        would otherwise learn at ``alpha2``: seconds with tuned gains), and with ``curvature =
+        "known"``, where ``g`` is in the model, leaves it held; ``w`` then adapts as always. Meant
+        for the approach, which hands over on the circle, where the LOS rate is the circle's. The
+        scalar law only.
     entry_turn : {"law", "approach"}
         What sizes the entry turn. ``"law"`` (default): the turn starts when the law first asks for
         one and is as hard as it asks (its linear range loop, slow far out at small ``|sin sigma_P|``).
@@ -195,8 +196,6 @@ class LawParams:
             (self.entry_blend_s >= 0.0, "entry_blend_s must be >= 0"),
             (self.entry_handover_w in ("hold", "curvature"),
              "entry_handover_w must be 'hold' or 'curvature'"),
-            (self.entry_handover_w == "hold" or self.curvature == "unknown",
-             "entry_handover_w = 'curvature' needs curvature = 'unknown'"),
             (self.entry_turn in ("law", "approach"), "entry_turn must be 'law' or 'approach'"),
             (self.entry_approach_gain_per_s > 0.0, "entry_approach_gain_per_s must be > 0"),
             (self.entry_handover_m > 0.0, "entry_handover_m must be > 0"),
@@ -362,7 +361,8 @@ class EnclosingLaw:
             was_in_entry = self._in_entry
             a_p, saturated, entry = self._entry(dt_s, rel, total * s * cos_true, s_true, s, cos_true,
                                                 a_p, saturated, rho, rhodot)
-            if was_in_entry and not self._in_entry and p.entry_handover_w == "curvature":
+            if (was_in_entry and not self._in_entry and p.entry_handover_w == "curvature"
+                    and p.curvature == "unknown"):
                 self._w = -p.l2 * (ref.r_d_m * a - ref.r_d_ddot_m_s2)
         if not rel.course_valid:
             entry = True
