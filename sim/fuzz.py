@@ -62,7 +62,9 @@ class SetpointCheck:
     def __init__(self, config: CompanionConfig) -> None:
         v, law = config.vehicle, config.law
         self.speed_max = max(v.speed_m_s, v.min_speed_m_s) * (1 + 1e-6) + 1e-6
-        self.accel_max = law.a_max_m_s2 * (1 + 1e-6) + 1e-6
+        # a_P within the law's limit; with speed keeping, a_P and the along-course part together
+        # within [vehicle] speed_accel_m_s2 (companion.app.along_course_accel).
+        self.accel_max = max(law.a_max_m_s2, v.speed_accel_m_s2) * (1 + 1e-6) + 1e-6
         # The GUIDED_CHANGE_HEADING limit the profile sends (from the roll limit unless configured).
         lateral = getattr(config.make_profile(), "lateral_accel_limit_m_s2", v.lateral_accel_limit_m_s2)
         self.lateral_limit = (lateral if lateral is not None else math.inf) * (1 + 1e-6) + 1e-6
