@@ -25,7 +25,7 @@ import numpy as np
 
 from companion.config import ConfigError, Table
 from companion.guidance.baselines import FeedbackLinearisingParams, VectorFieldParams
-from companion.guidance.law import LawParams
+from companion.guidance.law import CURVATURE_MODES, LawParams
 from companion.guidance.tuning import DesignError, DesignGoals, design_arrays
 
 __all__ = ["TuneConfig", "parse_tune", "design_inputs", "tuned_params"]
@@ -44,7 +44,7 @@ def parse_tune(table: Table) -> TuneConfig:
     for f in dataclasses.fields(DesignGoals):
         default = getattr(defaults, f.name)
         if isinstance(default, str):
-            kwargs[f.name] = table.string(f.name, default, choices=("known", "unknown"))
+            kwargs[f.name] = table.string(f.name, default, choices=CURVATURE_MODES)
         else:
             kwargs[f.name] = table.number(f.name, default)
     turn = table.number("target_turn_rate_max_rad_s", 0.5, minimum=0.0)

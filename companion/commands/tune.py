@@ -22,7 +22,7 @@ from pathlib import Path
 from typing import Any
 
 from companion.config import ConfigError, read_toml
-from companion.guidance.law import LawParams
+from companion.guidance.law import CURVATURE_MODES, LawParams
 from companion.guidance.tuning import Design, DesignError, DesignGoals, VehicleSensing, design
 
 __all__ = ["register", "run", "format_design", "command_line"]
@@ -46,7 +46,7 @@ def register(sub) -> None:
     goals = p.add_argument_group("design goals")
     for f in dataclasses.fields(DesignGoals):
         if isinstance(f.default, str):
-            goals.add_argument(_flag(f.name), dest=f.name, choices=("known", "unknown"),
+            goals.add_argument(_flag(f.name), dest=f.name, choices=CURVATURE_MODES,
                                help=f"default {f.default}")
         else:
             goals.add_argument(_flag(f.name), dest=f.name, type=float, metavar="X",

@@ -197,9 +197,13 @@ class BatchEnclosingLaw:
                 self._decay = (dt_s, math.exp(-p.lam * dt_s))
             self._eta = self._eta * self._decay[1]
         eta = self._eta
+        g = ref.r_d_m * a - ref.r_d_ddot_m_s2
         if p.curvature == "known":
-            c = (ref.r_d_m * a - ref.r_d_ddot_m_s2) / eta
+            c = g / eta
             drift = a * rho + c * eta
+        elif p.curvature == "measured":
+            c = np.zeros(self.n)
+            drift = a * rho + g
         else:
             c = np.zeros(self.n)
             drift = a * rho + 0.0 * eta
@@ -220,10 +224,13 @@ class BatchEnclosingLaw:
         self._started = True
 
         try:
-            k_rho, k_rhodot, k_eta = closed_form_gains_batch(a, s, c, p.lam, p.q1, p.q2, p.r_weight)
+            a_ric = c if p.curvature == "measured" else a  # measured: the double integrator (c = 0)
+            k_rho, k_rhodot, k_eta = closed_form_gains_batch(a_ric, s, c, p.lam, p.q1, p.q2, p.r_weight)
         except RiccatiError as exc:
             raise GuidanceError(f"no Riccati solution in the batch: {exc}") from exc
         a_pn = -(k_rho * rho + k_rhodot * rhodot + k_eta * eta)
+        if p.curvature == "measured":
+            a_pn = a_pn - drift / s
         surface = self._s_surface
         switching = np.copysign(p.alpha1 * np.abs(surface) ** p.beta, surface)
         a_pd = (self._w - switching) / (p.l2 * s)
@@ -233,7 +240,7 @@ class BatchEnclosingLaw:
         a_p = np.minimum(np.maximum(total, -limit), limit)
         entry = np.zeros(self.n, dtype=bool)
         if p.entry_mode == "hysteresis":
-            a_p, saturated, entry = self._entry(dt_s, rel, total * s * cos_true, abs_s, s, a_p, saturated)
+            a_p, saturated, entry = self._entry(dt_s, rel, a_pn * s * cos_true, abs_s, s, a_p, saturated)
         self._last_a, self._has_last = a_p, True
         self._prev = (rho, rhodot, drift, s_true, a_pn, saturated, entry)
         return BatchCommand(a_p, saturated, singular, entry)

@@ -38,7 +38,22 @@ Implementation choices, each one a place where the paper is silent:
   course (``RelativeState.course_valid``), and S and w are frozen then.
 * **Curvature modes** (rmk:gxhx). ``"known"``: ``g = r_d thetadot^2 - r_d''``
   enters A through ``g / eta``. ``"unknown"``: that column is zero and g is left
-  to the super-twisting term as part of the disturbance.
+  to the super-twisting term as part of the disturbance. ``"measured"`` (not in
+  the paper): the known drift of [eddot], ``thetadot^2 rho + g = r thetadot^2
+  - r_d''`` formed from the measured state at every step, is cancelled by the
+  feed-forward ``-(r thetadot^2 - r_d'') / sin(sigma_P)`` added to the nominal
+  input, and the SDRE acts on what is left, the double integrator (A of
+  [augdynamics] with ``thetadot^2`` and ``g / eta`` replaced by 0). The
+  manifold's integrand carries the drift and the feed-forward, so S and w see
+  only the target's maneuver and the error of the cancellation. Why: through
+  ``g / eta`` the SDRE applies ``1 + a / sqrt(a^2 + q1)`` times the turn, which
+  the low weights a slow vehicle needs make about twice it; left to the
+  super-twisting term the turn is learnt at the rate ``alpha2``, which a lag
+  caps (through the limit cycle it causes) far below what the turn's changes
+  need; and with ``thetadot^2`` in A the SDRE loop can be no softer than
+  ``sqrt(a)`` on the circle, its stiffness away from it only ``sqrt(q1)``, so a
+  vehicle whose lag asks for a loop slower than ``v_P / r_d`` gets almost none
+  far out. :attr:`Command.nominal_accel` includes the feed-forward.
 * **Solver failure.** If the Riccati backend fails, the last good gain row is
   held and the command is flagged ``solver_fallback``; a failure before any
   gain exists raises :class:`GuidanceError`.
@@ -55,7 +70,9 @@ from companion.guidance.kinematics import RelativeState
 from companion.guidance.reference import ReferenceSample
 from companion.guidance.riccati import BACKENDS, RiccatiError
 
-__all__ = ["LawParams", "Command", "EnclosingLaw", "GuidanceError"]
+__all__ = ["LawParams", "Command", "EnclosingLaw", "GuidanceError", "CURVATURE_MODES"]
+
+CURVATURE_MODES = ("known", "unknown", "measured")
 
 
 class GuidanceError(ValueError):
@@ -84,8 +101,9 @@ class LawParams:
         Saturation ``|a_P| <= a_max``.
     min_abs_sin_look : float
         Floor on ``|sin(sigma_P)|`` for the gains and ``(L C B)^-1``.
-    curvature : {"known", "unknown"}
-        Whether ``g`` is in A or in the unknown disturbance (rmk:gxhx).
+    curvature : {"known", "unknown", "measured"}
+        Whether ``g`` is in A, in the unknown disturbance (rmk:gxhx), or cancelled by a feed-forward
+        from the measured state (see the module docstring).
     riccati : {"closed_form", "scipy"}
         Riccati backend.
     anti_windup : {"freeze", "none"}
@@ -117,7 +135,7 @@ class LawParams:
     l2: float = 1.0
     a_max_m_s2: float = 10.0 * 9.81
     min_abs_sin_look: float = 0.02
-    curvature: Literal["known", "unknown"] = "known"
+    curvature: Literal["known", "unknown", "measured"] = "known"
     riccati: Literal["closed_form", "scipy"] = "closed_form"
     anti_windup: Literal["freeze", "none"] = "freeze"
     entry_mode: Literal["hysteresis", "off"] = "hysteresis"
@@ -143,7 +161,7 @@ class LawParams:
             (self.l2 != 0, "l2 must be non-zero so that L C B is invertible"),
             (self.a_max_m_s2 > 0, "a_max_m_s2 must be > 0"),
             (0 < self.min_abs_sin_look < 1, "min_abs_sin_look must be in (0, 1)"),
-            (self.curvature in ("known", "unknown"), "curvature must be 'known' or 'unknown'"),
+            (self.curvature in CURVATURE_MODES, "curvature must be 'known', 'unknown' or 'measured'"),
             (self.riccati in BACKENDS, f"riccati must be one of {sorted(BACKENDS)}"),
             (self.anti_windup in ("freeze", "none"), "anti_windup must be 'freeze' or 'none'"),
             (self.entry_mode in ("hysteresis", "off"), "entry_mode must be 'hysteresis' or 'off'"),
@@ -270,8 +288,16 @@ class EnclosingLaw:
                 raise GuidanceError(f"the step dt must be positive and finite, got {dt_s!r} s")
             self._eta *= math.exp(-p.lam * dt_s)
         eta = self._eta
-        c = (ref.r_d_m * a - ref.r_d_ddot_m_s2) / eta if p.curvature == "known" else 0.0
-        drift = a * rho + c * eta
+        g = ref.r_d_m * a - ref.r_d_ddot_m_s2
+        if p.curvature == "known":
+            c = g / eta
+            drift = a * rho + c * eta
+        elif p.curvature == "measured":
+            c = 0.0
+            drift = a * rho + g
+        else:
+            c = 0.0
+            drift = a * rho
 
         if self._started:
             rho0, rhodot0, drift0, s0, a_pn0, saturated0, frozen0 = self._prev
@@ -288,7 +314,7 @@ class EnclosingLaw:
 
         solver_fallback = False
         try:
-            sol = self._solve(a, s, c, p.lam, p.q1, p.q2, p.r_weight)
+            sol = self._solve(0.0 if p.curvature == "measured" else a, s, c, p.lam, p.q1, p.q2, p.r_weight)
             gains = (sol.k_rho, sol.k_rhodot, sol.k_eta)
             self._gains = gains
         except RiccatiError as exc:
@@ -298,6 +324,8 @@ class EnclosingLaw:
             solver_fallback = True
 
         a_pn = -(gains[0] * rho + gains[1] * rhodot + gains[2] * eta)
+        if p.curvature == "measured":
+            a_pn -= drift / s
         surface = self._s_surface
         switching = p.alpha1 * abs(surface) ** p.beta
         if surface < 0:
@@ -310,7 +338,7 @@ class EnclosingLaw:
 
         entry = False
         if p.entry_mode == "hysteresis":
-            a_p, saturated, entry = self._entry(dt_s, rel, total * s * cos_true, s_true, s, cos_true,
+            a_p, saturated, entry = self._entry(dt_s, rel, a_pn * s * cos_true, s_true, s, cos_true,
                                                 a_p, saturated)
         if not rel.course_valid:
             entry = True
@@ -325,8 +353,8 @@ class EnclosingLaw:
                cos_true: float, a_law: float, law_saturated: bool) -> tuple[float, bool, bool]:
         """The entry phase of :mod:`companion.guidance.entry`: (command, at the limit, entry flag).
 
-        ``wish`` is ``a_law s cos(sigma_P)`` with the unsaturated law command: > 0 iff a turn away
-        from the singular look angle serves the law.
+        ``wish`` is ``a_Pn s cos(sigma_P)`` with the nominal command (its measured-turn feed-forward
+        included): > 0 iff a turn away from the singular look angle serves the law.
         """
         p = self.params
         limit = p.a_max_m_s2

@@ -69,7 +69,7 @@ from typing import Any, Literal
 import numpy as np
 
 from companion.guidance.baselines import FeedbackLinearisingParams, VectorFieldParams
-from companion.guidance.law import LawParams
+from companion.guidance.law import CURVATURE_MODES, LawParams
 from companion.guidance.twisting_design import (
     certified_bound,
     disturbance_rate_bound,
@@ -159,7 +159,7 @@ class DesignGoals:
     noise_fraction: float = 0.25
     chatter_fraction: float = 0.1
     sta_margin: float = 2.0
-    curvature: Literal["known", "unknown"] = "unknown"
+    curvature: Literal["known", "unknown", "measured"] = "unknown"
     heading_gain_max_rad_s: float = 10.0
     turn_build_s: float = 10.0
 
@@ -171,7 +171,7 @@ class DesignGoals:
             (self.bandwidth_max_rad_s > BANDWIDTH_MIN, f"bandwidth_max_rad_s must exceed {BANDWIDTH_MIN}"),
             (self.noise_fraction > 0.0 and self.chatter_fraction > 0.0, "noise fractions must be > 0"),
             (self.sta_margin > 1.0, "sta_margin must be > 1 (Levant: alpha2 > C)"),
-            (self.curvature in ("known", "unknown"), "curvature must be 'known' or 'unknown'"),
+            (self.curvature in CURVATURE_MODES, "curvature must be 'known', 'unknown' or 'measured'"),
             (self.heading_gain_max_rad_s > 0.0, "heading_gain_max_rad_s must be > 0"),
         ]
         for ok, message in checks:
@@ -268,6 +268,17 @@ def _largest(ok, lo: Any, hi: Any) -> tuple[np.ndarray, np.ndarray]:
     return np.where(top, np.exp(hi_log), np.exp(a)), top
 
 
+def plant_drift(a: Any, curvature: str) -> Any:
+    """``(a_plant, a_sdc)``: the range loop ``rho'' = -a_plant rho + u`` and the SDC drift of the gains.
+
+    Without a feed-forward: the circle's linearisation (``r thetadot^2`` falls as r grows), ``a``, and
+    the SDRE's ``thetadot^2`` of [augdynamics], ``a``. With the measured-drift feed-forward
+    (``curvature = "measured"``) the law cancels ``r thetadot^2 - r_d''`` and the SDRE acts on the
+    double integrator: 0 and 0, the loop of the feedback-linearising baseline.
+    """
+    return (0.0 * a, 0.0 * a) if curvature == "measured" else (a, a)
+
+
 def _range_gains(w: Any, zeta: Any, a: Any, gain: Any) -> tuple[Any, Any]:
     """The law's ``(k_rho, k_rhodot)`` that give ``s^2 + 2 zeta w s + w^2`` on the plant ``s^2 + a``."""
     return (w * w - a) / gain, 2.0 * zeta * w / gain
@@ -278,7 +289,8 @@ def _slowest_decay(w: Any, zeta: Any) -> Any:
     return w * np.where(zeta >= 1.0, zeta - np.sqrt(np.maximum(zeta * zeta - 1.0, 0.0)), zeta)
 
 
-def _bandwidth(a: Any, v: dict[str, Any], goals: DesignGoals) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _bandwidth(a: Any, v: dict[str, Any], goals: DesignGoals,
+               a_plant: Any = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """``(w, zeta, limited_by)``: of the damping candidates and bandwidths meeting the margins and the
     noise rule, the pair whose slowest ideal pole decays fastest.
 
@@ -287,6 +299,7 @@ def _bandwidth(a: Any, v: dict[str, Any], goals: DesignGoals) -> tuple[np.ndarra
     refined by bisection. Where no candidate is feasible, the one with the largest phase margin is
     kept and reported as such.
     """
+    a_plant = a if a_plant is None else a_plant
     pm_min = math.radians(goals.phase_margin_deg)
     dm_min = goals.delay_margin_factor * v["margin_delay"]
     sigma_r = math.sqrt(2.0) * np.asarray(v["position_noise"], dtype=float)
@@ -295,14 +308,16 @@ def _bandwidth(a: Any, v: dict[str, Any], goals: DesignGoals) -> tuple[np.ndarra
     gain = np.asarray(v["gain"], dtype=float)
     shape = np.shape(a + v["lag"] + v["delay"] + sigma_r + sigma_rdot + noise_max + gain)
     a = np.broadcast_to(a, shape)
+    a_plant = np.broadcast_to(a_plant, shape)
 
     def evaluate(w, zeta):
-        k_rho, k_rhodot = _range_gains(w, zeta, a, gain)
-        _, pm, dm = range_loop_margins(gain * k_rho, gain * k_rhodot, a, v["lag"], v["delay"])
+        k_rho, k_rhodot = _range_gains(w, zeta, a_plant, gain)
+        _, pm, dm = range_loop_margins(gain * k_rho, gain * k_rhodot, a_plant, v["lag"], v["delay"])
         noise = np.hypot(k_rho * sigma_r, k_rhodot * sigma_rdot)
         # q1 = (k_rho - a)^2 - a^2 > 0 needs k_rho > 2 a: the SDRE gain cancels the SDC drift a rho
-        # that the true circle does not have, so its loop is at least (1 + 2 gain) a stiff.
-        stiff = w * w > 1.05 * a * (1.0 + 2.0 * gain)
+        # that the true circle does not have, so its loop is at least (1 + 2 gain) a stiff (none is
+        # needed with the measured-drift feed-forward, a = a_plant = 0).
+        stiff = w * w > 1.05 * (a_plant + 2.0 * gain * a)
         return pm, (pm >= pm_min) & stiff, dm >= dm_min, noise <= noise_max
 
     grid = np.exp(np.linspace(math.log(BANDWIDTH_MIN), math.log(goals.bandwidth_max_rad_s), _GRID))
@@ -364,9 +379,9 @@ def design_arrays(v: dict[str, Any], goals: DesignGoals) -> dict[str, Any]:
     Returns ``q1``, ``q2``, ``alpha1``, ``alpha2`` (with ``R = 1``), ``omega_n``, ``zeta`` (fblin-pd),
     ``heading_gain`` (lyapunov-vf) and the intermediate figures the report prints.
     """
-    a = (v["speed"] / v["r_d"]) ** 2
-    w, zeta, limit = _bandwidth(a, v, goals)
-    k_rho, k_rhodot = _range_gains(w, zeta, a, v["gain"])
+    a_plant, a = plant_drift((v["speed"] / v["r_d"]) ** 2, goals.curvature)
+    w, zeta, limit = _bandwidth(a, v, goals, a_plant)
+    k_rho, k_rhodot = _range_gains(w, zeta, a_plant, v["gain"])
     root = k_rho - a
     q1 = np.maximum(root * root - a * a, 1e-12)
     q2 = np.maximum(k_rhodot * k_rhodot - 2.0 * k_rho, 0.0)
@@ -399,7 +414,7 @@ def design_arrays(v: dict[str, Any], goals: DesignGoals) -> dict[str, Any]:
         # The twisting integral w starts at 0 and must reach the steady turn v^2 / r_d, at the rate alpha2.
         alpha2 = np.maximum(alpha2, (v["speed"] * v["speed"] / v["r_d"]) / goals.turn_build_s)
         certified = np.minimum(certified, certified_bound(alpha1, alpha2))
-    return {"a": a, "bandwidth": w, "limited_by": limit, "q1": q1, "q2": q2, "alpha1": alpha1,
+    return {"a": a, "a_plant": a_plant, "bandwidth": w, "limited_by": limit, "q1": q1, "q2": q2, "alpha1": alpha1,
             "alpha2": alpha2, "bound": bound, "certified": certified, "chatter": alpha1 * np.sqrt(eps),
             "limit_cycle": alpha1 * alpha1 * per_alpha1_sq,
             "omega_n": w_fb / np.sqrt(gain), "zeta": zeta_fb / np.sqrt(gain), "fblin_bandwidth": w_fb,
@@ -468,11 +483,11 @@ def design(vehicle: VehicleSensing, goals: DesignGoals | None = None,
     fblin = FeedbackLinearisingParams(omega_n_rad_s=_round(out["omega_n"]), zeta=_round(out["zeta"]),
                                       a_max_m_s2=limit, min_abs_sin_look=law.min_abs_sin_look)
     vf = VectorFieldParams(heading_gain_rad_s=_round(out["heading_gain"]), a_max_m_s2=limit)
-    a = out["a"]
+    a, a_plant = out["a"], out["a_plant"]
     k_rho = a + math.sqrt(a * a + law.q1)
     k_rhodot = math.sqrt(2.0 * k_rho + law.q2)
     g, tau, delay = vehicle.gain, vehicle.lag_s, vehicle.effective_delay_s
-    wc, pm, dm = (float(x) for x in range_loop_margins(g * k_rho, g * k_rhodot, a, tau, delay))
+    wc, pm, dm = (float(x) for x in range_loop_margins(g * k_rho, g * k_rhodot, a_plant, tau, delay))
     hwc, hpm, _ = (float(x) for x in _heading_margins(g * vf.heading_gain_rad_s, tau, delay))
     noise = math.hypot(k_rho * math.sqrt(2.0) * vehicle.position_noise_m,
                        k_rhodot * math.sqrt(2.0) * vehicle.velocity_noise_m_s)
@@ -480,7 +495,7 @@ def design(vehicle: VehicleSensing, goals: DesignGoals | None = None,
         bandwidth_rad_s=float(out["bandwidth"]), damping=float(out["damping"]),
         limited_by=str(out["limited_by"]), effective_delay_s=float(delay),
         crossover_rad_s=wc, phase_margin_deg=math.degrees(pm), delay_margin_s=dm,
-        poles=tuple(complex(p) for p in range_loop_poles(k_rho, k_rhodot, a, g, tau, delay)),
+        poles=tuple(complex(p) for p in range_loop_poles(k_rho, k_rhodot, a_plant, g, tau, delay)),
         command_noise_m_s2=noise,
         disturbance_rate_bound_m_s3=float(out["bound"]), certified_rate_bound_m_s3=float(out["certified"]),
         sta_chatter_m_s2=float(out["chatter"]), limit_cycle_m_s2=float(out["limit_cycle"]),

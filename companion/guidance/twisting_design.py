@@ -19,7 +19,10 @@ _BISECTIONS = 60
 
 
 def disturbance_rate_bound(v: dict[str, Any], curvature: str) -> Any:
-    """Bound ``C`` on ``|H2'|`` (m/s^3): the target's maneuver, plus the curvature term when unknown."""
+    """Bound ``C`` on ``|H2'|`` (m/s^3): the target's maneuver, plus the curvature term when unknown.
+
+    ``"known"`` and ``"measured"`` leave only the target's maneuver to the super-twisting term.
+    """
     thetadot = (v["speed"] + v["target_speed"]) / v["r_d"]
     bound = v["target_jerk"] + v["target_accel"] * (v["target_turn_rate"] + thetadot)
     if curvature == "unknown":
