@@ -112,6 +112,16 @@ def test_sensing_lag_and_sub_steps_agree_with_the_scalar_simulator():
     assert_agree(cases, lambda case: EnclosingLaw(case.law))
 
 
+def test_the_measured_drift_mode_agrees_with_the_scalar_simulator():
+    cases = [dataclasses.replace(case, law=dataclasses.replace(case.law, curvature="measured"))
+             for case in paper_cases()]
+    assert_agree(cases, lambda case: EnclosingLaw(case.law))
+    lagged = [dataclasses.replace(case, sensing=SensingConfig(telemetry_rate_hz=20.0, delay_s=0.01,
+                                                              response_lag_s=0.05, seed=4),
+                                  sim=make_sim_config(0.001, 0.005, 8.0)) for case in cases]
+    assert_agree(lagged, lambda case: EnclosingLaw(case.law))
+
+
 def test_results_do_not_depend_on_the_number_of_workers():
     cases = paper_cases(3.0)
     one = simulate_batch(cases, workers=1).metrics

@@ -11,7 +11,7 @@ import pytest
 from companion.config import ConfigError, Table, parse_law
 from companion.guidance.kinematics import relative_state_from_polar
 from companion.guidance.law import EnclosingLaw, LawParams
-from companion.guidance.reference import Reference
+from companion.guidance.reference import Reference, SinusoidTerm, SumOfSinusoids
 from companion.metrics import saturated_reversals
 from sim.batch import simulate_batch
 from sim.cases import load_case, make_sim_config
@@ -215,3 +215,26 @@ def test_that_saturated_reversals_counts_sign_changes_between_saturated_samples(
     assert saturated_reversals(t, a, sat) == 5
     assert saturated_reversals(t, a, sat, window_s=0.12) == 2
     assert saturated_reversals(t, np.full(10, 4.0), np.ones(10, dtype=bool)) == 0
+
+
+def test_that_the_entry_decides_from_the_nominal_command_not_the_frozen_twisting_integral(case_path):
+    """A default-sweep engagement (copter at 8.2 m/s, 0.48 s lag, unknown curvature) that, with the
+    decision taken from the whole command, held the course at the target on the frozen ``w`` and ran
+    through the circle to within 0.74 m of it; decided from the nominal command it turns out in time."""
+    case = load_case(case_path(3))
+    engagement = dataclasses.replace(case.engagement, pursuer_speed_m_s=8.1669, target_speed_m_s=0.2426,
+                                     initial_range_m=103.96, initial_los_angle_deg=-35.707,
+                                     pursuer_heading_deg=64.457, target_heading_deg=-158.66)
+    reference = Reference(SumOfSinusoids(36.498, (SinusoidTerm(0.2, -2.7299, 1.8141),)))
+    maneuver = SumOfSinusoids(-0.2746, (SinusoidTerm(0.1 * math.pi, -0.2361, -0.04868),
+                                        SinusoidTerm(0.3 * math.pi, -0.02731, 0.07947)))
+    sensing = SensingConfig(position_noise_m=0.0914, velocity_noise_m_s=0.0644, telemetry_rate_hz=14.39,
+                            delay_s=0.0315, drop_probability=0.0014, response_lag_s=0.4834, seed=4033)
+    law = LawParams(q1=0.03837, q2=0.475, r_weight=1.0, alpha1=1.176, alpha2=0.2305, a_max_m_s2=3.548,
+                    curvature="unknown")
+    sweep_case = dataclasses.replace(case, engagement=engagement, reference=reference, maneuver=maneuver,
+                                     law=law, sensing=sensing, sim=make_sim_config(0.01, 0.05, 40.0))
+    res = simulate(sweep_case)
+    m = res.metrics()
+    assert res.series["entry"].any()  # the phase ran
+    assert m.min_range_m > 25.0 and m.rho_rms_m < 1.0, m

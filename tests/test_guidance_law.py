@@ -128,6 +128,35 @@ def test_that_the_manifold_measures_only_the_disturbance(case_path):
     assert np.max(np.abs(res.S)) < 0.05
 
 
+def test_that_the_measured_drift_mode_leaves_only_the_maneuver_to_the_twisting_term(case_path):
+    """Case 4 (still target): the turn v_P^2 / r_d is the feed-forward's, not w's; case 3: S measures a_T."""
+    case = load_case(case_path(4))
+    unknown = simulate(dataclasses.replace(case, law=dataclasses.replace(case.law, curvature="unknown")),
+                       duration_s=20.0)
+    measured = simulate(dataclasses.replace(case, law=dataclasses.replace(case.law, curvature="measured")),
+                        duration_s=20.0)
+    turn = case.engagement.pursuer_speed_m_s ** 2 / 75.0  # 21.3 m/s^2
+    for res in (unknown, measured):
+        assert abs(res.a_P[-1]) == pytest.approx(turn, rel=0.01)
+        assert np.all(res.a_P == np.clip(res.a_Pn + res.a_Pd, -98.1, 98.1))
+    # Unknown curvature: the twisting integral has learnt the turn; measured: the nominal carries it.
+    assert abs(unknown.w[-1]) == pytest.approx(turn, rel=0.02)
+    assert abs(measured.w[-1]) < 0.01 * turn and abs(measured.a_Pn[-1]) == pytest.approx(turn, rel=0.01)
+    # With a maneuvering target, S' = l2 (sin(sigma) a_Pd + H2) as in fact 3: the drift is modelled.
+    case = load_case(case_path(3))
+    res = simulate(dataclasses.replace(case, law=dataclasses.replace(case.law, curvature="measured")),
+                   duration_s=20.0)
+    theta = np.arctan2(res.target_y - res.pursuer_y, res.target_x - res.pursuer_x)
+    h = -res.a_T * np.sin(res.target_heading - theta)
+    s = np.sin(res.sigma)
+    dt = res.t[1] - res.t[0]
+    free = ~res.saturated[:-1].astype(bool)
+    increments = np.where(free, dt * (0.5 * (s[1:] + s[:-1]) * res.a_Pd[:-1] + 0.5 * (h[1:] + h[:-1])), 0.0)
+    predicted = np.concatenate([[0.0], np.cumsum(increments)])
+    assert np.max(np.abs(res.S - predicted)) < 1e-3
+    assert np.max(np.abs(h)) > 1.0 and np.max(np.abs(res.S[res.t > 2.0])) < 0.05
+
+
 def test_that_freeze_anti_windup_holds_s_and_w_while_saturated(case_path):
     case = load_case(case_path(1))
     frozen = simulate(case, duration_s=3.0)

@@ -218,3 +218,29 @@ def test_the_identified_response_and_a_toml_table_feed_the_design(tmp_path, caps
     expected = design(VehicleSensing(speed_m_s=8.0, a_max_m_s2=4.0, r_d_m=35.0, lag_s=0.42, delay_s=0.08,
                                      gain=0.8), DesignGoals(phase_margin_deg=50.0)).law
     assert law == expected
+
+
+@pytest.mark.parametrize("name", sorted(VEHICLES))
+def test_the_measured_drift_design_gives_both_range_laws_the_same_loop(name):
+    """curvature = "measured": the SDRE acts on the double integrator the feed-forward leaves, the loop
+    of the feedback-linearising baseline, so the same bandwidth search gives both the same poles."""
+    v = VEHICLES[name]
+    goals = DesignGoals(curvature="measured")
+    d = design(v, goals)
+    assert d.law.curvature == "measured"
+    sol = solve_closed_form(0.0, 1.0, 0.0, d.law.lam, d.law.q1, d.law.q2, d.law.r_weight)
+    wn, zeta = d.fblin.omega_n_rad_s, d.fblin.zeta
+    assert sol.k_rho == pytest.approx(wn * wn, rel=2e-3)
+    assert sol.k_rhodot == pytest.approx(2.0 * zeta * wn, rel=2e-3)
+    _, pm, dm = (float(x) for x in range_loop_margins(v.gain * sol.k_rho, v.gain * sol.k_rhodot, 0.0,
+                                                       v.lag_s, v.effective_delay_s))
+    assert math.degrees(pm) >= goals.phase_margin_deg - 0.2
+    assert dm >= goals.delay_margin_factor * v.margin_delay_s
+    assert all(p.real < 0.0 for p in d.report.poles)
+    # Only the target's maneuver is left to the super-twisting term: a smaller bound than with the
+    # curvature unknown, where the target maneuvers at all.
+    unknown = design(v, DesignGoals(curvature="unknown"))
+    if v.target_accel_max_m_s2 > 0.0:
+        assert d.report.disturbance_rate_bound_m_s3 < unknown.report.disturbance_rate_bound_m_s3
+    else:
+        assert d.report.disturbance_rate_bound_m_s3 == unknown.report.disturbance_rate_bound_m_s3 == 0.0

@@ -21,7 +21,10 @@ guidance notes) gives ``k_rho = a + sqrt(a^2 + q1)`` and ``k_rhodot = sqrt(2 k_r
 ``a = 0`` this is the LQR of the double integrator, ``k1 = sqrt(q1/R)``, ``k2 = sqrt(2 sqrt(q1/R) +
 q2/R)``. The weights are chosen so that without lag and delay the loop is ``s^2 + 2 zeta w s + w^2``:
 ``gain k_rho + a = w^2``, ``gain k_rhodot = 2 zeta w`` (so ``q1 = (k_rho - a)^2 - a^2`` needs ``w^2 >
-(1 + 2 gain) a``: the SDRE loop can be no softer than that). For each damping ``zeta`` of a few
+(1 + 2 gain) a``: the SDRE loop can be no softer than that). In the measured-drift mode
+(``curvature = "measured"``, :mod:`companion.guidance.law`) the law cancels ``r thetadot^2 - r_d''``
+from the measured state and its SDRE acts on the double integrator: there ``a = 0`` in the plant and in
+the gains alike, no stiffness floor, and the loop is the feedback-linearising baseline's. For each damping ``zeta`` of a few
 candidates (``damping`` times 1 to 3: more damping buys phase lead against the lag) the bandwidth ``w``
 is the largest in ``[BANDWIDTH_MIN, bandwidth_max]`` for which the phase margin is at least
 ``phase_margin_deg``, the delay margin (phase margin over crossover frequency) at least
@@ -52,7 +55,8 @@ with a command amplitude proportional to ``alpha1^2`` (:func:`sta_limit_cycle`).
 ``chatter_fraction a_max``. For a given limit-cycle amplitude ``m = 2`` certifies about the largest C
 (by that harmonic balance, m = 1.5, 2 and 3 certify 0.29, 0.33 and 0.28 times the allowed amplitude at
 a 0.5 s lag), hence the default. In the unknown-curvature mode w starts at 0 and must grow to the steady
-turn ``v_P^2 / r_d`` at the rate alpha2, so alpha2 is at least that turn over ``turn_build_s``.
+turn ``v_P^2 / r_d`` at the rate alpha2, so alpha2 is at least that turn over ``turn_build_s``; the
+known and measured modes leave only the target's maneuver to the term.
 
 Everything here is pure arithmetic on floats or numpy arrays (the sweep designs thousands of
 engagements at once); :func:`design` is the scalar entry point with its :class:`DesignReport`.
@@ -414,9 +418,9 @@ def design_arrays(v: dict[str, Any], goals: DesignGoals) -> dict[str, Any]:
         # The twisting integral w starts at 0 and must reach the steady turn v^2 / r_d, at the rate alpha2.
         alpha2 = np.maximum(alpha2, (v["speed"] * v["speed"] / v["r_d"]) / goals.turn_build_s)
         certified = np.minimum(certified, certified_bound(alpha1, alpha2))
-    return {"a": a, "a_plant": a_plant, "bandwidth": w, "limited_by": limit, "q1": q1, "q2": q2, "alpha1": alpha1,
-            "alpha2": alpha2, "bound": bound, "certified": certified, "chatter": alpha1 * np.sqrt(eps),
-            "limit_cycle": alpha1 * alpha1 * per_alpha1_sq,
+    return {"a": a, "a_plant": a_plant, "bandwidth": w, "limited_by": limit, "q1": q1, "q2": q2,
+            "alpha1": alpha1, "alpha2": alpha2, "bound": bound, "certified": certified,
+            "chatter": alpha1 * np.sqrt(eps), "limit_cycle": alpha1 * alpha1 * per_alpha1_sq,
             "omega_n": w_fb / np.sqrt(gain), "zeta": zeta_fb / np.sqrt(gain), "fblin_bandwidth": w_fb,
             "damping": zeta,
             "heading_gain": k_psi}
