@@ -24,10 +24,10 @@ q2/R)``. The weights are chosen so that without lag and delay the loop is ``s^2 
 (1 + 2 gain) a``: the SDRE loop can be no softer than that). In the measured-drift mode
 (``curvature = "measured"``, :mod:`companion.guidance.law`) the law cancels ``r thetadot^2 - r_d''``
 from the measured state and its SDRE acts on the double integrator: there ``a = 0`` in the plant and in
-the gains alike, no stiffness floor, and the loop is the feedback-linearising baseline's. For each damping ``zeta`` of a few
-candidates (``damping`` times 1 to 3: more damping buys phase lead against the lag) the bandwidth ``w``
-is the largest in ``[BANDWIDTH_MIN, bandwidth_max]`` for which the phase margin is at least
-``phase_margin_deg``, the delay margin (phase margin over crossover frequency) at least
+the gains alike, no stiffness floor, and the loop is the feedback-linearising baseline's. For each
+damping ``zeta`` of a few candidates (``damping`` times 1 to 3: more damping buys phase lead against the
+lag) the bandwidth ``w`` is the largest in ``[BANDWIDTH_MIN, bandwidth_max]`` for which the phase
+margin is at least ``phase_margin_deg``, the delay margin (phase margin over crossover frequency) at least
 ``delay_margin_factor`` times ``delay + 1 / (2 f_telemetry)``, and the 1-sigma command noise from the
 position and velocity noise at most ``noise_fraction a_max``; of these the pair whose slower ideal pole
 decays fastest is kept. The feedback-linearising baseline gets its loop from the same procedure (with
