@@ -158,6 +158,7 @@ class BatchEnclosingLaw:
     def reset(self) -> None:
         p, n = self.params, self.n
         self._started = False
+        self._s_exit = np.full(n, p.entry_exit_abs_sin)
         self._eta = np.full(n, p.eta0)
         self._s_surface = np.zeros(n)
         self._w = np.zeros(n)
@@ -240,7 +241,16 @@ class BatchEnclosingLaw:
         a_p = np.minimum(np.maximum(total, -limit), limit)
         entry = np.zeros(self.n, dtype=bool)
         if p.entry_mode == "hysteresis":
-            a_p, saturated, entry = self._entry(dt_s, rel, a_pn * s * cos_true, abs_s, s, a_p, saturated)
+            # The nominal's radial acceleration at the hand-over look angle (EnclosingLaw._radial_wish).
+            try:
+                k1_rho, k1_rhodot, k1_eta = closed_form_gains_batch(a_ric, self._s_exit, c, p.lam, p.q1, p.q2,
+                                                                    p.r_weight)
+                u = -(k1_rho * rho + k1_rhodot * rhodot + k1_eta * eta) * p.entry_exit_abs_sin
+                if p.curvature == "measured":
+                    u = u - drift
+            except RiccatiError:
+                u = a_pn * s
+            a_p, saturated, entry = self._entry(dt_s, rel, u * cos_true, abs_s, s, a_p, saturated)
         self._last_a, self._has_last = a_p, True
         self._prev = (rho, rhodot, drift, s_true, a_pn, saturated, entry)
         return BatchCommand(a_p, saturated, singular, entry)

@@ -313,8 +313,9 @@ class EnclosingLaw:
         self._started = True
 
         solver_fallback = False
+        a_ric = 0.0 if p.curvature == "measured" else a
         try:
-            sol = self._solve(0.0 if p.curvature == "measured" else a, s, c, p.lam, p.q1, p.q2, p.r_weight)
+            sol = self._solve(a_ric, s, c, p.lam, p.q1, p.q2, p.r_weight)
             gains = (sol.k_rho, sol.k_rhodot, sol.k_eta)
             self._gains = gains
         except RiccatiError as exc:
@@ -338,8 +339,8 @@ class EnclosingLaw:
 
         entry = False
         if p.entry_mode == "hysteresis":
-            a_p, saturated, entry = self._entry(dt_s, rel, a_pn * s * cos_true, s_true, s, cos_true,
-                                                a_p, saturated)
+            wish = self._radial_wish(a_ric, c, rho, rhodot, eta, drift, a_pn * s) * cos_true
+            a_p, saturated, entry = self._entry(dt_s, rel, wish, s_true, s, cos_true, a_p, saturated)
         if not rel.course_valid:
             entry = True
         self._last_a, self._has_last = a_p, True
@@ -349,12 +350,28 @@ class EnclosingLaw:
             entry,
         )
 
+    def _radial_wish(self, a_ric: float, c: float, rho: float, rhodot: float, eta: float, drift: float,
+                     fallback: float) -> float:
+        """The nominal's radial acceleration ``a_Pn s`` at ``s = entry_exit_abs_sin`` (entry.py).
+
+        With the gains of the look angle the phase hands over at; ``fallback`` (the present look
+        angle's) if the Riccati backend fails there.
+        """
+        p = self.params
+        try:
+            sol = self._solve(a_ric, p.entry_exit_abs_sin, c, p.lam, p.q1, p.q2, p.r_weight)
+        except RiccatiError:
+            return fallback
+        u = -(sol.k_rho * rho + sol.k_rhodot * rhodot + sol.k_eta * eta) * p.entry_exit_abs_sin
+        return u - drift if p.curvature == "measured" else u
+
     def _entry(self, dt_s: float, rel: RelativeState, wish: float, s_true: float, s_clamped: float,
                cos_true: float, a_law: float, law_saturated: bool) -> tuple[float, bool, bool]:
         """The entry phase of :mod:`companion.guidance.entry`: (command, at the limit, entry flag).
 
-        ``wish`` is ``a_Pn s cos(sigma_P)`` with the nominal command (its measured-turn feed-forward
-        included): > 0 iff a turn away from the singular look angle serves the law.
+        ``wish`` is ``a_Pn s cos(sigma_P)`` with the nominal command at ``|sin(sigma_P)| =
+        entry_exit_abs_sin`` (its measured-drift feed-forward included): > 0 iff a turn away from the
+        singular look angle serves the law.
         """
         p = self.params
         limit = p.a_max_m_s2
