@@ -15,23 +15,28 @@ runs an entry phase, with hysteresis on ``|sin(sigma_P)|``:
   a measured course (``RelativeState.course_valid``). Noise on ``sigma_P``
   smaller than the gap between the two thresholds cannot toggle the phase.
 * **What the law wants, without the noisy sign.** ``a sin(sigma_P)`` is the
-  input's share of the range acceleration [eddot]. For the law's nominal
-  command ``a_Pn`` (computed with the clamped ``s``; in the measured-drift mode
-  with its feed-forward), ``a_Pn s = -(s^2/R) P2 xt`` (plus ``-(r thetadot^2 -
-  r_d'')`` in that mode) does not depend on the sign of ``s``: it says,
-  robustly, whether the law wants the range to accelerate inwards (< 0) or
-  outwards (> 0). A turn of either sense away from ``sigma_P = 0`` makes ``a
-  sin(sigma_P)`` positive (it slows the closing); away from ``pi`` negative. So
-  a turn serves the law iff ``a_Pn s cos(sigma_P) > 0``. The decision leaves
-  out the super-twisting term ``(w - alpha1 |S|^beta sign S) / l2``: S and w
-  are frozen in the phase, so that term is the disturbance as estimated where
-  the phase began, not a function of the present range error. Near ``s = 0``
-  the nominal part of the unknown-curvature mode tends to ``-(2 thetadot^2 rho
-  + 2 |thetadot| rhodot)``, close to zero on a course straight at the target,
-  so a frozen ``w`` that carries the turn (``w ~ -v_P^2 / r``) would decide
-  alone, "close", and hold the pursuer on the target through the circle; the
-  nominal part decides from ``rho`` and ``rhodot``, as the SDRE weighs them
-  at the present look angle (a switching line ``p12 rho + p22 rhodot = 0``).
+  input's share of the range acceleration [eddot]. The law's nominal command
+  ``a_Pn`` (in the measured-drift mode with its feed-forward), evaluated with
+  the gains of the look angle the phase hands over at, ``|s| =
+  entry_exit_abs_sin``, gives the radial acceleration ``u = a_Pn s = -(s^2/R)
+  P2 xt`` (minus ``r thetadot^2 - r_d''`` in that mode), which does not depend
+  on the sign of ``s``: it says, robustly, whether the law wants the range to
+  accelerate inwards (< 0) or outwards (> 0). A turn of either sense away from
+  ``sigma_P = 0`` makes ``a sin(sigma_P)`` positive (it slows the closing);
+  away from ``pi`` negative. So a turn serves the law iff ``u cos(sigma_P) >
+  0``. Two choices, both against what the present command would say: the
+  super-twisting term ``(w - alpha1 |S|^beta sign S) / l2`` is left out, since
+  S and w are frozen in the phase and that term is the disturbance as
+  estimated where the phase began, not a function of the present range error
+  (a frozen ``w`` carrying the turn, ``w ~ -v_P^2 / r``, would decide alone,
+  "close", and hold the pursuer on the target through the circle: near ``s =
+  0`` the unknown-curvature nominal tends to ``-(2 thetadot^2 rho + 2
+  |thetadot| rhodot)``, near zero on a course at the target); and the gains
+  are the hand-over look angle's, not the clamped singular one's, whose
+  switching line ``p12 rho + p22 rhodot = 0`` lies far out (the rate gain
+  grows as ``1 / sqrt|s|``) and would slide the pursuer along it, closing
+  slowly, and turn it out only to have the law turn it back in at the
+  hand-over.
 * **Hold** while it does not (flying straight at the target to close, or
   straight away to open, is the fastest the law can do): proportional pursuit
   ``a = v_P (thetadot - k sin(sigma_P) cos(sigma_P))``, which keeps the look
@@ -39,7 +44,7 @@ runs an entry phase, with hysteresis on ``|sin(sigma_P)|``:
   entry_look_gain_per_s``. It is smooth in ``sigma_P`` (no sign), small, and
   clipped to ``+-a_e,max``. It runs until the law first asks for a turn.
 * **Turn** once it does: pure pursuit plus ``d m``, ``m`` the law's command
-  measured in the turn-out sense (``a_Pn s cos(sigma_P) / |s cos(sigma_P)|``,
+  measured in the turn-out sense (``u cos(sigma_P) / |s cos(sigma_P)|``,
   free of the sign noise for the same reason) clipped to ``[0, a_e,max]``
   with ``a_e,max = entry_accel_fraction a_max``: the turn is as hard as the
   law asks, within the bound, and fades to pure pursuit (the look angle held)
