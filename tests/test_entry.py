@@ -220,7 +220,7 @@ def test_that_saturated_reversals_counts_sign_changes_between_saturated_samples(
 def test_that_the_entry_decides_from_the_nominal_command_not_the_frozen_twisting_integral(case_path):
     """A default-sweep engagement (copter at 8.2 m/s, 0.48 s lag, unknown curvature) that, with the
     decision taken from the whole command, held the course at the target on the frozen ``w`` and ran
-    through the circle to within 0.74 m of it; decided from the nominal command it turns out in time."""
+    through the circle to within 0.39 m of it; decided from the nominal command it turns out in time."""
     case = load_case(case_path(3))
     engagement = dataclasses.replace(case.engagement, pursuer_speed_m_s=8.1669, target_speed_m_s=0.2426,
                                      initial_range_m=103.96, initial_los_angle_deg=-35.707,
