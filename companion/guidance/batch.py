@@ -164,6 +164,7 @@ class BatchEnclosingLaw:
     def reset(self) -> None:
         p, n = self.params, self.n
         self._started = False
+        self._s_exit = np.full(n, p.entry_exit_abs_sin)
         self._eta = np.full(n, p.eta0)
         self._s_surface = np.zeros(n)
         self._w = np.zeros(n)
@@ -203,9 +204,13 @@ class BatchEnclosingLaw:
                 self._decay = (dt_s, math.exp(-p.lam * dt_s))
             self._eta = self._eta * self._decay[1]
         eta = self._eta
+        g = ref.r_d_m * a - ref.r_d_ddot_m_s2
         if p.curvature == "known":
-            c = (ref.r_d_m * a - ref.r_d_ddot_m_s2) / eta
+            c = g / eta
             drift = a * rho + c * eta
+        elif p.curvature == "measured":
+            c = np.zeros(self.n)
+            drift = a * rho + g
         else:
             c = np.zeros(self.n)
             drift = a * rho + 0.0 * eta
@@ -226,10 +231,13 @@ class BatchEnclosingLaw:
         self._started = True
 
         try:
-            k_rho, k_rhodot, k_eta = closed_form_gains_batch(a, s, c, p.lam, p.q1, p.q2, p.r_weight)
+            a_ric = c if p.curvature == "measured" else a  # measured: the double integrator (c = 0)
+            k_rho, k_rhodot, k_eta = closed_form_gains_batch(a_ric, s, c, p.lam, p.q1, p.q2, p.r_weight)
         except RiccatiError as exc:
             raise GuidanceError(f"no Riccati solution in the batch: {exc}") from exc
         a_pn = -(k_rho * rho + k_rhodot * rhodot + k_eta * eta)
+        if p.curvature == "measured":
+            a_pn = a_pn - drift / s
         surface = self._s_surface
         switching = np.copysign(p.alpha1 * np.abs(surface) ** p.beta, surface)
         a_pd = (self._w - switching) / (p.l2 * s)
@@ -239,7 +247,16 @@ class BatchEnclosingLaw:
         a_p = np.minimum(np.maximum(total, -limit), limit)
         entry = np.zeros(self.n, dtype=bool)
         if p.entry_mode == "hysteresis":
-            a_p, saturated, entry = self._entry(dt_s, rel, total * s * cos_true, abs_s, s, a_p, saturated)
+            # The nominal's radial acceleration at the hand-over look angle (EnclosingLaw._radial_wish).
+            try:
+                k1_rho, k1_rhodot, k1_eta = closed_form_gains_batch(a_ric, self._s_exit, c, p.lam, p.q1, p.q2,
+                                                                    p.r_weight)
+                u = -(k1_rho * rho + k1_rhodot * rhodot + k1_eta * eta) * p.entry_exit_abs_sin
+                if p.curvature == "measured":
+                    u = u - drift
+            except RiccatiError:
+                u = a_pn * s
+            a_p, saturated, entry = self._entry(dt_s, rel, u * cos_true, abs_s, s, a_p, saturated)
         self._last_a, self._has_last = a_p, True
         self._prev = (rho, rhodot, drift, s_true, a_pn, saturated, entry)
         return BatchCommand(a_p, saturated, singular, entry)
