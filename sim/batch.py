@@ -49,7 +49,7 @@ from companion.guidance.reference import SumOfSinusoids
 from companion.metrics import Metrics, MetricsAccumulator
 from sim.cases import CaseConfig
 from sim.engagement import initial_states
-from sim.sensing import BatchSensor
+from sim.sensing import BatchSensor, delay_steps
 
 __all__ = ["BatchResult", "simulate_batch", "RECORDED"]
 
@@ -327,9 +327,38 @@ def _batch_law(law_proto: GuidanceLaw, params: Sequence[Any] | None, n: int):
     return type(law)(StackedParams(params), n)
 
 
+def _delay_order(cases: list[CaseConfig]) -> np.ndarray | None:
+    """The order of ``cases`` by report delay in control steps, or None when they are in it already.
+
+    In that order :class:`~sim.sensing.BatchSensor` reads each delay's reports as one slice.
+    """
+    period = cases[0].sim.steps_per_control * cases[0].sim.dt_s
+    if all(c.sensing.ideal_measurement for c in cases):
+        return None
+    delays = np.array([0 if c.sensing.ideal_measurement else delay_steps(c.sensing.delay_s, period)
+                       for c in cases])
+    if np.all(np.diff(delays) >= 0):
+        return None
+    return np.argsort(delays, kind="stable")
+
+
 def _run(chunk: tuple[list[CaseConfig], Sequence[Any] | None], law_proto: GuidanceLaw,
          duration_s: float | None, record: bool, progress: Callable[[float], None] | None) -> BatchResult:
+    # Every engagement's arithmetic is its own, so running them in another order changes no result.
     cases, params = chunk
+    order = _delay_order(cases)
+    if order is None:
+        return _run_in_order(cases, params, law_proto, duration_s, record, progress)
+    result = _run_in_order([cases[i] for i in order], None if params is None else [params[i] for i in order],
+                           law_proto, duration_s, record, progress)
+    inverse = np.argsort(order)
+    series = None if result.series is None else {k: v[:, inverse] for k, v in result.series.items()}
+    return BatchResult([result.metrics[i] for i in inverse], series)
+
+
+def _run_in_order(cases: list[CaseConfig], params: Sequence[Any] | None, law_proto: GuidanceLaw,
+                  duration_s: float | None, record: bool,
+                  progress: Callable[[float], None] | None) -> BatchResult:
     n = len(cases)
     sim = cases[0].sim
     h = sim.dt_s
@@ -367,6 +396,7 @@ def _run(chunk: tuple[list[CaseConfig], Sequence[Any] | None], law_proto: Guidan
     lag_tau = np.array([s.response_lag_s for s in sensings])
     lagged = lag_tau > 0.0
     any_lag = bool(np.any(lagged))
+    all_lagged = bool(np.all(lagged))
     # The scalar simulator's math.exp, per engagement, for identical decay factors.
     decay_half = np.array([math.exp(-0.5 * h / tau) if tau > 0.0 else 0.0 for tau in lag_tau])
     decay_full = np.array([math.exp(-h / tau) if tau > 0.0 else 0.0 for tau in lag_tau])
@@ -407,7 +437,13 @@ def _run(chunk: tuple[list[CaseConfig], Sequence[Any] | None], law_proto: Guidan
         u = cmd.lateral_accel
         for _ in range(per_control):
             ts = step_index * h
-            if any_lag:
+            if all_lagged:
+                a0 = applied
+                gap = a0 - u
+                a_mid = u + gap * decay_half
+                a_end = u + gap * decay_full
+                applied = a_end
+            elif any_lag:
                 a0 = np.where(lagged, applied, u)
                 a_mid = np.where(lagged, u + (a0 - u) * decay_half, u)
                 a_end = np.where(lagged, u + (a0 - u) * decay_full, u)
@@ -432,9 +468,14 @@ def _run(chunk: tuple[list[CaseConfig], Sequence[Any] | None], law_proto: Guidan
             xp = xp + h6 * (vp * cgp + 2.0 * (vp * c2) + 2.0 * (vp * c3) + vp * c4)
             yp = yp + h6 * (vp * sgp + 2.0 * (vp * s2) + 2.0 * (vp * s3) + vp * s4)
             gp_new = gp + h6 * (w1 + 2.0 * w2 + 2.0 * w2 + w4)
-            if any_lag:
+            if all_lagged:
                 # The step turns by the stage-4 angle h w2 plus a small remainder.
                 cgp, sgp = _carry(gp_new, c4, s4, (gp_new - gp) - 2.0 * d3)
+            elif any_lag:
+                # As above where lagged, as below where not: an engagement's numbers do not depend
+                # on the others of its batch.
+                carried_c, carried_s = _carry(gp_new, c4, s4, (gp_new - gp) - 2.0 * d3)
+                cgp, sgp = np.where(lagged, carried_c, c4), np.where(lagged, carried_s, s4)
             else:
                 # Without lag the step turns by h w, the stage-4 rotation, to rounding.
                 cgp, sgp = c4, s4

@@ -219,6 +219,10 @@ class BatchSensor:
     arrays, one contiguous row per field of :data:`MESSAGE_FIELDS`. The
     pre-drawn blocks take ``72 block`` bytes per engagement: small blocks keep
     memory low, large ones save the per-engagement refill calls.
+
+    Engagements given in order of their delay in control steps (as :func:`sim.batch.simulate_batch`
+    orders them) read their delayed reports as one slice of the history per delay; in any other
+    order, by a gather.
     """
 
     def __init__(self, configs: list[SensingConfig], control_period_s: float, block: int = 128) -> None:
@@ -238,6 +242,14 @@ class BatchSensor:
         self._block = block
         # Flat indices of field f of engagement e in one history slot: f N + e.
         self._field_offsets = (np.arange(8)[:, None] * self.n + np.arange(self.n)[None, :])
+        self._eight = np.arange(8)[:, None]
+        # Runs [a, b) of equal delay d, when the delays are in order.
+        self._runs: list[tuple[int, int, int]] | None = None
+        if self.n and bool(np.all(np.diff(self._delay) >= 0)):
+            edges = np.flatnonzero(np.diff(self._delay)) + 1
+            starts = np.r_[0, edges]
+            stops = np.r_[edges, self.n]
+            self._runs = [(int(self._delay[a]), int(a), int(b)) for a, b in zip(starts, stops, strict=True)]
         self.reset()
 
     def reset(self) -> None:
@@ -247,8 +259,10 @@ class BatchSensor:
         self._index = np.zeros(n, dtype=np.int64)
         self._uniform = np.zeros((n, b))
         self._normal = np.zeros((n, b, 8))
+        self._normal_flat = self._normal.reshape(-1)
         self._held = np.zeros((8, n))
         self._history = np.zeros((self._slots, 8, n))
+        self._count = np.zeros(n)
 
     def observe(self, k: int, true: np.ndarray) -> np.ndarray:
         """Measured reports (8, N) at control step ``k`` from the true values ``true`` (8, N).
@@ -256,28 +270,37 @@ class BatchSensor:
         Rows follow :data:`MESSAGE_FIELDS`. Columns of ideal engagements are
         the true values.
         """
+        # The telemetry clock floor(k T f) of this step, kept for the next: the same numbers
+        # :func:`emits` forms at k and k - 1.
+        count = np.floor(k * self._ticks + _TICK_EPS)
         if k == 0:
             emit = self.active.copy()
         else:
-            prev = np.floor((k - 1) * self._ticks + _TICK_EPS)
-            emit = self.active & (self._every | (np.floor(k * self._ticks + _TICK_EPS) > prev))
+            emit = self.active & (self._every | (count > self._count))
+        self._count = count
         rows = np.flatnonzero(emit)
         if rows.size:
-            slot = self._index[rows] % self._block
+            index = self._index[rows]
+            slot = index % self._block
             for e in rows[slot == 0]:
                 drop_rng, noise_rng = self._streams[e]
-                self._uniform[e] = drop_rng.random(self._block)
-                self._normal[e] = noise_rng.standard_normal((self._block, 8))
+                drop_rng.random(out=self._uniform[e])
+                noise_rng.standard_normal(out=self._normal[e])
             u = self._uniform[rows, slot]
-            delivered = (self._index[rows] == 0) | ~(u < self._drop[rows])
-            self._index[rows] += 1
+            delivered = (index == 0) | ~(u < self._drop[rows])
+            self._index[rows] = index + 1
             rows, slot = rows[delivered], slot[delivered]
-            noise = self._normal[rows, slot].T
+            noise = np.take(self._normal_flat, (rows * self._block + slot) * 8 + self._eight)
             self._held[:, rows] = true[:, rows] + self._scale[:, rows] * noise
         self._history[k % self._slots] = self._held
-        # The report held delay steps ago; before that the first one (delivered at once).
-        past = np.where(k >= self._delay, (k - self._delay) % self._slots, 0)
-        measured = np.take(self._history, past[None, :] * (8 * self.n) + self._field_offsets)
+        if self._runs is not None:
+            measured = np.empty((8, self.n))
+            for d, a, b in self._runs:
+                # The report held d steps ago; before that the first one (delivered at once).
+                measured[:, a:b] = self._history[(k - d) % self._slots if k >= d else 0, :, a:b]
+        else:
+            past = np.where(k >= self._delay, (k - self._delay) % self._slots, 0)
+            measured = np.take(self._history, past[None, :] * (8 * self.n) + self._field_offsets)
         if self.all_active:
             return measured
         return np.where(self.active[None, :], measured, true)
