@@ -55,8 +55,8 @@ from sim.cases import CaseConfig, EngagementConfig, SimConfig, parse_sim
 from sim.sensing import SensingConfig
 from sim.sweep_tuning import TuneConfig, design_inputs, feasible_radius, parse_tune, tuned_params
 
-__all__ = ["SweepConfig", "FailureCriteria", "load_sweep", "parse_sweep", "draw_cases", "run_sweep",
-           "summarise", "SUMMARY_KEYS", "LawRuns"]
+__all__ = ["SweepConfig", "FailureCriteria", "load_sweep", "parse_sweep", "draw_cases", "draw_table",
+           "build_cases", "slice_table", "run_sweep", "summarise", "SUMMARY_KEYS", "LawRuns"]
 
 Range = tuple[float, float]
 
@@ -238,6 +238,16 @@ def load_sweep(path: str | Path) -> SweepConfig:
 
 def draw_cases(sweep: SweepConfig, n: int, seed: int) -> tuple[list[CaseConfig], dict[str, np.ndarray]]:
     """``n`` random engagements of ``sweep`` and the table of what was drawn (one array per column)."""
+    drawn = draw_table(sweep, n, seed)
+    return build_cases(sweep, drawn), drawn
+
+
+def draw_table(sweep: SweepConfig, n: int, seed: int) -> dict[str, np.ndarray]:
+    """The table of what ``n`` runs draw (one array per column): everything random about them.
+
+    Every row is fixed by the seed alone, so a slice of the table is the same runs whoever
+    draws it and however the runs are later split (:func:`build_cases` turns rows into cases).
+    """
     if n < 1:
         raise ValueError(f"need at least one run, got n = {n}")
     rng = np.random.default_rng(seed)
@@ -269,27 +279,46 @@ def draw_cases(sweep: SweepConfig, n: int, seed: int) -> tuple[list[CaseConfig],
         drawn["r_d_constant_m"] = feasible_radius(drawn["r_d_constant_m"], drawn["r_d_amplitude_m"],
                                                   drawn["pursuer_speed_m_s"], drawn["target_speed_m_s"],
                                                   drawn["a_max_m_s2"], sweep.max_turn_fraction)
-    laws = tuned_params(sweep, drawn, "sdre-ismc", sweep.law) if sweep.tune is not None else None
+    return drawn
 
+
+def slice_table(table: dict[str, Any], start: int, stop: int) -> dict[str, Any]:
+    """Rows ``start:stop`` of a drawn (or designed) table; columns that are one shared value stay so."""
+    return {k: (v[start:stop] if isinstance(v, np.ndarray) and v.ndim == 1 else v) for k, v in table.items()}
+
+
+def build_cases(sweep: SweepConfig, drawn: dict[str, np.ndarray], start: int = 0,
+                designed: dict[str, Any] | None = None) -> list[CaseConfig]:
+    """The engagements of the rows of ``drawn``; ``start`` is the first row's run number (its name).
+
+    ``designed``: the rows' design (:func:`~companion.guidance.tuning.design_arrays`), to skip
+    designing again when the caller has it.
+    """
+    n = len(drawn["sensing_seed"])
+    laws = tuned_params(sweep, drawn, "sdre-ismc", sweep.law, designed) if sweep.tune is not None else None
     cases = []
     omega_r = sweep.reference_omega_rad_s
+    omegas = sweep.maneuver_omegas_rad_s
+    amplitudes = [drawn[f"a_T_amplitude{k}_m_s2"] for k in range(len(omegas))]
+    phases = [drawn[f"a_T_phase{k}_rad"] for k in range(len(omegas))]
     for i in range(n):
         engagement = EngagementConfig(**{key: float(drawn[key][i]) for key in _ENGAGEMENT_KEYS})
         amp, phase = float(drawn["r_d_amplitude_m"][i]), float(drawn["r_d_phase_rad"][i])
         terms = (SinusoidTerm(omega_r, amp * math.cos(phase), amp * math.sin(phase)),) if amp > 0.0 else ()
         reference = Reference(SumOfSinusoids(float(drawn["r_d_constant_m"][i]), terms))
-        if maneuvering[i]:
+        if drawn["maneuvering"][i]:
             man_terms = tuple(
                 SinusoidTerm(w, float(a[i]) * math.cos(float(p[i])), float(a[i]) * math.sin(float(p[i])))
-                for w, a, p in zip(sweep.maneuver_omegas_rad_s, amplitudes, phases, strict=True)
+                for w, a, p in zip(omegas, amplitudes, phases, strict=True)
             )
             maneuver = SumOfSinusoids(float(drawn["a_T_constant_m_s2"][i]), man_terms)
         else:
             maneuver = SumOfSinusoids(0.0)
-        sensing = SensingConfig(**{key: float(drawn[key][i]) for key in _SENSING_KEYS}, seed=int(seeds[i]))
-        cases.append(CaseConfig(f"{sweep.name}-{i:05d}", engagement, reference, maneuver,
+        sensing = SensingConfig(**{key: float(drawn[key][i]) for key in _SENSING_KEYS},
+                                seed=int(drawn["sensing_seed"][i]))
+        cases.append(CaseConfig(f"{sweep.name}-{start + i:05d}", engagement, reference, maneuver,
                                 sweep.law if laws is None else laws[i], sweep.sim, sensing))
-    return cases, drawn
+    return cases
 
 
 @dataclass
