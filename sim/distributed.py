@@ -34,7 +34,7 @@ from sim.sweep import LawRuns, SweepConfig, build_cases, draw_table, slice_table
 from sim.sweep_tuning import design_inputs, tuned_params
 
 __all__ = ["DistributedUnavailable", "SchedulerError", "connect", "chunk_bounds", "run_sweep_distributed",
-           "run_chunk"]
+           "run_sweeps_distributed", "run_segments"]
 
 # Largest chunk: the batch simulator's own pass size (sim.batch.CHUNK), past which a task only
 # takes longer to lose.
@@ -106,30 +106,20 @@ def default_chunk(n: int, workers: int) -> int:
     return max(1, min(MAX_CHUNK, math.ceil(n / (CHUNKS_PER_WORKER * max(1, workers)))))
 
 
-def run_chunk(sweep: SweepConfig, name: str, drawn: dict[str, Any], designed: dict[str, Any] | None,
-              start: int, path: str) -> tuple[str, list[Metrics | None]]:
-    """One task: law ``name`` over the rows ``drawn`` (run numbers from ``start``) on ``path``.
+Segment = tuple  # (SweepConfig, drawn rows, designed rows or None, first run number)
 
-    ``path`` is ``"batch"`` or ``"scalar"``, as :func:`sim.sweep.run_sweep` would choose. Returns
-    the path taken and one entry per row (None: the law could not act on that run); a batch chunk
-    that meets such a run returns ``("scalar-needed", [])`` and the whole law goes scalar.
-    """
-    from companion.guidance.batch import make_batch_law
-    from sim.batch import simulate_batch
+
+def _segment_law(sweep: SweepConfig, name: str, drawn: dict[str, Any], designed: dict[str, Any] | None):
+    law = make_law(name, sweep.law, sweep.baselines.get(name))
+    params = tuned_params(sweep, drawn, name, law.params, designed) if sweep.tune is not None else None
+    return law, params
+
+
+def _scalar(sweep, name, drawn, designed, start) -> list[Metrics | None]:
     from sim.engagement import simulate
 
     cases = build_cases(sweep, drawn, start, designed)
-    law = make_law(name, sweep.law, sweep.baselines.get(name))
-    params = tuned_params(sweep, drawn, name, law.params, designed) if sweep.tune is not None else None
-    if path == "batch":
-        try:
-            make_batch_law(law, 1)
-        except (TypeError, ValueError):
-            return "scalar-needed", []
-        try:
-            return "batch", list(simulate_batch(cases, law, workers=1, params=params).metrics)
-        except GuidanceError:
-            return "scalar-needed", []
+    law, params = _segment_law(sweep, name, drawn, designed)
     metrics: list[Metrics | None] = []
     for i, case in enumerate(cases):
         if params is not None:
@@ -139,7 +129,152 @@ def run_chunk(sweep: SweepConfig, name: str, drawn: dict[str, Any], designed: di
             metrics.append(simulate(case, law=law).metrics())
         except (GuidanceError, ValueError):
             metrics.append(None)
-    return "scalar", metrics
+    return metrics
+
+
+def _batch(segments: list[Segment], name: str, workers: int) -> list[list[Metrics | None] | None]:
+    """Law ``name`` over the segments in one batch; None for a segment the batch law cannot fly."""
+    from companion.guidance.batch import make_batch_law
+    from sim.batch import simulate_batch
+
+    cases, params, laws = [], [], []
+    for sweep, drawn, designed, start in segments:
+        law, p = _segment_law(sweep, name, drawn, designed)
+        try:
+            make_batch_law(law, 1)
+        except (TypeError, ValueError):
+            return [None] * len(segments) if len(segments) == 1 else \
+                [x for seg in segments for x in _batch([seg], name, workers)]
+        seg_cases = build_cases(sweep, drawn, start, designed)
+        cases += seg_cases
+        params += list(p) if p is not None else [law.params] * len(seg_cases)
+        laws.append(law)
+    if len(segments) == 1 and segments[0][0].tune is None:
+        params = None  # as run_sweep flies an untuned law
+    try:
+        metrics = list(simulate_batch(cases, laws[0], workers=workers, params=params).metrics)
+    except (GuidanceError, ValueError):
+        if len(segments) == 1:
+            return [None]
+        # Find the segment at fault (or parameters that differ beyond numbers): one at a time.
+        return [x for seg in segments for x in _batch([seg], name, workers)]
+    out, k = [], 0
+    for _, drawn, _, _ in segments:
+        rows = len(drawn["sensing_seed"])
+        out.append(metrics[k:k + rows])
+        k += rows
+    return out
+
+
+def run_segments(segments: list[Segment], name: str, path: str, workers: int = 1,
+                 ) -> list[tuple[str, list[Metrics | None]]]:
+    """One task: law ``name`` over ``segments`` (rows of one or several sweeps) on ``path``.
+
+    ``path`` is ``"batch"`` or ``"scalar"``, as :func:`sim.sweep.run_sweep` would choose. Per
+    segment, returns the path taken and one entry per row (None: the law could not act on that run);
+    a batch segment that meets such a run returns ``("scalar-needed", [])``: as in
+    :func:`sim.sweep.run_sweep`, its whole sweep then goes scalar for that law.
+    """
+    if path == "scalar":
+        return [("scalar", _scalar(sweep, name, drawn, designed, start))
+                for sweep, drawn, designed, start in segments]
+    return [("batch", m) if m is not None else ("scalar-needed", []) for m in _batch(segments, name, workers)]
+
+
+def run_sweeps_distributed(sweeps: list[SweepConfig], n: int, seed: int, laws: list[str], client: Any, *,
+                           chunk: int | None = None, progress: Callable[[float], None] | None = None,
+                           ) -> list[tuple[dict[str, np.ndarray], list[LawRuns]]]:
+    """:func:`run_sweep_distributed` for several sweeps at once (the cells of a grid): their tasks
+    share the cluster, and a task may hold rows of several sweeps, flown as one batch.
+    """
+    distributed = _import_distributed()
+    for name in laws:
+        if name not in LAW_NAMES:
+            raise ValueError(f"unknown law {name!r}; choose from {', '.join(LAW_NAMES)}")
+    tables = []
+    for sweep in sweeps:
+        drawn = draw_table(sweep, n, seed)
+        designed = None
+        if sweep.tune is not None:
+            from companion.guidance.tuning import design_arrays
+
+            designed = design_arrays(design_inputs(sweep, drawn), sweep.tune.goals)
+        tables.append((drawn, designed))
+    workers = len(client.scheduler_info().get("workers", {})) or 1
+    size = chunk if chunk is not None else default_chunk(n * len(sweeps), workers)
+    # Pieces of at most `size` rows of one sweep, packed in order into tasks of at most `size` rows.
+    tasks: list[list[tuple[int, int, int]]] = [[]]
+    filled = 0
+    for c in range(len(sweeps)):
+        for a, b in chunk_bounds(n, size):
+            if filled + (b - a) > size and tasks[-1]:
+                tasks.append([])
+                filled = 0
+            tasks[-1].append((c, a, b))
+            filled += b - a
+    scattered: dict[tuple[int, int], Any] = {}
+    for task in tasks:
+        for c, a, b in task:
+            drawn, designed = tables[c]
+            parts = [slice_table(drawn, a, b)] + ([] if designed is None else [slice_table(designed, a, b)])
+            futs = client.scatter(parts)
+            scattered[(c, a)] = (futs[0], futs[1] if designed is not None else None)
+
+    def segments(task, cell=None):
+        return [(sweeps[c], *scattered[(c, a)], a) for c, a, _ in task if cell is None or c == cell]
+
+    start = time.perf_counter()
+    results: dict[tuple[str, int, int], list[Metrics | None]] = {}
+    paths = {(name, c): "batch" for name in laws for c in range(len(sweeps))}
+    pending = {name: n * len(sweeps) for name in laws}
+    finished: dict[str, float] = {}
+    futures: dict[Any, tuple[str, list[tuple[int, int, int]]]] = {}
+
+    def submit(name: str, path: str, task_list) -> list[Any]:
+        new = []
+        for task in task_list:
+            f = client.submit(run_segments, segments(task), name, path, pure=False)
+            futures[f] = (name, task)
+            new.append(f)
+        return new
+
+    queue = distributed.as_completed([f for name in laws for f in submit(name, "batch", tasks)])
+    submitted, resolved = len(futures), 0
+    for future in queue:
+        if future not in futures:
+            continue  # cancelled when its sweep went scalar
+        name, task = futures.pop(future)
+        outcome = future.result()
+        future.release()
+        resolved += 1
+        for (c, a, b), (path, metrics) in zip(task, outcome, strict=True):
+            if paths[(name, c)] == "scalar" and path != "scalar":
+                continue  # a batch piece of a sweep that went scalar
+            if path == "scalar-needed":
+                # As run_sweep: an engagement the batch law cannot act on sends the law's every run of
+                # that sweep through the scalar simulator.
+                paths[(name, c)] = "scalar"
+                for key in [key for key in results if key[:2] == (name, c)]:
+                    pending[name] += len(results.pop(key))
+                new = submit(name, "scalar", [[(c, a2, b2)] for a2, b2 in chunk_bounds(n, size)])
+                submitted += len(new)
+                queue.update(new)
+                continue
+            results[(name, c, a)] = metrics
+            pending[name] -= b - a
+        if pending[name] == 0 and name not in finished:
+            finished[name] = time.perf_counter() - start
+        if progress is not None:
+            progress(resolved / submitted)
+    out = []
+    for c, sweep in enumerate(sweeps):
+        runs = []
+        for name in laws:
+            metrics = [m for a, _ in chunk_bounds(n, size) for m in results[(name, c, a)]]
+            failed = np.array([m is None or sweep.failure.failed(m) for m in metrics], dtype=bool)
+            runs.append(LawRuns(name, metrics, failed, paths[(name, c)], finished[name]))
+        out.append((tables[c][0], runs))
+    return out
 
 
 def run_sweep_distributed(sweep: SweepConfig, n: int, seed: int, laws: list[str], client: Any, *,
@@ -152,72 +287,4 @@ def run_sweep_distributed(sweep: SweepConfig, n: int, seed: int, laws: list[str]
     :data:`MAX_CHUNK`). ``progress`` is called with the fraction of tasks done as each completes.
     ``LawRuns.wall_time_s`` is the time from the first task's submission to the law's last result.
     """
-    distributed = _import_distributed()
-    for name in laws:
-        if name not in LAW_NAMES:
-            raise ValueError(f"unknown law {name!r}; choose from {', '.join(LAW_NAMES)}")
-    drawn = draw_table(sweep, n, seed)
-    designed = None
-    if sweep.tune is not None:
-        from companion.guidance.tuning import design_arrays
-
-        designed = design_arrays(design_inputs(sweep, drawn), sweep.tune.goals)
-    workers = len(client.scheduler_info().get("workers", {})) or 1
-    bounds = chunk_bounds(n, chunk if chunk is not None else default_chunk(n, workers))
-    rows = [(a, slice_table(drawn, a, b), None if designed is None else slice_table(designed, a, b))
-            for a, b in bounds]
-    # Every chunk's rows are sent once and shared by the laws' tasks on them.
-    rows_f = [(a, *client.scatter([d, g] if g is not None else [d])) for a, d, g in rows]
-    rows_f = [(r[0], r[1], r[2] if len(r) > 2 else None) for r in rows_f]
-
-    start = time.perf_counter()
-    results: dict[tuple[str, int], list[Metrics | None]] = {}
-    paths = {name: "batch" for name in laws}
-    finished: dict[str, float] = {}
-    pending = {name: len(bounds) for name in laws}
-    futures: dict[Any, tuple[str, int]] = {}
-
-    def submit(name: str, path: str) -> list[Any]:
-        new = [client.submit(run_chunk, sweep, name, d, g, a, path, pure=False) for a, d, g in rows_f]
-        for k, f in enumerate(new):
-            futures[f] = (name, k)
-        return new
-
-    queue = distributed.as_completed([f for name in laws for f in submit(name, "batch")])
-    submitted, resolved = len(futures), 0
-    for future in queue:
-        if future not in futures:
-            continue  # cancelled when its law went scalar
-        name, k = futures.pop(future)
-        path, metrics = future.result()
-        future.release()
-        resolved += 1
-        if path == "scalar-needed":
-            if paths[name] == "batch":
-                # As run_sweep: an engagement the batch law cannot act on sends the law's every run
-                # through the scalar simulator; its batch chunks still out are cancelled.
-                paths[name] = "scalar"
-                stale = [f for f, (law_name, _) in futures.items() if law_name == name]
-                for f in stale:
-                    futures.pop(f)
-                    f.cancel()
-                resolved += len(stale)
-                for key in [key for key in results if key[0] == name]:
-                    del results[key]
-                pending[name] = len(bounds)
-                new = submit(name, "scalar")
-                submitted += len(new)
-                queue.update(new)
-        else:
-            results[(name, k)] = metrics
-            pending[name] -= 1
-            if pending[name] == 0:
-                finished[name] = time.perf_counter() - start
-        if progress is not None:
-            progress(resolved / submitted)
-    out = []
-    for name in laws:
-        metrics = [m for k in range(len(bounds)) for m in results[(name, k)]]
-        failed = np.array([m is None or sweep.failure.failed(m) for m in metrics], dtype=bool)
-        out.append(LawRuns(name, metrics, failed, paths[name], finished[name]))
-    return drawn, out
+    return run_sweeps_distributed([sweep], n, seed, laws, client, chunk=chunk, progress=progress)[0]

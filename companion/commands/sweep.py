@@ -8,10 +8,18 @@ RMS |rho|, mean saturation share. With ``--out DIR`` it also writes the raw
 per-run table (``runs.csv``), the summary (``summary.csv``), histograms of
 settle time and RMS |rho| and a scatter of the two (PNG). The same seed gives
 the same numbers.
+
+With ``--scheduler ADDRESS`` the runs are flown on a Dask cluster in chunks of
+``--chunk`` engagements (``local``: a cluster of ``--workers`` processes on
+this machine); the numbers are those of the single process, bit for bit. A
+sweep file with a ``[grid]`` table runs one sub-sweep per cell of the grid and
+prints, per cell and law, the failure rate and the RMS |rho| percentiles;
+``--out`` then writes grid.csv and heat maps of both.
 """
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import json
 import math
@@ -37,6 +45,13 @@ def register(sub) -> None:
                    help=f"law(s) to fly: {', '.join(LAW_NAMES)} (default: all three)")
     p.add_argument("--out", metavar="DIR", help="write runs.csv, summary.csv and PNG figures here")
     p.add_argument("--json", action="store_true", help="print one JSON object keyed by law name")
+    p.add_argument("--scheduler", metavar="ADDRESS",
+                   help="run on the Dask scheduler at ADDRESS (e.g. tcp://127.0.0.1:8786), or 'local' for a "
+                        "cluster on this machine (needs the 'distributed' extra)")
+    p.add_argument("--workers", type=int, metavar="N",
+                   help="worker processes of --scheduler local (default: one per core)")
+    p.add_argument("--chunk", type=int, metavar="N",
+                   help="engagements per task with --scheduler (default: about four tasks per worker, law)")
     p.set_defaults(func=run)
 
 
@@ -171,21 +186,71 @@ def _plots(out: Path, runs) -> list[Path]:
     return paths
 
 
-def run(args) -> int:
-    from companion.commands import UserError, output_folder
-    from sim.sweep import load_sweep, run_sweep, summarise
+def _check_args(args) -> None:
+    from companion.commands import UserError
 
     if args.n < 1:
         raise UserError(f"--n must be at least 1, got {args.n}")
     if args.seed < 0:
         raise UserError(f"--seed must be non-negative, got {args.seed}")
+    if args.chunk is not None and args.chunk < 1:
+        raise UserError(f"--chunk must be at least 1, got {args.chunk}")
+    if args.workers is not None and args.workers < 1:
+        raise UserError(f"--workers must be at least 1, got {args.workers}")
+    if args.scheduler is None and (args.chunk is not None or args.workers is not None):
+        raise UserError("--chunk and --workers need --scheduler")
+    if args.workers is not None and args.scheduler != "local":
+        raise UserError("--workers sets the size of --scheduler local; a remote cluster has its own workers")
+
+
+@contextlib.contextmanager
+def sweep_runner(args, label: str):
+    """A function ``(sweeps, n, seed, laws) -> [(drawn, runs), ...]``: here, or on the cluster of --scheduler.
+
+    One sweep runs as :func:`sim.sweep.run_sweep` runs it; several (a grid's cells) are flown together.
+    """
+    from companion.commands import UserError
+    from sim.grid import run_cells
+    from sim.sweep import run_sweep
+
+    if args.scheduler is None:
+        def local(sweeps, n, seed, laws):
+            if len(sweeps) == 1:
+                return [run_sweep(sweeps[0], n, seed, laws, progress=ProgressBar(label))]
+            return run_cells(sweeps, n, seed, laws, progress=ProgressBar(label))
+
+        yield local
+        return
+    from sim.distributed import DistributedUnavailable, SchedulerError, connect, run_sweeps_distributed
+
+    try:
+        with connect(args.scheduler, workers=args.workers) as client:
+            yield lambda sweeps, n, seed, laws: run_sweeps_distributed(
+                sweeps, n, seed, laws, client, chunk=args.chunk, progress=ProgressBar(label))
+    except (DistributedUnavailable, SchedulerError) as exc:
+        raise UserError(str(exc)) from None
+
+
+def run(args) -> int:
+    from companion.commands import output_folder
+    from sim.grid import load_grid
+    from sim.sweep import load_sweep, summarise
+
+    _check_args(args)
     laws = list(dict.fromkeys(args.law)) if args.law else list(LAW_NAMES)
-    sweep = load_sweep(args.config)
+    grid = load_grid(args.config)
+    sweep = load_sweep(args.config) if grid is None else None
     if args.out:
         output_folder(args.out, "--out")
-    start = time.perf_counter()
-    drawn, runs = run_sweep(sweep, args.n, args.seed, laws, progress=ProgressBar(f"sweep {sweep.name}"))
-    wall = time.perf_counter() - start
+    if grid is not None:
+        from companion.commands.sweep_grid import run_grid_command
+
+        with sweep_runner(args, f"grid {grid.name}") as runner:
+            return run_grid_command(args, grid, laws, runner)
+    with sweep_runner(args, f"sweep {sweep.name}") as runner:
+        start = time.perf_counter()
+        drawn, runs = runner([sweep], args.n, args.seed, laws)[0]
+        wall = time.perf_counter() - start
     summaries = {law.name: summarise(law) for law in runs}
     paths = write_outputs(args.out, drawn, runs, summaries) if args.out else []
     if args.json:
@@ -193,7 +258,8 @@ def run(args) -> int:
     else:
         print(format_summary(summaries, args.n, args.seed, args.config))
         paths_note = ", ".join(f"{law.name}: {law.path}" for law in runs)
-        print(f"simulator per law: {paths_note}; wall time {wall:.2f} s")
+        where = "" if args.scheduler is None else f" on {args.scheduler}"
+        print(f"simulator per law: {paths_note}; wall time {wall:.2f} s{where}")
         for path in paths:
             print(f"wrote {path}")
     return 0
