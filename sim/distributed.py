@@ -62,7 +62,7 @@ def _import_distributed():
 
 
 @contextlib.contextmanager
-def connect(address: str, *, workers: int | None = None, timeout_s: float = 20.0) -> Iterator[Any]:
+def connect(address: str, *, workers: int | None = None, timeout_s: float = 10.0) -> Iterator[Any]:
     """A ``distributed.Client`` for ``address``, or on a new local cluster for ``"local"``.
 
     The local cluster listens on 127.0.0.1 only, with ``workers`` single-threaded worker processes
@@ -212,16 +212,14 @@ def run_sweeps_distributed(sweeps: list[SweepConfig], n: int, seed: int, laws: l
                 filled = 0
             tasks[-1].append((c, a, b))
             filled += b - a
-    scattered: dict[tuple[int, int], Any] = {}
-    for task in tasks:
-        for c, a, b in task:
-            drawn, designed = tables[c]
-            parts = [slice_table(drawn, a, b)] + ([] if designed is None else [slice_table(designed, a, b)])
-            futs = client.scatter(parts)
-            scattered[(c, a)] = (futs[0], futs[1] if designed is not None else None)
+    # The rows travel inside each task, not scattered ahead: the scheduler keeps a task until it is
+    # done, so a task whose worker died can run again elsewhere; scattered data would die with it.
+    def rows(c: int, a: int, b: int):
+        drawn, designed = tables[c]
+        return slice_table(drawn, a, b), None if designed is None else slice_table(designed, a, b)
 
-    def segments(task, cell=None):
-        return [(sweeps[c], *scattered[(c, a)], a) for c, a, _ in task if cell is None or c == cell]
+    def segments(task):
+        return [(sweeps[c], *rows(c, a, b), a) for c, a, b in task]
 
     start = time.perf_counter()
     results: dict[tuple[str, int, int], list[Metrics | None]] = {}

@@ -1,0 +1,148 @@
+"""Sweeps on a Dask cluster on 127.0.0.1: the single-process result bit for bit, a lost worker retried."""
+
+from __future__ import annotations
+
+import dataclasses
+import importlib.util
+import json
+import os
+import signal
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from companion.cli import main
+from sim.cases import make_sim_config
+from sim.distributed import connect, run_sweep_distributed, run_sweeps_distributed
+from sim.grid import load_grid, run_cells
+from sim.sweep import load_sweep, run_sweep
+
+ROOT = Path(__file__).resolve().parents[1]
+SWEEPS = ROOT / "configs" / "sweeps"
+LAWS = ["sdre-ismc", "lyapunov-vf", "fblin-pd"]
+
+
+def short(sweep, duration_s: float = 21.0):
+    """A sweep cut to just over the 20 s steady-state window."""
+    return dataclasses.replace(sweep, sim=make_sim_config(sweep.sim.dt_s, sweep.sim.control_period_s,
+                                                          duration_s))
+
+
+def assert_same(expected, got):
+    drawn_a, runs_a = expected
+    drawn_b, runs_b = got
+    assert list(drawn_a) == list(drawn_b)
+    for key in drawn_a:
+        assert np.array_equal(drawn_a[key], drawn_b[key]), key
+    assert [r.name for r in runs_a] == [r.name for r in runs_b]
+    for a, b in zip(runs_a, runs_b, strict=True):
+        assert a.path == b.path, a.name
+        assert a.metrics == b.metrics, a.name  # every field of every run, exactly
+        assert np.array_equal(a.failed, b.failed), a.name
+
+
+def test_without_distributed_the_scheduler_option_is_one_clear_error(monkeypatch, capsys):
+    monkeypatch.setitem(sys.modules, "distributed", None)  # what an install without the extra has
+    assert main(["sweep", str(SWEEPS / "default.toml"), "--n", "2", "--scheduler", "local"]) == 2
+    err = capsys.readouterr().err
+    assert "needs the optional 'distributed' package" in err and "Traceback" not in err
+
+
+def test_chunk_and_workers_need_a_scheduler(capsys):
+    assert main(["sweep", str(SWEEPS / "default.toml"), "--n", "2", "--chunk", "1"]) == 2
+    assert "--chunk and --workers need --scheduler" in capsys.readouterr().err
+
+
+needs_dask = pytest.mark.skipif(importlib.util.find_spec("distributed") is None,
+                                reason="the optional 'distributed' extra is not installed")
+
+
+@pytest.fixture(scope="module")
+def client():
+    pytest.importorskip("distributed", reason="the optional 'distributed' extra is not installed")
+    # Two single-threaded worker processes behind nannies, listening on 127.0.0.1 only; closed
+    # (workers and all) when the module's tests are done.
+    with connect("local", workers=2, timeout_s=60.0) as c:
+        c.wait_for_workers(2, timeout=60)
+        yield c
+
+
+def test_the_cluster_gives_the_single_process_result_bit_for_bit(client):
+    sweep = short(load_sweep(SWEEPS / "default.toml"))  # drawn sensing, lag and tuning: every path
+    expected = run_sweep(sweep, 14, 4, LAWS)
+    fractions = []
+    got = run_sweep_distributed(sweep, 14, 4, LAWS, client, chunk=3, progress=fractions.append)
+    assert_same(expected, got)
+    # Progress after every chunk: 5 chunks of 3, 3, 3, 3 and 2 runs per law.
+    assert len(fractions) == 15 and fractions == sorted(fractions) and fractions[-1] == 1.0
+
+
+def test_a_worker_killed_mid_sweep_costs_only_its_chunks(client):
+    sweep = short(load_sweep(SWEEPS / "default.toml"))
+    expected = run_sweep(sweep, 12, 9, ["fblin-pd"])
+    before = client.run(os.getpid)
+    killed = []
+
+    def kill_a_busy_worker(fraction):
+        if killed or fraction >= 1.0:
+            return
+        busy = [addr for addr, keys in client.processing().items() if keys and addr in before]
+        if busy:
+            os.kill(before[busy[0]], signal.SIGKILL)
+            killed.append(before[busy[0]])
+
+    got = run_sweep_distributed(sweep, 12, 9, ["fblin-pd"], client, chunk=1, progress=kill_a_busy_worker)
+    assert killed, "no worker was busy to kill"
+    assert_same(expected, got)
+    # The nanny started a new worker process in the dead one's place.
+    client.wait_for_workers(2, timeout=60)
+    assert killed[0] not in client.run(os.getpid).values()
+
+
+def test_a_law_the_batch_cannot_fly_goes_scalar_as_in_one_process(client):
+    sweep = short(load_sweep(SWEEPS / "default.toml"))
+    scipy = dataclasses.replace(sweep, law=dataclasses.replace(sweep.law, riccati="scipy"))
+    expected = run_sweep(scipy, 3, 2, ["sdre-ismc"])
+    got = run_sweep_distributed(scipy, 3, 2, ["sdre-ismc"], client, chunk=2)
+    assert got[1][0].path == "scalar"
+    assert_same(expected, got)
+
+
+def test_grid_cells_on_the_cluster_equal_the_cells_alone(client):
+    grid = load_grid(SWEEPS / "grid-default.toml")
+    cells = [short(c) for c in grid.cells[:3]]
+    together = run_sweeps_distributed(cells, 4, 1, ["sdre-ismc", "fblin-pd"], client, chunk=5)
+    here = run_cells(cells, 4, 1, ["sdre-ismc", "fblin-pd"])
+    for cell, a, b in zip(cells, together, here, strict=True):
+        assert_same(b, a)
+        assert_same(run_sweep(cell, 4, 1, ["sdre-ismc", "fblin-pd"]), a)
+
+
+@needs_dask
+def test_the_command_line_on_a_local_cluster_prints_the_single_process_json(tmp_path, capsys):
+    config = tmp_path / "short.toml"
+    config.write_text((SWEEPS / "default.toml").read_text().replace("duration_s = 60.0", "duration_s = 21.0"))
+    args = ["sweep", str(config), "--n", "5", "--seed", "3", "--law", "fblin-pd", "--json"]
+    assert main(args) == 0
+    alone = json.loads(capsys.readouterr().out)
+    out = tmp_path / "out"
+    assert main([*args, "--scheduler", "local", "--workers", "2", "--chunk", "2", "--out", str(out)]) == 0
+    spread = json.loads(capsys.readouterr().out)
+    alone.pop("wall_time_s"), spread.pop("wall_time_s")
+    assert spread == alone
+    assert (out / "runs.csv").read_text().count("\n") == 6 and (out / "scatter_outcomes.png").stat().st_size
+
+
+@needs_dask
+def test_an_unreachable_scheduler_is_one_clear_error(capsys):
+    import socket
+
+    with socket.socket() as s:  # a port nobody listens on
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    assert main(["sweep", str(SWEEPS / "default.toml"), "--n", "2", "--scheduler",
+                 f"tcp://127.0.0.1:{port}"]) == 2
+    err = capsys.readouterr().err
+    assert "cannot reach the Dask scheduler" in err and "Traceback" not in err
