@@ -20,6 +20,7 @@ import argparse
 import dataclasses
 import json
 import os
+import resource
 import statistics
 import sys
 import time
@@ -71,11 +72,22 @@ def main() -> int:
               f"{args.workers} worker(s)")
         print(f"  batch wall time, median of {args.repeats}:  {out['batch_wall_s_median']:8.2f} s  "
               f"(runs: {', '.join(f'{t:.2f}' for t in out['batch_wall_s_all'])})")
+        print(f"  batch CPU time (all processes):    {out['batch_cpu_s_median']:8.2f} s")
         print(f"  batch per engagement:              {out['batch_ms_per_engagement']:8.3f} ms")
         print(f"  scalar per engagement, median of {out['scalar_engagements_timed']}: "
               f"{out['scalar_ms_per_engagement_median']:8.3f} ms")
         print(f"  throughput ratio batch/scalar:     {out['throughput_ratio']:8.1f} x")
     return 0
+
+
+def _cpu_s() -> float:
+    """CPU seconds of this process and of its finished children (the batch's worker processes).
+
+    On a machine shared with other work the wall time depends on the load; the CPU time much less.
+    """
+    own = resource.getrusage(resource.RUSAGE_SELF)
+    children = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return own.ru_utime + own.ru_stime + children.ru_utime + children.ru_stime
 
 
 def _bench_law(name, sweep, cases, drawn, designed, args) -> dict:
@@ -84,11 +96,13 @@ def _bench_law(name, sweep, cases, drawn, designed, args) -> dict:
     sim = cases[0].sim
     steps = int(round(sim.duration_s / sim.control_period_s))
 
-    batch_times = []
+    batch_times, batch_cpu = [], []
     for _ in range(args.repeats):
+        cpu = _cpu_s()
         start = time.perf_counter()
         simulate_batch(cases, law, workers=args.workers, params=params)
         batch_times.append(time.perf_counter() - start)
+        batch_cpu.append(_cpu_s() - cpu)
 
     scalar_times = []
     for i, case in enumerate(cases[: args.scalar_sample]):
@@ -113,6 +127,7 @@ def _bench_law(name, sweep, cases, drawn, designed, args) -> dict:
         "workers": args.workers,
         "batch_wall_s_median": batch_median,
         "batch_wall_s_all": batch_times,
+        "batch_cpu_s_median": statistics.median(batch_cpu),
         "batch_ms_per_engagement": 1e3 * batch_per,
         "scalar_ms_per_engagement_median": 1e3 * scalar_per,
         "scalar_engagements_timed": len(scalar_times),
