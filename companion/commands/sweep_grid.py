@@ -12,7 +12,9 @@ import numpy as np
 from sim.grid import SweepGrid
 
 # The two figures a grid answers with: how often a law fails, and how far off its bad runs fly.
-HEAT_MAPS = (("failure_rate", "failure rate", "{:.1%}"), ("rho_rms_m_p95", "RMS |rho| p95 [m]", "{:.3g}"))
+# The last number is the least top of the colour scale: a map of zeros stays readable.
+HEAT_MAPS = (("failure_rate", "failure rate", "{:.1%}", 0.01),
+             ("rho_rms_m_p95", "RMS |rho| p95 [m]", "{:.3g}", 1e-3))
 
 
 def run_grid_command(args, grid: SweepGrid, laws: list[str], runner) -> int:
@@ -99,16 +101,15 @@ def plot_grid(out: Path, grid: SweepGrid, laws: list[str], cells) -> list[Path]:
         return np.nan if got is None else float(got)
 
     paths = []
-    for metric, title, fmt in HEAT_MAPS:
+    for metric, title, fmt, least in HEAT_MAPS:
         n_cols = len(cols_axis.values) if cols_axis is not None else 1
         data = {(law, p): np.array([[value(law, metric, r, c, p) for c in
                                      (cols_axis.values if cols_axis is not None else (None,))]
                                     for r in rows_axis.values])
                 for law in laws for p in pages}
         finite = np.concatenate([d[np.isfinite(d)] for d in data.values()] or [np.array([0.0])])
-        vmax = float(np.max(finite)) if finite.size else 1.0
-        vmin = 0.0
-        fig, panels = plt.subplots(len(laws), len(pages), squeeze=False,
+        vmax = max(least, float(np.max(finite)) if finite.size else least)
+        fig, panels = plt.subplots(len(laws), len(pages), squeeze=False, layout="constrained",
                                    figsize=(1.2 + (0.9 * n_cols + 0.8) * len(pages),
                                             0.8 + (0.55 * len(rows_axis.values) + 0.9) * len(laws)))
         image = None
@@ -116,7 +117,7 @@ def plot_grid(out: Path, grid: SweepGrid, laws: list[str], cells) -> list[Path]:
             for j, p in enumerate(pages):
                 ax = panels[i][j]
                 d = data[(law, p)]
-                image = ax.imshow(d, cmap="viridis", vmin=vmin, vmax=max(vmax, vmin + 1e-12), aspect="auto")
+                image = ax.imshow(d, cmap="viridis", vmin=0.0, vmax=vmax, aspect="auto")
                 for (r, c), v in np.ndenumerate(d):
                     text = "n/a" if not np.isfinite(v) else fmt.format(v)
                     ax.text(c, r, text, ha="center", va="center", fontsize=7,
@@ -127,9 +128,10 @@ def plot_grid(out: Path, grid: SweepGrid, laws: list[str], cells) -> list[Path]:
                     ax.set_xlabel(cols_axis.key, fontsize=7)
                 else:
                     ax.set_xticks([])
-                ax.set_ylabel(rows_axis.key, fontsize=7)
-                head = law if page_axis is None else f"{law}, {page_axis.key} = {p}"
-                ax.set_title(head, fontsize=8)
+                if j == 0:
+                    ax.set_ylabel(rows_axis.key, fontsize=7)
+                head = law if page_axis is None else f"{law}\n{page_axis.key} = {p}"
+                ax.set_title(head, fontsize=7)
         fig.suptitle(f"{grid.name}: {title}", fontsize=9)
         fig.colorbar(image, ax=panels, shrink=0.8, label=title)
         paths.append(out / f"grid_{metric}.png")
