@@ -77,6 +77,8 @@ def main() -> int:
         print(f"  scalar per engagement, median of {out['scalar_engagements_timed']}: "
               f"{out['scalar_ms_per_engagement_median']:8.3f} ms")
         print(f"  throughput ratio batch/scalar:     {out['throughput_ratio']:8.1f} x")
+        print(f"  CPU time ratio scalar/batch:       {out['cpu_ratio']:8.1f} x "
+              f"(scalar {out['scalar_cpu_ms_per_engagement_median']:.1f} ms of CPU per engagement)")
     return 0
 
 
@@ -104,13 +106,15 @@ def _bench_law(name, sweep, cases, drawn, designed, args) -> dict:
         batch_times.append(time.perf_counter() - start)
         batch_cpu.append(_cpu_s() - cpu)
 
-    scalar_times = []
+    scalar_times, scalar_cpu = [], []
     for i, case in enumerate(cases[: args.scalar_sample]):
         scalar_law = type(law)(params[i]) if params is not None else law
         scalar_law.reset()
+        cpu = time.process_time()
         start = time.perf_counter()
         simulate(case, law=scalar_law)
         scalar_times.append(time.perf_counter() - start)
+        scalar_cpu.append(time.process_time() - cpu)
 
     batch_median = statistics.median(batch_times)
     batch_per = batch_median / args.n
@@ -132,6 +136,8 @@ def _bench_law(name, sweep, cases, drawn, designed, args) -> dict:
         "scalar_ms_per_engagement_median": 1e3 * scalar_per,
         "scalar_engagements_timed": len(scalar_times),
         "throughput_ratio": scalar_per / batch_per,
+        "scalar_cpu_ms_per_engagement_median": 1e3 * statistics.median(scalar_cpu),
+        "cpu_ratio": statistics.median(scalar_cpu) / (statistics.median(batch_cpu) / args.n),
     }
 
 
