@@ -153,10 +153,15 @@ def _batch(segments: list[Segment], name: str, workers: int) -> list[list[Metric
         params = None  # as run_sweep flies an untuned law
     try:
         metrics = list(simulate_batch(cases, laws[0], workers=workers, params=params).metrics)
-    except (GuidanceError, ValueError):
+    except GuidanceError:
         if len(segments) == 1:
             return [None]
-        # Find the segment at fault (or parameters that differ beyond numbers): one at a time.
+        # Find the segment at fault: one at a time.
+        return [x for seg in segments for x in _batch([seg], name, workers)]
+    except ValueError:
+        if len(segments) == 1:
+            raise  # as run_sweep: a sweep the batch refuses is an error, not a case for the scalar path
+        # Sweeps whose [sim] or non-numeric parameters differ cannot share a batch: one at a time.
         return [x for seg in segments for x in _batch([seg], name, workers)]
     out, k = [], 0
     for _, drawn, _, _ in segments:
