@@ -189,8 +189,15 @@ def parse_terms(table: Table, sin_key: str, cos_key: str, *, max_coeff: float | 
 def parse_reference(table: Table) -> Reference:
     """``[reference]``: ``r_d(t) = constant_m + sum of terms`` (``omega_rad_s``, ``sin_m``, ``cos_m``).
 
-    ``r_d`` stays within :data:`R_D_MIN_M` .. :data:`R_D_MAX_M` at all times.
+    ``r_d`` stays within :data:`R_D_MIN_M` .. :data:`R_D_MAX_M` at all times. Or
+    ``shape = {kind = ...}`` alone: an enclosing shape, :func:`companion.shape_config.parse_shape`.
     """
+    if "shape" in table:
+        from companion.shape_config import parse_shape
+
+        shape = parse_shape(table.table("shape"))
+        table.done()
+        return shape
     constant = table.number("constant_m", minimum=R_D_MIN_M, maximum=R_D_MAX_M, unit="m")
     terms = parse_terms(table, "sin_m", "cos_m", max_coeff=R_D_MAX_M, unit="m")
     table.done()

@@ -26,11 +26,14 @@ def _pyplot():
 
 
 def plot_engagement(series: Mapping[str, np.ndarray], out_dir: str | Path, name: str,
-                    title: str | None = None) -> list[Path]:
-    """Write ``<name>_trajectory.png``, ``<name>_rho_aP.png`` and ``<name>_sigma_S.png``.
+                    title: str | None = None, reference=None) -> list[Path]:
+    """Write ``<name>_trajectory.png``, ``<name>_rho_aP.png``, ``<name>_sigma_S.png`` and
+    ``<name>_target_frame.png`` (:mod:`companion.target_plot`).
 
     ``series`` needs ``t, pursuer_x, pursuer_y, target_x, target_y, r_d, rho,
-    a_P, sigma`` and optionally ``S``. Returns the paths written.
+    a_P, sigma`` and optionally ``S`` (and ``target_heading`` for a shape
+    turning with the target's course). ``reference``: the enclosing shape; a
+    circle of the recorded ``r_d`` when None. Returns the paths written.
     """
     plt = _pyplot()
     out = Path(out_dir)
@@ -47,7 +50,13 @@ def plot_engagement(series: Mapping[str, np.ndarray], out_dir: str | Path, name:
     # The desired curve is r_d(t) about the target: draw it at the final instant.
     phi = np.linspace(0.0, 2.0 * np.pi, 361)
     r_end = float(series["r_d"][-1])
-    ax.plot(series["target_x"][-1] + r_end * np.cos(phi), series["target_y"][-1] + r_end * np.sin(phi),
+    cx, cy = r_end * np.cos(phi), r_end * np.sin(phi)
+    if reference is not None and hasattr(reference, "profile"):
+        cx, cy = reference.outline(float(t[-1]))
+        if reference.frame == "course":
+            c, s = np.cos(series["target_heading"][-1]), np.sin(series["target_heading"][-1])
+            cx, cy = c * cx - s * cy, s * cx + c * cy
+    ax.plot(series["target_x"][-1] + cx, series["target_y"][-1] + cy,
             "k--", lw=0.9, label=f"desired curve at t = {t[-1]:.0f} s")
     ax.plot(series["pursuer_x"][-1], series["pursuer_y"][-1], "s", color="C0", ms=5)
     ax.plot(series["target_x"][-1], series["target_y"][-1], "s", color="C1", ms=5)
@@ -100,4 +109,7 @@ def plot_engagement(series: Mapping[str, np.ndarray], out_dir: str | Path, name:
     fig.tight_layout()
     fig.savefig(paths[-1], dpi=130)
     plt.close(fig)
+    from companion.target_plot import plot_target_frame
+
+    paths.append(plot_target_frame(series, out, name, reference, title))
     return paths

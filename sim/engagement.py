@@ -33,7 +33,7 @@ import numpy as np
 from companion.guidance.kinematics import PlanarState, relative_state
 from companion.guidance.law import EnclosingLaw
 from companion.guidance.protocol import GuidanceLaw
-from companion.guidance.reference import SumOfSinusoids
+from companion.guidance.reference import Reference, SumOfSinusoids
 from companion.metrics import Metrics, compute_metrics
 from sim.cases import CaseConfig
 from sim.sensing import FirstOrderLag, Sensor
@@ -155,9 +155,18 @@ def simulate(
         p_state = PlanarState(state[0], state[1], v_p, state[2])
         t_state = PlanarState(state[3], state[4], v_t, state[5])
         rel = relative_state(p_state, t_state)
-        ref = reference.at(t)
-        measured = rel if sensor is None else relative_state(*sensor.observe(k, p_state, t_state))
-        cmd = law.step(period, measured, ref)
+        # A shape needs the bearing and the target's course and turn rate (a circle ignores them); the
+        # law samples it at what it measures, the record at the truth.
+        turn_rate = maneuver.value(t) / v_t if v_t > 0.0 else 0.0
+        ref = reference.sample(t, rel, state[5], turn_rate)
+        if sensor is None:
+            measured, ref_law = rel, ref
+        else:
+            seen_p, seen_t = sensor.observe(k, p_state, t_state)
+            measured = relative_state(seen_p, seen_t)
+            ref_law = ref if isinstance(reference, Reference) else reference.sample(
+                t, measured, seen_t.heading_rad, turn_rate)
+        cmd = law.step(period, measured, ref_law)
         rows.append((
             t, state[0], state[1], state[2], state[3], state[4], state[5],
             rel.range_m, ref.r_d_m, rel.range_m - ref.r_d_m, rel.range_rate_m_s - ref.r_d_dot_m_s,

@@ -17,5 +17,6 @@ def test_the_demo_prints_metrics_and_writes_figures_and_logs(tmp_path):
     assert proc.returncode == 0, proc.stderr
     assert "settle_time_s" in proc.stdout and "rho_rms_m" in proc.stdout
     for name in ("report.json", "companion.csv", "companion.log", "arducopter_trajectory.png",
-                 "arducopter_rho_aP.png", "arducopter_sigma_S.png", "fake-autopilot.err", "target.err"):
+                 "arducopter_rho_aP.png", "arducopter_sigma_S.png", "arducopter_target_frame.png",
+                 "fake-autopilot.err", "target.err"):
         assert (out / name).exists(), name

@@ -45,7 +45,8 @@ def test_that_sim_writes_the_series_and_three_figures(case_path, tmp_path):
     assert len(rows) == 1001 and float(rows[1]["t"]) == pytest.approx(0.002)
     assert {"rho", "a_P", "sigma", "S", "w"} <= set(rows[0])
     pngs = sorted(p.name for p in plot_dir.glob("*.png"))
-    assert pngs == ["case3_rho_aP.png", "case3_sigma_S.png", "case3_trajectory.png"]
+    assert pngs == ["case3_rho_aP.png", "case3_sigma_S.png", "case3_target_frame.png",
+                    "case3_trajectory.png"]
     assert all((plot_dir / p).stat().st_size > 10_000 for p in pngs)
 
 

@@ -125,7 +125,8 @@ def test_that_plots_and_the_table_come_out(capsys, tmp_path):
     for line in ("messages read", "bad frames skipped", "engagements found", "duration", "energy_m2ps3"):
         assert line in text
     assert sorted(p.name for p in (tmp_path / "fig").iterdir()) == [
-        "companion_rho_aP.png", "companion_sigma_S.png", "companion_trajectory.png"]
+        "companion_rho_aP.png", "companion_sigma_S.png", "companion_target_frame.png",
+        "companion_trajectory.png"]
 
 
 def test_that_a_log_without_our_setpoints_is_replayed_open_loop_at_every_update(capsys, tmp_path):

@@ -82,7 +82,8 @@ def run(args) -> int:
     if args.plot:
         from companion.plots import plot_engagement
 
-        paths = plot_engagement(result.series, args.plot, case.name, title=case.name)
+        paths = plot_engagement(result.series, args.plot, case.name, title=case.name,
+                                reference=case.reference)
     if args.json:
         print(json.dumps(metrics))
     else:

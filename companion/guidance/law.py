@@ -38,7 +38,12 @@ Implementation choices, each one a place where the paper is silent:
   course (``RelativeState.course_valid``), and S and w are frozen then.
 * **Curvature modes** (rmk:gxhx). ``"known"``: ``g = r_d thetadot^2 - r_d''``
   enters A through ``g / eta``. ``"unknown"``: that column is zero and g is left
-  to the super-twisting term as part of the disturbance.
+  to the super-twisting term as part of the disturbance. For a shape that
+  depends on the bearing (:mod:`companion.guidance.shapes`) the known mode also
+  takes the shape's input gain ``B2 = sin(sigma_P + delta) / cos(delta)`` from
+  the reference sample (gains, ``L C B``, singularity guard, entry phase); the
+  unknown mode keeps the paper's ``sin(sigma_P)`` and leaves the difference to
+  the super-twisting term.
 * **Solver failure.** If the Riccati backend fails, the last good gain row is
   held and the command is flagged ``solver_fallback``; a failure before any
   gain exists raises :class:`GuidanceError`.
@@ -262,6 +267,13 @@ class EnclosingLaw:
         a = thetadot * thetadot
         s_true = math.sin(sigma)
         cos_true = math.cos(sigma)
+        if ref.look_offset_rad and p.curvature == "known":
+            # A shape r_d(phi, t): B2 = sin(sigma_P) + (r_d,phi / r) cos(sigma_P)
+            #   = sin(sigma_P + delta) / cos(delta)  (docs/shapes.md, [shape_eddot]); the guard and
+            # the entry phase act on this gain.
+            shifted = sigma + ref.look_offset_rad
+            s_true = math.sin(shifted) * ref.gain_scale
+            cos_true = math.cos(shifted)
         singular = abs(s_true) < p.min_abs_sin_look
         s = math.copysign(p.min_abs_sin_look, s_true) if singular else s_true
 

@@ -127,11 +127,20 @@ def _periodic_minimum(signal: SumOfSinusoids, period: float) -> float:
 
 
 class ReferenceSample(NamedTuple):
-    """``r_d`` (m), ``r_d'`` (m/s) and ``r_d''`` (m/s^2) at one instant."""
+    """``r_d`` (m), ``r_d'`` (m/s) and ``r_d''`` (m/s^2) at one instant.
+
+    A shape that depends on the bearing (:mod:`companion.guidance.shapes`)
+    changes the input gain of [eddot] to ``sin(sigma_P + delta) / cos(delta)``
+    and gives ``delta`` (``look_offset_rad``) and ``1 / cos(delta)``
+    (``gain_scale``); ``r_d''`` is then the part free of ``a_P`` and ``a_T``.
+    A circle leaves them at 0 and 1: the paper's ``B = sin(sigma_P)``.
+    """
 
     r_d_m: float
     r_d_dot_m_s: float
     r_d_ddot_m_s2: float
+    look_offset_rad: float = 0.0
+    gain_scale: float = 1.0
 
 
 @dataclass(frozen=True, slots=True)
@@ -166,3 +175,18 @@ class Reference:
     def at(self, t_s: float) -> ReferenceSample:
         v, d1, d2 = self.signal.derivatives(t_s)
         return ReferenceSample(v, d1, d2)
+
+    # The interface a bearing-dependent shape shares (companion.guidance.shapes.ShapeReference): a circle
+    # does not depend on the bearing, the frame or the target's turn.
+    frame = "fixed"
+    orientation_rad = 0.0
+
+    def sample(self, t_s: float, rel: object = None, target_heading_rad: float = 0.0,
+               target_turn_rate_rad_s: float = 0.0) -> ReferenceSample:
+        return self.at(t_s)
+
+    def range_at(self, t_s: float, bearing_rad: float = 0.0, target_heading_rad: float = 0.0) -> float:
+        return self.signal.value(t_s)
+
+    def frame_angle(self, target_heading_rad: float) -> float:
+        return 0.0
