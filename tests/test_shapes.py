@@ -1,4 +1,4 @@
-"""Shape geometry (companion.guidance.shapes) and ``[reference] shape = {...}``: values, refusals, the circle."""
+"""Shape geometry (companion.guidance.shapes) and ``[reference] shape = {...}``: values, refusals."""
 
 from __future__ import annotations
 
@@ -13,7 +13,12 @@ from companion.config import ConfigError, Table, parse_reference
 from companion.guidance.kinematics import PlanarState, relative_state
 from companion.guidance.reference import Reference, SinusoidTerm, SumOfSinusoids
 from companion.guidance.shapes import (
-    ShapeError, ShapeReference, ellipse, racetrack, spline_through, superellipse,
+    ShapeError,
+    ShapeReference,
+    ellipse,
+    racetrack,
+    spline_through,
+    superellipse,
 )
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -124,7 +129,8 @@ def _reference(text: str):
 
 
 def test_that_a_circle_shape_is_the_classic_reference_bit_for_bit():
-    classic = _reference("[reference]\nconstant_m = 75.0\nterms = [{omega_rad_s = 1.0, sin_m = 2.0, cos_m = 15.0}]")
+    classic = _reference("[reference]\nconstant_m = 75.0\n"
+                         "terms = [{omega_rad_s = 1.0, sin_m = 2.0, cos_m = 15.0}]")
     circle = _reference('[reference]\nshape = {kind = "circle", radius_m = 75.0, '
                         'terms = [{omega_rad_s = 1.0, sin_m = 2.0, cos_m = 15.0}]}')
     assert type(circle) is Reference and circle == classic
