@@ -72,6 +72,7 @@ from companion.guidance.estimation import UpdateResult
 from companion.guidance.kinematics import PlanarState, relative_state
 from companion.guidance.law import EnclosingLaw, GuidanceError, LawParams
 from companion.guidance.reference import Reference
+from companion.guidance.shapes import CourseRate
 from companion.mavlink import units
 from companion.mavlink.geodesy import GeodeticPoint, LocalFrame
 from companion.mavlink.link import HeartbeatPacer, LinkError, MessageSource, parse_connection
@@ -781,6 +782,7 @@ class Companion:
         self.host_clock = host_clock
         self.law = EnclosingLaw(config.law)
         self.reference = config.reference
+        self._target_course_rate = CourseRate()
         self.clock = VehicleClock()
         self.tracker = TargetTracker(config.target)
         self._target_text_t = -math.inf  # vehicle time of the last STATUSTEXT about a rejected target fix
@@ -1003,6 +1005,7 @@ class Companion:
         """
         self.law.reset()
         self.course.reset()
+        self._target_course_rate.reset()
         self._law_started = False
         self._last_step_t = None
         self.altitude_ref_m = self.last_fix.relative_alt_m if self.last_fix is not None else None
@@ -1203,7 +1206,13 @@ class Companion:
             if not course_valid:
                 # The course is the commanded one, not measured: the law holds its entry phase.
                 rel = rel._replace(course_valid=False)
-            ref = self.reference.at(t)
+            # A shape needs the bearing and the target's course, a course frame its course rate too
+            # (companion.guidance.shapes.CourseRate: the target filter has none); a circle ignores them.
+            turn = 0.0
+            if self.reference.frame == "course":
+                turn = self._target_course_rate.step(dt if self._law_started else 0.0, target.heading_rad,
+                                                     target.speed_m_s)
+            ref = self.reference.sample(t, rel, target.heading_rad, turn)
             cmd = self.law.step(dt if self._law_started else 0.0, rel, ref)
         except (GuidanceError, ValueError) as exc:
             # Pursuer on the target, or a state the law cannot act on: no setpoint this period, start

@@ -1784,8 +1784,10 @@ class FakeAutopilot:
         pursuer = PlanarState(v.east, v.north, max(speed, 1e-6), gamma_p)
         target = PlanarState(s.east_m, s.north_m, s.speed_m_s, s.heading_rad)
         t = self.sim_time
-        r_d = self.scenario.reference.at(t).r_d_m
         rng = math.hypot(s.east_m - v.east, s.north_m - v.north)
+        # rho against the shape: r_d at the true bearing of the vehicle seen from the target.
+        r_d = self.scenario.reference.range_at(t, math.atan2(v.north - s.north_m, v.east - s.east_m),
+                                               s.heading_rad)
         sigma = relative_state(pursuer, target).look_angle_rad if rng > 1e-6 else 0.0
         rho, a_p, sat = rng - r_d, v.lateral_accel, bool(v.saturated)
         self._truth_rows.append((t, rho, a_p, sigma, sat, rng))
@@ -1865,7 +1867,8 @@ class FakeAutopilot:
         v = self.vehicle
         s = self.target_sample
         rng = math.hypot(s.east_m - v.east, s.north_m - v.north)
-        rho = rng - self.scenario.reference.at(self.sim_time).r_d_m
+        rho = rng - self.scenario.reference.range_at(
+            self.sim_time, math.atan2(v.north - s.north_m, v.east - s.east_m), s.heading_rad)
         wall = time.monotonic() - self.clock_start_wall if self.clock_start_wall else 0.0
         rate = self.sim_time / wall if wall > 0 else 0.0
         extra = ""

@@ -9,7 +9,8 @@ either one number (fixed) or ``[low, high]`` (uniform draw).
                   ``pursuer_heading_deg``, ``target_heading_deg``.
 ``[reference]``   ``r_d(t) = c + A sin(omega t + phi)``: ranges ``constant_m``
                   (c) and ``amplitude_m`` (A), number ``omega_rad_s``; ``phi``
-                  is uniform on [0, 2 pi).
+                  is uniform on [0, 2 pi). Or ``shape = "ellipse"``: random
+                  ellipses, :mod:`sim.sweep_shapes`.
 ``[maneuver]``    with probability ``probability`` a target maneuvers with
                   ``a_T(t) = a0 + sum_i A_i sin(omega_i t + phi_i)``: ranges
                   ``constant_m_s2`` (a0) and ``amplitude_m_s2`` (each A_i),
@@ -53,6 +54,7 @@ from companion.guidance.registry import LAW_NAMES, baseline_params_type, make_la
 from companion.metrics import STEADY_FROM_S, Metrics
 from sim.cases import CaseConfig, EngagementConfig, SimConfig, parse_sim
 from sim.sensing import SensingConfig
+from sim.sweep_shapes import ShapeDraw, draw_shapes, parse_shape_draw
 from sim.sweep_tuning import TuneConfig, design_inputs, feasible_radius, parse_tune, tuned_params
 
 __all__ = ["SweepConfig", "FailureCriteria", "load_sweep", "parse_sweep", "draw_cases", "run_sweep",
@@ -112,6 +114,7 @@ class SweepConfig:
     a_max_m_s2: Range | None = None
     max_turn_fraction: float | None = None
     tune: TuneConfig | None = None
+    shape: ShapeDraw | None = None
 
 
 def _range(table: Table, key: str, default: float | None = None, *, minimum: float | None = None,
@@ -168,6 +171,10 @@ def parse_sweep(root: Table, name: str) -> SweepConfig:
                           f"{engagement['pursuer_speed_m_s'][0]} m/s")
 
     r = root.table("reference")
+    shape = None
+    if "shape" in r:  # random ellipses (sim.sweep_shapes) instead of r_d(t) circles
+        shape = parse_shape_draw(r, _range)
+        r = Table({"constant_m": 1.0}, r.where)
     constant = _range(r, "constant_m", positive=True)
     amplitude = _range(r, "amplitude_m", 0.0, minimum=0.0)
     omega = r.number("omega_rad_s", 1.0)
@@ -199,6 +206,9 @@ def parse_sweep(root: Table, name: str) -> SweepConfig:
 
     law = parse_law(root.table("law", required=False))
     tune = parse_tune(root.table("tune")) if "tune" in root else None
+    if tune is not None and shape is not None:
+        raise ConfigError(f"{root.where}: a sweep over shapes has fixed [law] gains; [tune] designs for "
+                          "circles only")
     if tune is None and (a_max is not None or turn_fraction is not None):
         raise ConfigError(f"{root.where}: engagement.a_max_m_s2 and reference.max_turn_fraction need a "
                           "[tune] table (each run is then tuned for the limit it draws)")
@@ -228,7 +238,7 @@ def parse_sweep(root: Table, name: str) -> SweepConfig:
     root.done()
     return SweepConfig(name, sim, engagement, constant, amplitude, omega, probability, man_constant,
                        man_amplitude, tuple(float(v) for v in omegas_raw), sensing, law, baselines, failure,
-                       a_max, turn_fraction, tune)
+                       a_max, turn_fraction, tune, shape)
 
 
 def load_sweep(path: str | Path) -> SweepConfig:
@@ -270,6 +280,10 @@ def draw_cases(sweep: SweepConfig, n: int, seed: int) -> tuple[list[CaseConfig],
                                                   drawn["pursuer_speed_m_s"], drawn["target_speed_m_s"],
                                                   drawn["a_max_m_s2"], sweep.max_turn_fraction)
     laws = tuned_params(sweep, drawn, "sdre-ismc", sweep.law) if sweep.tune is not None else None
+    shapes = None
+    if sweep.shape is not None:
+        columns, shapes = draw_shapes(sweep.shape, rng, n)
+        drawn.update(columns)
 
     cases = []
     omega_r = sweep.reference_omega_rad_s
@@ -277,7 +291,8 @@ def draw_cases(sweep: SweepConfig, n: int, seed: int) -> tuple[list[CaseConfig],
         engagement = EngagementConfig(**{key: float(drawn[key][i]) for key in _ENGAGEMENT_KEYS})
         amp, phase = float(drawn["r_d_amplitude_m"][i]), float(drawn["r_d_phase_rad"][i])
         terms = (SinusoidTerm(omega_r, amp * math.cos(phase), amp * math.sin(phase)),) if amp > 0.0 else ()
-        reference = Reference(SumOfSinusoids(float(drawn["r_d_constant_m"][i]), terms))
+        reference = Reference(SumOfSinusoids(float(drawn["r_d_constant_m"][i]), terms)) if shapes is None \
+            else shapes[i]
         if maneuvering[i]:
             man_terms = tuple(
                 SinusoidTerm(w, float(a[i]) * math.cos(float(p[i])), float(a[i]) * math.sin(float(p[i])))
@@ -325,6 +340,8 @@ def _run_law(name: str, sweep: SweepConfig, cases: list[CaseConfig], workers: in
         vectorised = True
     except (TypeError, ValueError):
         vectorised = False  # e.g. the scipy Riccati backend: the scalar path runs it
+    if not all(type(case.reference) is Reference for case in cases):
+        vectorised = False  # the batch simulator flies circles r_d(t) only; shapes take the scalar path
     if vectorised:
         try:
             metrics = list(simulate_batch(cases, law, workers=workers, progress=progress,

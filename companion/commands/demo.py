@@ -33,6 +33,11 @@ def register(sub) -> None:
                    help="simulated seconds per wall second (default 10)")
     p.add_argument("--out", metavar="DIR", help="output folder (default: enclose-demo-<profile>)")
     p.add_argument("--duration", type=float, metavar="S", help="simulated seconds (default: the scenario's)")
+    p.add_argument("--scenario", metavar="TOML",
+                   help="fake-autopilot scenario (default: configs/scenarios/<profile>-maneuvering.toml)")
+    p.add_argument("--config", metavar="TOML",
+                   help="companion configuration (default: configs/companion/fake-<profile>.toml); its "
+                        "[reference] should equal the scenario's")
     p.set_defaults(func=run)
 
 
@@ -51,8 +56,10 @@ def run(args) -> int:
         raise UserError(f"--speedup must be positive, got {args.speedup}")
     if args.duration is not None and not args.duration > 0:
         raise UserError(f"--duration must be positive, got {args.duration}")
-    scenario_path = ROOT / "configs" / "scenarios" / f"{args.profile}-maneuvering.toml"
-    config_path = ROOT / "configs" / "companion" / f"fake-{args.profile}.toml"
+    scenario_path = Path(args.scenario).resolve() if getattr(args, "scenario", None) else \
+        ROOT / "configs" / "scenarios" / f"{args.profile}-maneuvering.toml"
+    config_path = Path(args.config).resolve() if getattr(args, "config", None) else \
+        ROOT / "configs" / "companion" / f"fake-{args.profile}.toml"
     scenario = load_scenario(scenario_path)
     out = output_folder(args.out or f"enclose-demo-{args.profile}", "--out")
     duration = args.duration or scenario.run.duration_s
@@ -120,7 +127,7 @@ def run(args) -> int:
     report = json.loads(report_path.read_text())
     print(format_metrics_table(report, f"{args.profile}: ground truth from the fake autopilot "
                                        f"({duration:g} s simulated in {wall:.1f} s)"))
-    figures = _plot(out, args.profile)
+    figures = _plot(out, args.profile, scenario.reference)
     for path in figures:
         print(f"wrote {path}")
     for name in ("report.json", "companion.tlog", "companion.csv", "companion.log", "fake-autopilot.err",
@@ -130,7 +137,7 @@ def run(args) -> int:
     return 0
 
 
-def _plot(out: Path, profile: str) -> list[Path]:
+def _plot(out: Path, profile: str, reference=None) -> list[Path]:
     import csv
 
     import numpy as np
@@ -145,4 +152,5 @@ def _plot(out: Path, profile: str) -> list[Path]:
     if len(rows) < 2:
         return []
     series = {k: np.array([float(r[k]) for r in rows]) for k in rows[0]}
-    return plot_engagement(series, out, profile, title=f"{profile} demo (companion view)")
+    return plot_engagement(series, out, profile, title=f"{profile} demo (companion view)",
+                           reference=reference)

@@ -154,7 +154,8 @@ def run(args) -> int:
 
             name = Path(args.log).stem
             title = f"{name} replay" + (" (open loop)" if result.open_loop else "")
-            paths = [str(p) for p in plot_engagement(result.series(seg), args.plot, name, title=title)]
+            paths = [str(p) for p in plot_engagement(result.series(seg), args.plot, name, title=title,
+                                                     reference=config.reference)]
     summary["figures"] = paths
     if args.json:
         print(json.dumps(summary))

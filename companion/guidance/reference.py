@@ -186,7 +186,7 @@ class Reference:
         return self.at(t_s)
 
     def range_at(self, t_s: float, bearing_rad: float = 0.0, target_heading_rad: float = 0.0) -> float:
-        return self.signal.value(t_s)
+        return self.at(t_s).r_d_m
 
     def frame_angle(self, target_heading_rad: float) -> float:
         return 0.0

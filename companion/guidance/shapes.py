@@ -309,3 +309,37 @@ class ShapeReference:
         r = np.array([k * self.profile.evaluate(float(p))[0] for p in phi])
         a = phi + self.orientation_rad
         return r * np.cos(a), r * np.sin(a)
+
+
+class CourseRate:
+    """The target's course rate ``gamma_T'`` (rad/s) from successive course estimates, low-passed.
+
+    A course frame needs it for ``phi' = thetadot - gamma_T'`` (and so for
+    ``r_d'``); a constant-velocity target filter does not estimate it, so it is
+    differenced here and smoothed with a first-order filter of ``time_constant_s``
+    (course noise divided by the step would otherwise dominate). Below
+    ``min_speed_m_s`` the course is not defined and the rate decays to 0.
+    """
+
+    __slots__ = ("time_constant_s", "min_speed_m_s", "_last", "rate_rad_s")
+
+    def __init__(self, time_constant_s: float = 2.0, min_speed_m_s: float = 0.5) -> None:
+        if not (time_constant_s > 0.0 and min_speed_m_s >= 0.0):
+            raise ValueError("course-rate filter needs time_constant_s > 0 and min_speed_m_s >= 0")
+        self.time_constant_s = time_constant_s
+        self.min_speed_m_s = min_speed_m_s
+        self.reset()
+
+    def reset(self) -> None:
+        self._last: float | None = None
+        self.rate_rad_s = 0.0
+
+    def step(self, dt_s: float, course_rad: float, speed_m_s: float) -> float:
+        from companion.guidance.angles import angle_difference
+
+        moving = speed_m_s >= self.min_speed_m_s
+        if self._last is not None and dt_s > 0.0:
+            raw = angle_difference(course_rad, self._last) / dt_s if moving else 0.0
+            self.rate_rad_s += (1.0 - math.exp(-dt_s / self.time_constant_s)) * (raw - self.rate_rad_s)
+        self._last = course_rad if moving else None
+        return self.rate_rad_s

@@ -1,0 +1,66 @@
+"""Random enclosing ellipses for sweeps: ``[reference] shape = "ellipse"`` of a sweep file.
+
+The keys (a *range* is one number or ``[low, high]``, drawn uniformly):
+
+``semi_major_m``        range of the semi-major axis ``a`` (m)
+``axis_ratio``          range of ``a / b`` (>= 1; 1 is a circle flown as a shape)
+``orientation_deg``     range of the major axis' angle in its frame (deg, counter-clockwise)
+``course_probability``  share of runs whose ellipse turns with the target's course (the rest north-up)
+
+The draws come after every other draw of :func:`sim.sweep.draw_cases`, so a
+sweep without a shape draws what it always drew; a run's shape is in the
+per-run table (``shape_semi_major_m``, ``shape_semi_minor_m``,
+``shape_orientation_deg``, ``shape_course``).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from companion.config import R_D_MAX_M, R_D_MIN_M, ConfigError, Table
+from companion.guidance.shapes import ShapeReference, ellipse
+
+__all__ = ["ShapeDraw", "parse_shape_draw", "draw_shapes"]
+
+Range = tuple[float, float]
+
+
+@dataclass(frozen=True)
+class ShapeDraw:
+    semi_major_m: Range
+    axis_ratio: Range
+    orientation_deg: Range
+    course_probability: float
+
+
+def parse_shape_draw(table: Table, read_range: Any) -> ShapeDraw:
+    """The shape keys of a sweep's ``[reference]``; ``read_range`` is :func:`sim.sweep._range`."""
+    kind = table.string("shape", choices=("ellipse",))
+    assert kind == "ellipse"
+    semi_major = read_range(table, "semi_major_m", positive=True)
+    ratio = read_range(table, "axis_ratio", 1.0, minimum=1.0)
+    orientation = read_range(table, "orientation_deg", 0.0)
+    course = table.number("course_probability", 0.0, minimum=0.0, maximum=1.0)
+    table.done()
+    if semi_major[1] > R_D_MAX_M or semi_major[0] / ratio[1] < R_D_MIN_M:
+        raise ConfigError(f"{table.where}: the ellipses' ranges must stay within {R_D_MIN_M:g} m to "
+                          f"{R_D_MAX_M:g} m; semi_major_m {semi_major} over axis_ratio {ratio} does not")
+    return ShapeDraw(semi_major, ratio, orientation, course)
+
+
+def draw_shapes(spec: ShapeDraw, rng: np.random.Generator, n: int) -> tuple[dict[str, np.ndarray],
+                                                                             list[ShapeReference]]:
+    """``n`` ellipses and the columns that describe them."""
+    a = rng.uniform(*spec.semi_major_m, n)
+    b = a / rng.uniform(*spec.axis_ratio, n)
+    orientation = rng.uniform(*spec.orientation_deg, n)
+    course = rng.uniform(0.0, 1.0, n) < spec.course_probability
+    shapes = [ShapeReference(ellipse(float(a[i]), float(b[i])), "course" if course[i] else "fixed",
+                             math.radians(float(orientation[i]))) for i in range(n)]
+    columns = {"shape_semi_major_m": a, "shape_semi_minor_m": b, "shape_orientation_deg": orientation,
+               "shape_course": course}
+    return columns, shapes
