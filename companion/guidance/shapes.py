@@ -338,7 +338,7 @@ class CourseRate:
         from companion.guidance.angles import angle_difference
 
         moving = speed_m_s >= self.min_speed_m_s
-        if self._last is not None and dt_s > 0.0:
+        if dt_s > 0.0 and (self._last is not None or not moving):
             raw = angle_difference(course_rad, self._last) / dt_s if moving else 0.0
             self.rate_rad_s += (1.0 - math.exp(-dt_s / self.time_constant_s)) * (raw - self.rate_rad_s)
         self._last = course_rad if moving else None
