@@ -53,3 +53,18 @@ def test_that_the_course_rate_follows_a_steady_turn_through_the_wrap():
     for _ in range(200):  # stopped: no course, the estimate decays to zero
         out = rate.step(0.05, 0.0, 0.0)
     assert abs(out) < 1e-3
+
+
+@pytest.mark.parametrize("profile", ["arducopter", "arduplane"])
+def test_that_the_ellipse_scenarios_and_their_companion_configs_agree(profile):
+    from companion.app import load_companion_config
+    from sim.scenario import load_scenario
+
+    scenario = load_scenario(ROOT / "configs" / "scenarios" / f"{profile}-ellipse.toml")
+    companion = load_companion_config(ROOT / "configs" / "companion" / f"fake-{profile}-ellipse.toml")
+    assert isinstance(scenario.reference, ShapeReference)
+    assert companion.reference == scenario.reference
+    # Vehicle-sized: the sharpest bend a / b^2 at the vehicle's speed plus the target's fits the law's limit.
+    a, b = scenario.reference.profile.semi_axis_x_m, scenario.reference.profile.semi_axis_y_m
+    v = companion.vehicle.speed_m_s + scenario.target.speed_m_s
+    assert v**2 * a / b**2 < companion.law.a_max_m_s2
