@@ -282,7 +282,7 @@ def draw_cases(sweep: SweepConfig, n: int, seed: int) -> tuple[list[CaseConfig],
     laws = tuned_params(sweep, drawn, "sdre-ismc", sweep.law) if sweep.tune is not None else None
     shapes = None
     if sweep.shape is not None:
-        columns, shapes = draw_shapes(sweep.shape, rng, n)
+        columns, shapes = draw_shapes(sweep.shape, rng, n, drawn)
         drawn.update(columns)
 
     cases = []

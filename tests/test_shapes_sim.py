@@ -39,6 +39,12 @@ def test_that_a_shape_sweep_draws_ellipses_in_both_frames():
     assert 0 < int(np.sum(drawn["shape_course"])) < 40
     frames = {c.reference.frame for c in cases}
     assert frames == {"fixed", "course"}
+    # Course frames only where the target turns slowly: |a_T| / v_T <= course_max_turn_rate_rad_s.
+    for c in cases:
+        if c.reference.frame == "course":
+            bound = (abs(c.maneuver.constant) + sum(t.amplitude for t in c.maneuver.terms)) / \
+                c.engagement.target_speed_m_s
+            assert bound <= sweep.shape.course_max_turn_rate_rad_s + 1e-12
     again, _ = draw_cases(sweep, 40, 3)
     assert [c.reference for c in again] == [c.reference for c in cases]
 
