@@ -61,12 +61,12 @@ def plot_target_frame(series: Mapping[str, np.ndarray], out_dir: str | Path, nam
     if frame == "course":
         ax.set_xlabel("along the target's course [m]")
         ax.set_ylabel("left of the course [m]")
-        where = "course-up, turning with the target"
+        where = "course-up"
     else:
         ax.set_xlabel("east of the target [m]")
         ax.set_ylabel("north of the target [m]")
         where = "north-up"
-    ax.set_title(f"{title or name}: seen from the target ({where})", fontsize=10)
+    ax.set_title(f"{title or name}: seen from the target, {where}", fontsize=10)
     ax.grid(True, alpha=0.3)
     ax.legend(loc="upper right", fontsize=7, framealpha=0.7)
     path = out / f"{name}_target_frame.png"
