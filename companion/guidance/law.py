@@ -54,6 +54,11 @@ Implementation choices, each one a place where the paper is silent:
   ``sqrt(a)`` on the circle, its stiffness away from it only ``sqrt(q1)``, so a
   vehicle whose lag asks for a loop slower than ``v_P / r_d`` gets almost none
   far out. :attr:`Command.nominal_accel` includes the feed-forward.
+  For a shape that depends on the bearing (:mod:`companion.guidance.shapes`)
+  the known and measured modes also take the shape's input gain ``B2 = sin(sigma_P + delta) / cos(delta)`` from
+  the reference sample (gains, ``L C B``, singularity guard, entry phase); the
+  unknown mode keeps the paper's ``sin(sigma_P)`` and leaves the difference to
+  the super-twisting term.
 * **Solver failure.** If the Riccati backend fails, the last good gain row is
   held and the command is flagged ``solver_fallback``; a failure before any
   gain exists raises :class:`GuidanceError`.
@@ -328,6 +333,13 @@ class EnclosingLaw:
         a = thetadot * thetadot
         s_true = math.sin(sigma)
         cos_true = math.cos(sigma)
+        if ref.look_offset_rad and p.curvature != "unknown":
+            # A shape r_d(phi, t): B2 = sin(sigma_P) + (r_d,phi / r) cos(sigma_P)
+            #   = sin(sigma_P + delta) / cos(delta)  (docs/shapes.md, [shape_eddot]); the guard and
+            # the entry phase act on this gain.
+            shifted = sigma + ref.look_offset_rad
+            s_true = math.sin(shifted) * ref.gain_scale
+            cos_true = math.cos(shifted)
         singular = abs(s_true) < p.min_abs_sin_look
         s = math.copysign(p.min_abs_sin_look, s_true) if singular else s_true
 
