@@ -81,6 +81,7 @@ def draw_shapes(spec: ShapeDraw, rng: np.random.Generator, n: int,
 
 def shape_of_row(drawn: dict[str, np.ndarray], i: int) -> ShapeReference:
     """The ellipse of row ``i`` of a drawn table (a row alone fixes it, whatever the chunking)."""
-    return ShapeReference(ellipse(float(drawn["shape_semi_major_m"][i]), float(drawn["shape_semi_minor_m"][i])),
+    curve = ellipse(float(drawn["shape_semi_major_m"][i]), float(drawn["shape_semi_minor_m"][i]))
+    return ShapeReference(curve,
                           "course" if drawn["shape_course"][i] else "fixed",
                           math.radians(float(drawn["shape_orientation_deg"][i])))
