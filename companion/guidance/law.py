@@ -57,8 +57,8 @@ Implementation choices, each one a place where the paper is silent:
   For a shape that depends on the bearing (:mod:`companion.guidance.shapes`)
   the known and measured modes also take the shape's input gain
   ``B2 = sin(sigma_P + delta) / cos(delta)`` from the reference sample (gains,
-  ``L C B``, singularity guard, entry phase); the unknown mode keeps the paper's ``sin(sigma_P)`` and leaves the difference to
-  the super-twisting term.
+  ``L C B``, singularity guard, entry phase); the unknown mode keeps the
+  paper's ``sin(sigma_P)`` and leaves the difference to the super-twisting term.
 * **Solver failure.** If the Riccati backend fails, the last good gain row is
   held and the command is flagged ``solver_fallback``; a failure before any
   gain exists raises :class:`GuidanceError`.
