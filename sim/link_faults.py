@@ -350,8 +350,20 @@ def run_probe(out_dir, *, faults: Faults = Faults(), hostile: tuple[dict, ...] =
     origin = load_scenario(scenario).origin
     enclose = [sys.executable, "-m", "companion.cli"]
     env = dict(os.environ, PYTHONUNBUFFERED="1")
-    companion_port = free_port(socket.SOCK_DGRAM)
-    proxy = FaultyProxy(companion_port, faults, speedup=speedup)
+    proxy = FaultyProxy(0, faults, speedup=speedup)
+    # The companion's port is taken after the proxy's own (bound to port 0, which may be handed a port
+    # just released), and taken again if something else binds it before the companion does.
+    taken = {proxy.port, proxy.down.getsockname()[1]}
+
+    def pick_port() -> int:
+        port = free_port(socket.SOCK_DGRAM)
+        while port in taken:
+            port = free_port(socket.SOCK_DGRAM)
+        taken.add(port)
+        proxy.companion = ("127.0.0.1", port)
+        return port
+
+    companion_port = pick_port()
     senders: list[HostileSender] = []
     procs: list[subprocess.Popen] = []
     files = []
@@ -367,13 +379,20 @@ def run_probe(out_dir, *, faults: Faults = Faults(), hostile: tuple[dict, ...] =
     for name in ("events.log", "guidance.csv", "report.json"):
         (out / name).unlink(missing_ok=True)  # a folder used before: only this run's files are read
     try:
-        start("companion", enclose + [
-            "run", "--config", config, "--connect", f"udpin:127.0.0.1:{companion_port}", "--quiet",
-            "--log-dir", str(out / "record"), "--csv", str(out / "guidance.csv"),
-            "--log", str(out / "events.log")])
-        deadline = time.monotonic() + 20.0
-        while time.monotonic() < deadline and not (out / "events.log").exists():
-            time.sleep(0.05)  # the companion listens once it has opened its record
+        for attempt in range(3):
+            companion = start("companion", enclose + [
+                "run", "--config", config, "--connect", f"udpin:127.0.0.1:{companion_port}", "--quiet",
+                "--log-dir", str(out / "record"), "--csv", str(out / "guidance.csv"),
+                "--log", str(out / "events.log")])
+            deadline = time.monotonic() + 20.0
+            while time.monotonic() < deadline and not (out / "events.log").exists() \
+                    and companion.poll() is None:
+                time.sleep(0.05)  # the companion listens once it has opened its record
+            if companion.poll() is None or attempt == 2 \
+                    or "cannot listen" not in (out / "companion.err").read_text():
+                break
+            procs.remove(companion)
+            companion_port = pick_port()
         fake_args = ["fake-autopilot", "--profile", "arducopter",
                      "--listen", f"udpout:127.0.0.1:{proxy.port}",
                      "--scenario", str(scenario), "--speedup", f"{speedup:g}", "--report", str(report)]
