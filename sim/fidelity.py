@@ -15,7 +15,7 @@ the measurement it was computed from, so that the model is asked for the lead th
 asked for. A velocity setpoint is a path (the companion integrates its course from a_P), so it is
 flown as recorded.
 
-Firmware semantics applied, as in :mod:`sim.fake_autopilot`:
+Firmware semantics applied, as in :mod:`sim.fake`:
 
 * ArduCopter / PX4 SET_POSITION_TARGET_LOCAL_NED with a velocity: ``command_velocity`` with the
   acceleration feed-forward when the type mask uses it (ArduCopter 1031; PX4 1479 ignores it);

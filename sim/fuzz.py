@@ -285,7 +285,7 @@ class FuzzRig:
             self.feed(bytes(pos.pack(self._vehicle)))
 
     def _target_messages(self, east: float, north: float, speed: float, heading: float) -> list:
-        from sim.fake_autopilot import encode_target_messages
+        from sim.fake.target_codec import encode_target_messages
         from sim.scenario import TargetSample
 
         sample = TargetSample(self._t_ms / 1000.0, east, north, 10.0, speed, heading, 0.0)

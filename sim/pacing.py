@@ -15,7 +15,7 @@ companion hears from it at least every ``timeout_s``. The companion is timed by 
 silent-link limit (1 s of host time by default) so that a stall is never taken for a lost link.
 
 The class takes wall time as an argument and touches no socket; :meth:`FakeAutopilot.run
-<sim.fake_autopilot.FakeAutopilot.run>` drives it.
+<sim.fake.server.FakeAutopilot.run>` drives it.
 """
 
 from __future__ import annotations

@@ -44,7 +44,7 @@ from companion.mavlink.trust import (  # noqa: E402
     read_signing_key,
     signing_timestamp,
 )
-from sim.fake_autopilot import encode_target_messages  # noqa: E402
+from sim.fake.target_codec import encode_target_messages  # noqa: E402
 from sim.scenario import Scenario, TargetTrajectory, load_scenario  # noqa: E402
 
 __all__ = ["EmitterParams", "TargetEmitter", "AutopilotClock", "ClientLink", "parse_origin", "main_from_args"]

@@ -26,7 +26,8 @@ from pymavlink import mavutil  # noqa: E402
 from pymavlink.dialects.v20 import ardupilotmega as mavlink  # noqa: E402
 
 from companion.metrics import Metrics  # noqa: E402
-from sim.fake_autopilot import FakeAutopilot, px4_custom_mode  # noqa: E402
+from sim.fake.firmware.px4 import px4_custom_mode  # noqa: E402
+from sim.fake.server import FakeAutopilot  # noqa: E402
 from sim.loopback import free_port  # noqa: E402
 from sim.scenario import load_scenario  # noqa: E402
 

@@ -7,7 +7,7 @@ from pathlib import Path
 import pytest
 
 from companion.config import ConfigError
-from sim.fake_autopilot import FakeAutopilot
+from sim.fake.server import FakeAutopilot
 from sim.scenario import load_scenario
 from sim.vehicles import GRAVITY_M_S2
 

@@ -11,7 +11,7 @@ from test_fake_autopilot import SCENARIOS, Client
 
 from companion.mavlink import units
 from companion.mavlink.geodesy import LocalFrame
-from sim.fake_autopilot import FakeAutopilot
+from sim.fake.server import FakeAutopilot
 from sim.loopback import free_port
 from sim.scenario import TargetTrajectory, load_scenario
 

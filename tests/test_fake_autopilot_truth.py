@@ -37,12 +37,9 @@ from companion.logs import TlogStats, read_tlog  # noqa: E402
 from companion.mavlink import units  # noqa: E402
 from companion.mavlink.geodesy import LocalFrame  # noqa: E402
 from companion.metrics import compute_metrics  # noqa: E402
-from sim.fake_autopilot import (  # noqa: E402
-    TRUTH_COLUMNS,
-    FakeAutopilot,
-    decode_target_message,
-    encode_target_messages,
-)
+from sim.fake.server import FakeAutopilot  # noqa: E402
+from sim.fake.target_codec import decode_target_message, encode_target_messages  # noqa: E402
+from sim.fake.truth import TRUTH_COLUMNS  # noqa: E402
 from sim.loopback import free_port  # noqa: E402
 from sim.scenario import TargetTrajectory, load_scenario  # noqa: E402
 

@@ -20,7 +20,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink  # noqa: E402
 from companion.config import ConfigError  # noqa: E402
 from companion.mavlink.geodesy import LocalFrame  # noqa: E402
 from companion.mavlink.units import deg_e7_to_deg  # noqa: E402
-from sim.fake_autopilot import FakeAutopilot  # noqa: E402
+from sim.fake.server import FakeAutopilot  # noqa: E402
 from sim.loopback import free_port  # noqa: E402
 from sim.scenario import TargetTrajectory, load_scenario  # noqa: E402
 from sim.target_emitter import AutopilotClock, parse_origin  # noqa: E402

@@ -1,7 +1,7 @@
 """End to end: the target estimator against a late, noisy, slow target, and against a 10 km outlier.
 
 The fake ArduCopter publishes its scenario's target as configured in the scenario's ``[faults]``
-(sim/fake_autopilot.py): at 2 Hz, each message carrying the state of 300 ms earlier, with 1 m of seeded
+(sim/fake/target.py): at 2 Hz, each message carrying the state of 300 ms earlier, with 1 m of seeded
 Gaussian noise on each position component. The companion flies it with the estimator (told the 300 ms
 latency, ``[target] latency_s``) and, for comparison, without (``kind = "none"``, the last fix
 extrapolated at its velocity). Metrics are the fake's ground truth (settle: |rho| < 1 m from then on;

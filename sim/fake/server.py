@@ -1,0 +1,562 @@
+"""The fake autopilot's shell: its links (sockets), pacing against the wall clock, lockstep, recording.
+
+It listens like SITL (``tcpin:`` / ``udpin:`` URLs, one peer per link; or ``udpout:``, pushing to a
+fixed address as PX4 SITL does). Simulated time runs at ``speedup`` times wall time and is what
+``time_boot_ms`` carries; it starts when the first client connects (SITL's clock also waits for its
+first client), unless ``wait_for_client`` is false. Everything the autopilot does is the core's
+(:class:`sim.fake.core.AutopilotCore`); this module moves bytes between it and the sockets.
+
+With ``log_dir`` the run is recorded: ``fake-<profile>.tlog`` holds every frame sent and received on every
+link (wall-clock Unix timestamps), ``truth.csv`` the true states sampled for the report
+(:data:`sim.fake.truth.TRUTH_COLUMNS`), flushed every half second of wall time.
+"""
+
+from __future__ import annotations
+
+import errno
+import json
+import math
+import os
+import selectors
+import signal
+import socket
+import sys
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import TextIO
+
+from companion.config import ConfigError
+from companion.logs import TlogWriter
+from companion.mavlink.trust import SignedParser, enable_signing, signing_timestamp
+from sim.fake.core import AutopilotCore
+from sim.fake.firmware import profile_for
+from sim.fake.truth import TRUTH_FLUSH_WALL_S, rho_m
+from sim.fake.wire import (
+    RAW,
+    TARGET,
+    TARGET_COMPID,
+    TARGET_SYSID,
+    VEHICLE_COMPID,
+    VEHICLE_SYSID,
+    Outgoing,
+    mavlink,
+)
+from sim.pacing import Lockstep
+from sim.scenario import Scenario
+
+__all__ = ["FakeAutopilot", "Link", "parse_listen_url", "install_signal_handlers", "write_report"]
+
+
+def parse_listen_url(url: str) -> tuple[str, str, int]:
+    """``tcpin:HOST:PORT``, ``udpin:HOST:PORT`` or ``udpout:HOST:PORT`` -> (kind, host, port).
+
+    ``udpout`` is how PX4 SITL talks: it sends to a fixed address (e.g. the offboard API port
+    14540) from a port of its own and reads the replies there.
+    """
+    parts = url.split(":")
+    if len(parts) != 3 or parts[0] not in ("tcpin", "udpin", "udpout"):
+        raise ConfigError(f"--listen {url!r}: expected tcpin:HOST:PORT, udpin:HOST:PORT or udpout:HOST:PORT")
+    try:
+        port = int(parts[2])
+    except ValueError:
+        raise ConfigError(f"--listen {url!r}: port must be an integer") from None
+    if not 0 < port < 65536:
+        raise ConfigError(f"--listen {url!r}: port out of range")
+    return parts[0], parts[1], port
+
+
+class Link:
+    """One listening MAVLink 2 endpoint with at most one peer, like a SITL serial port.
+
+    Received bytes are parsed with the ardupilotmega dialect; outgoing messages
+    are packed by two encoders, one for the vehicle (system 1) and one for the
+    simulated target (system 2), each with its own sequence numbers.
+    """
+
+    MAX_BACKLOG = 1 << 20  # bytes queued for a slow TCP peer before dropping (like a full serial buffer)
+
+    def __init__(self, url: str, index: int, signing_key: bytes | None = None) -> None:
+        self.url = url
+        self.signing_key = signing_key
+        self.index = index
+        self.kind, host, port = parse_listen_url(url)
+        self.client: socket.socket | None = None
+        self.peer: tuple[str, int] | None = None
+        self._out = bytearray()
+        if self.kind == "tcpin":
+            self.sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+            self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+            self.sock.bind((host, port))
+            self.sock.listen(1)
+        elif self.kind == "udpin":
+            self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            self.sock.bind((host, port))
+        else:  # udpout: fixed destination, replies read on our own (ephemeral) port
+            self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            self.sock.bind((host, 0))
+            self.peer = (host, port)
+        self.sock.setblocking(False)
+        self.rx = self._parser()
+        self.vehicle = mavlink.MAVLink(self, srcSystem=VEHICLE_SYSID, srcComponent=VEHICLE_COMPID)
+        self.target = mavlink.MAVLink(self, srcSystem=TARGET_SYSID, srcComponent=TARGET_COMPID)
+        if signing_key is not None:
+            # MAVLink 2 signing as ArduPilot does it with a key set: everything sent is signed, unsigned or
+            # wrongly signed frames are dropped.
+            enable_signing(self.vehicle, signing_key, index)
+            enable_signing(self.target, signing_key, index)
+        self.on_connect: Callable[[Link], None] | None = None
+        self.received = 0
+        # Recording (--log-dir): every frame sent or received on this link, stamped with wall-clock Unix
+        # time as telemetry logs are; shared by all links of the fake.
+        self.tlog: TlogWriter | None = None
+
+    @property
+    def connected(self) -> bool:
+        return self.client is not None if self.kind == "tcpin" else self.peer is not None
+
+    def fileobjs(self) -> list[socket.socket]:
+        return [self.sock] + ([self.client] if self.client is not None else [])
+
+    def _drop_client(self) -> None:
+        if self.client is not None:
+            try:
+                self.client.close()
+            except OSError:
+                pass
+        self.client = None
+        self._out.clear()
+        self.rx = self._parser()
+
+    def _parser(self) -> mavlink.MAVLink:
+        rx = SignedParser(None)
+        rx.robust_parsing = True
+        if self.signing_key is not None:
+            enable_signing(rx, self.signing_key, self.index)
+        return rx
+
+    def read(self, fileobj: socket.socket) -> list:
+        """Read what is available on ``fileobj``; returns the parsed messages."""
+        data = b""
+        if self.kind == "tcpin":
+            if fileobj is self.sock:
+                try:
+                    conn, _ = self.sock.accept()
+                except OSError:
+                    return []
+                # A new connection replaces the old one: a restarted client gets the port back at once.
+                self._drop_client()
+                conn.setblocking(False)
+                conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+                self.client = conn
+                if self.on_connect:
+                    self.on_connect(self)
+                return []
+            try:
+                data = fileobj.recv(65536)
+            except (BlockingIOError, InterruptedError):
+                return []
+            except OSError:
+                data = b""
+            if not data:
+                self._drop_client()
+                return []
+        else:
+            try:
+                data, addr = self.sock.recvfrom(65536)
+            except (BlockingIOError, InterruptedError, ConnectionRefusedError):
+                return []
+            if self.kind == "udpin":
+                first = self.peer is None
+                self.peer = addr
+                if first and self.on_connect:
+                    self.on_connect(self)
+        msgs = self.rx.parse_buffer(data) or []
+        out = [m for m in msgs if m.get_type() != "BAD_DATA"]
+        self.received += len(out)
+        if self.tlog is not None and out:
+            now = time.time()
+            for m in out:
+                self.tlog.write(m.get_msgbuf(), now)
+        return out
+
+    # file-like write for the pymavlink encoders
+    def write(self, buf: bytes) -> None:
+        if self.kind == "tcpin":
+            if self.client is None:
+                return
+            if len(self._out) > self.MAX_BACKLOG:
+                return
+            self._out += buf
+        elif self.peer is not None:
+            try:
+                self.sock.sendto(buf, self.peer)
+            except OSError:
+                return
+        else:
+            return
+        if self.tlog is not None:  # one frame per call: pymavlink's send() writes each packed frame at once
+            self.tlog.write(buf, time.time())
+
+    def write_raw(self, buf: bytes) -> None:
+        self.write(buf)
+
+    def flush(self) -> None:
+        if self.signing_key is not None:
+            # Signing timestamps follow the wall clock, never going back (MAVLink signing).
+            now = signing_timestamp()
+            for mav in (self.vehicle, self.target):
+                mav.signing.timestamp = max(mav.signing.timestamp, now)
+        if self.kind != "tcpin" or self.client is None or not self._out:
+            return
+        try:
+            sent = self.client.send(self._out)
+            del self._out[:sent]
+        except (BlockingIOError, InterruptedError):
+            pass
+        except OSError as exc:
+            if exc.errno in (errno.EPIPE, errno.ECONNRESET, errno.ENOTCONN):
+                self._drop_client()
+
+    def close(self) -> None:
+        self._drop_client()
+        try:
+            self.sock.close()
+        except OSError:
+            pass
+
+
+
+class FakeAutopilot:
+    """The fake autopilot process: links, pacing, lockstep and recording around an :class:`AutopilotCore`.
+
+    Use as a context manager (``with FakeAutopilot(...) as ap: ap.run()``) or call :meth:`close`: it
+    closes the sockets and the recording.
+
+    Parameters
+    ----------
+    profile : str
+        ``arducopter``, ``arduplane`` or ``px4``.
+    scenario : Scenario
+        The parsed scenario.
+    listen : list of str
+        ``tcpin:HOST:PORT`` / ``udpin:HOST:PORT`` / ``udpout:HOST:PORT`` URLs, one link each.
+    speedup : float
+        Simulated seconds per wall second.
+    duration_s : float or None
+        Simulated seconds to run (default: the scenario's).
+    target : {"internal", "external", "none"}
+        Publish the scenario's target as system 2 (internal) or leave it to ``enclose target``.
+    target_as : {"global_position_int", "follow_target", "adsb"}
+        Extra message form for the internal target (GLOBAL_POSITION_INT is always sent).
+    log_dir : path or None
+        Record the run there: ``fake-<profile>.tlog`` (every frame sent and received on every link)
+        and ``truth.csv`` (the true states at ``run.truth_rate_hz``, :data:`sim.fake.truth.TRUTH_COLUMNS`).
+    signing_key : bytes or None
+        MAVLink 2 signing secret (32 bytes) for every link: frames sent are signed, frames received
+        unsigned or signed with another key are dropped.
+    lockstep_timeout_s : float or None
+        Lockstep pacing (:mod:`sim.pacing`): after a vehicle position, simulated time waits for the
+        companion's setpoint, at most this long in wall time. None: free-running at ``speedup``.
+    """
+
+    def __init__(
+        self,
+        profile: str,
+        scenario: Scenario,
+        listen: list[str],
+        *,
+        speedup: float = 1.0,
+        duration_s: float | None = None,
+        target: str = "internal",
+        target_as: str = "global_position_int",
+        verbose: bool = False,
+        status_every_s: float = 5.0,
+        wait_for_client: bool = True,
+        log_stream: TextIO | None = None,
+        log_dir: str | os.PathLike | None = None,
+        signing_key: bytes | None = None,
+        lockstep_timeout_s: float | None = None,
+    ) -> None:
+        self.profile = profile_for(profile, scenario)
+        if not speedup > 0 or not math.isfinite(speedup):
+            raise ConfigError(f"--speedup must be a positive number, got {speedup}")
+        self.links: list[Link] = []
+        self.tlog: TlogWriter | None = None
+        self._csv: TextIO | None = None
+        self.verbose = verbose
+        self.log_stream = log_stream if log_stream is not None else sys.stderr
+        self.core = AutopilotCore(
+            self.profile, scenario, len(listen), duration_s=duration_s, target=target, target_as=target_as,
+            log=self._log_line if verbose else None,
+        )
+        if not listen:
+            raise ConfigError("at least one --listen URL is needed")
+        if lockstep_timeout_s is not None and not (0 < lockstep_timeout_s <= 10.0):
+            raise ConfigError(f"--lockstep-timeout must be in (0, 10] s, got {lockstep_timeout_s}")
+        self.lockstep = Lockstep(lockstep_timeout_s) if lockstep_timeout_s is not None else None
+        self.scenario = scenario
+        self.speedup = float(speedup)
+        self.duration_s = self.core.duration_s
+        self.status_every_s = status_every_s
+        self.wait_for_client = wait_for_client
+        self._stop = False
+        self._stop_reason = ""
+        self._next_status_t = 0.0
+        self._csv_flushed = 0.0
+        try:
+            for i, url in enumerate(listen):
+                link = Link(url, i, signing_key)
+                link.on_connect = self._on_connect
+                self.links.append(link)
+                self.core.set_connected(i, link.connected)
+        except OSError as exc:
+            self.close()
+            raise ConfigError(f"cannot listen on {url}: {exc}") from None
+        self.started_wall: float | None = None  # origin of the pacing (moved by lockstep waits)
+        self.clock_start_wall: float | None = None  # when the simulated clock started
+        if log_dir is not None:
+            try:
+                self._open_recording(Path(log_dir))
+            except OSError as exc:
+                self.close()
+                raise ConfigError(
+                    f"--log-dir {log_dir}: cannot write the recording: {exc.strerror or exc}"
+                ) from None
+
+    def __enter__(self) -> FakeAutopilot:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    # ----- recording -----
+    def _open_recording(self, log_dir: Path) -> None:
+        """Create (replace) ``fake-<profile>.tlog`` and ``truth.csv`` in ``log_dir``."""
+        log_dir.mkdir(parents=True, exist_ok=True)
+        tlog_path = log_dir / f"fake-{self.profile.name}.tlog"
+        tlog_path.unlink(missing_ok=True)  # TlogWriter appends; a new run starts a new log
+        self.tlog = TlogWriter(tlog_path)
+        for link in self.links:
+            link.tlog = self.tlog
+        self._csv = open(log_dir / "truth.csv", "w", encoding="utf-8", newline="")
+        self.core.truth.attach(self._csv)
+        self._csv.flush()
+        self._csv_flushed = time.monotonic()
+
+    def _close_recording(self) -> None:
+        if self._csv is not None:
+            self.core.truth.attach(None)
+            self._csv.close()
+            self._csv = None
+        if self.tlog is not None:
+            for link in self.links:
+                link.tlog = None
+            self.tlog.close()
+            self.tlog = None
+
+    # ----- the core's clock and log -----
+    @property
+    def sim_time(self) -> float:
+        return self.core.sim_time
+
+    def _log_line(self, text: str) -> None:
+        print(f"[fake {self.profile.name} t={self.core.sim_time:7.2f}] {text}", file=self.log_stream,
+              flush=True)
+
+    def log(self, text: str) -> None:
+        self.core.log(text)
+
+    # ----- moving messages -----
+    def _send(self, items: list[Outgoing]) -> None:
+        for item in items:
+            link = self.links[item.link]
+            if item.sender == RAW:
+                link.write_raw(item.message)
+            elif item.sender == TARGET:
+                link.target.send(item.message)
+            else:
+                link.vehicle.send(item.message)
+                if item.position and self.lockstep is not None:
+                    self.lockstep.position_sent(link.index, item.message.time_boot_ms, time.monotonic())
+
+    def _on_connect(self, link: Link) -> None:
+        self.log(f"link {link.url}: client connected")
+        self._send(self.core.connect(link.index))
+
+    def _step(self) -> None:
+        self._send(self.core.step())
+        if self.verbose and self.core.sim_time + 1e-9 >= self._next_status_t:
+            self._next_status_t += self.status_every_s
+            self._print_status()
+
+    def _print_status(self) -> None:
+        core = self.core
+        v, s = core.vehicle, core.target_sample
+        rng, _, rho = rho_m(self.scenario.reference, core.sim_time, v, s)
+        wall = time.monotonic() - self.clock_start_wall if self.clock_start_wall else 0.0
+        rate = core.sim_time / wall if wall > 0 else 0.0
+        extra = ""
+        if core.target_mode == "external":
+            ext = core.external
+            extra = f" target=external({ext.count} msgs)" if ext.last else " target=scenario(none yet)"
+        print(
+            f"[fake {self.profile.name}] t={core.sim_time:7.2f}s mode={core.firmware.mode:<9} "
+            f"range={rng:7.1f}m rho={rho:+7.2f}m a_lat={v.lateral_accel:+6.2f}m/s^2 "
+            f"speed={v.ground_speed_m_s:5.1f}m/s links={sum(lk.connected for lk in self.links)} "
+            f"x{rate:4.1f}{extra}",
+            file=self.log_stream,
+            flush=True,
+        )
+
+    def request_stop(self, reason: str = "stop requested") -> None:
+        self._stop = True
+        self._stop_reason = reason
+
+    # ----- main loop -----
+    def run(self) -> dict | None:
+        """Run until the duration is simulated (or a stop is requested); returns the metrics dict."""
+        sel = selectors.DefaultSelector()
+        registered: dict[socket.socket, Link] = {}
+        core = self.core
+
+        def sync_selector() -> None:
+            wanted = {f: lk for lk in self.links for f in lk.fileobjs()}
+            for f in list(registered):
+                if f not in wanted or f.fileno() < 0:
+                    try:
+                        sel.unregister(f)
+                    except (KeyError, ValueError):
+                        pass
+                    del registered[f]
+            for f, lk in wanted.items():
+                if f not in registered:
+                    sel.register(f, selectors.EVENT_READ, lk)
+                    registered[f] = lk
+
+        n_steps = core.n_steps
+        wall_start = time.monotonic()
+        if not self.wait_for_client:
+            self.started_wall = self.clock_start_wall = wall_start
+            core.start_clock(announce=False)
+        lockstep = self.lockstep
+        held = False
+        try:
+            while not self._stop and not core.finished:
+                sync_selector()
+                now = time.monotonic()
+                if self.started_wall is None:
+                    timeout = 0.05
+                else:
+                    next_wall = self.started_wall + (core.step_index + 1) * core.dt / self.speedup
+                    timeout = max(0.0, next_wall - now)
+                    if held:  # waiting for the companion's answer: wake up for it, or at the timeout
+                        timeout = max(timeout, lockstep.release_s() - now)
+                for key, _ in sel.select(timeout):
+                    link: Link = key.data
+                    msgs = link.read(key.fileobj)
+                    core.set_connected(link.index, link.connected)
+                    for msg in msgs:
+                        if lockstep is not None:
+                            lockstep.received(link.index, msg, time.monotonic())
+                        self._send(core.handle(link.index, msg))
+                if self.started_wall is None:
+                    if any(lk.connected for lk in self.links):
+                        self.started_wall = self.clock_start_wall = time.monotonic()
+                        self.log("first client connected: simulated clock starts")
+                        self._send(core.start_clock())
+                    else:
+                        continue
+                if lockstep is not None:
+                    for lk in self.links:
+                        if not lk.connected:
+                            lockstep.forget(lk.index)
+                    now = time.monotonic()
+                    was_held, held = held, lockstep.holding(now)
+                    behind = now - (self.started_wall + core.step_index * core.dt / self.speedup)
+                    if was_held and not held and behind > 0.0:
+                        # Lockstep: the time spent waiting is not made up by a burst of steps; simulated
+                        # time resumes at speedup from here.
+                        self.started_wall += behind
+                # catch up with the wall clock: the target step index is absolute, so no drift accumulates
+                due = int((time.monotonic() - self.started_wall) * self.speedup / core.dt)
+                budget = 200  # at most this many steps before servicing the sockets again
+                while (not held and core.step_index < min(due, n_steps) and budget > 0
+                       and not self._stop):
+                    self._step()
+                    budget -= 1
+                    if lockstep is not None and lockstep.holding(time.monotonic()):
+                        held = True
+                        break
+                self._flush()
+                if self._csv is not None and time.monotonic() - self._csv_flushed >= TRUTH_FLUSH_WALL_S:
+                    self._csv.flush()
+                    self._csv_flushed = time.monotonic()
+        finally:
+            self._flush()
+            sel.close()
+            self._close_recording()
+        if self._stop_reason:
+            self.log(self._stop_reason)
+        if lockstep is not None:
+            st = lockstep.stats()
+            wall = time.monotonic() - self.clock_start_wall if self.clock_start_wall else 0.0
+            print(f"[fake {self.profile.name}] lockstep: {st['answered']} positions answered, "
+                  f"{st['timeouts']} timeouts, {st['waited_s']:.2f} s of wall time waiting; "
+                  f"{core.sim_time:.2f} s simulated, x{core.sim_time / wall if wall > 0 else 0.0:.2f} "
+                  "of wall time", file=self.log_stream, flush=True)
+        if core.target_mode == "external":
+            st = self.external_target_stats()
+            if st["messages"]:
+                stamps = (
+                    f"; stamps minus this clock: RMS {st['stamp_error_rms_s']:.3f} s, "
+                    f"max {st['stamp_error_max_s']:.3f} s"
+                    if st["stamp_error_rms_s"] is not None
+                    else ""
+                )
+                self.log(f"external target: {st['messages']} messages from system {st['system']}{stamps}")
+            else:
+                self.log("external target: no target message arrived; the truth is the scenario's target")
+        return self.metrics()
+
+    def _flush(self) -> None:
+        for lk in self.links:
+            lk.flush()
+            self.core.set_connected(lk.index, lk.connected)
+
+    def metrics(self) -> dict | None:
+        """Ground-truth metrics with the keys of ``enclose sim --json``; None before two samples exist."""
+        m = self.core.metrics()
+        if m is None:
+            return None
+        m["wall_time_s"] = time.monotonic() - self.clock_start_wall if self.clock_start_wall else 0.0
+        return m
+
+    def external_target_stats(self) -> dict:
+        """Messages taken from the external target and how their stamps compared with this clock."""
+        return self.core.external_target_stats()
+
+    @property
+    def truth(self):
+        return self.core.truth.columns
+
+    def close(self) -> None:
+        self._close_recording()
+        for lk in self.links:
+            lk.close()
+
+
+def install_signal_handlers(ap: FakeAutopilot) -> None:
+    """SIGINT / SIGTERM end the run cleanly (the report is still written)."""
+
+    def handler(signum, _frame):
+        ap.request_stop(f"stopped by signal {signal.Signals(signum).name}")
+
+    signal.signal(signal.SIGINT, handler)
+    signal.signal(signal.SIGTERM, handler)
+
+
+def write_report(path: str, metrics: dict | None) -> None:
+    with open(path, "w", encoding="utf-8") as fh:
+        json.dump(metrics if metrics is not None else {}, fh, indent=2)
+        fh.write("\n")
