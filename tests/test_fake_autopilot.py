@@ -1,9 +1,12 @@
-"""The fake autopilot over real loopback MAVLink, with a pymavlink client playing the companion.
+"""The fake autopilot with a pymavlink client playing the companion.
 
-The fake runs in a background thread of the test process (real sockets, real
-MAVLink 2 bytes); the command-line tests start it as a separate process. Every
-test bounds its time, uses free loopback ports found at run time, and stops
-what it started in ``finally``.
+Most tests drive the core in process (:class:`sim.fake.memory.InProcessFake`): MAVLink 2 bytes in
+and out, simulated time stepped by the client while it waits (each wall second a socket test gave a
+reply is ``speedup`` simulated seconds here), the client answering each position before the next step
+as a companion in lockstep does. A few keep the shell on real loopback sockets (one per link kind, and
+signing), in a background thread; the command-line tests start the fake as a separate process. Those
+bound their time, use free loopback ports found at run time, and stop what they started in
+``finally``.
 """
 
 from __future__ import annotations
@@ -17,7 +20,9 @@ import subprocess
 import sys
 import threading
 import time
+from collections import deque
 from pathlib import Path
+from types import SimpleNamespace
 
 import pytest
 
@@ -27,6 +32,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink  # noqa: E402
 
 from companion.metrics import Metrics  # noqa: E402
 from sim.fake.firmware.px4 import px4_custom_mode  # noqa: E402
+from sim.fake.memory import InProcessFake  # noqa: E402
 from sim.fake.server import FakeAutopilot  # noqa: E402
 from sim.loopback import free_port  # noqa: E402
 from sim.scenario import load_scenario  # noqa: E402
@@ -43,44 +49,11 @@ GUIDED = {"arducopter": 4, "arduplane": 15, "px4": px4_custom_mode(6)}
 CRUISE = {"arducopter": 5, "arduplane": 12, "px4": px4_custom_mode(4, 3)}
 
 
+class ClientHelpers:
+    """What a companion-like client does with :meth:`recv` and its encoder ``self.m.mav``."""
 
-
-class Client:
-    """A companion-like MAVLink 2 client (system 1, component 191) with small helpers."""
-
-    def __init__(self, url: str, deadline_s: float = 5.0) -> None:
-        end = time.monotonic() + deadline_s
-        while True:
-            try:
-                self.m = mavutil.mavlink_connection(
-                    url, source_system=1, source_component=191, dialect="ardupilotmega"
-                )
-                break
-            except OSError:
-                if time.monotonic() > end:
-                    raise
-                time.sleep(0.05)
-        self.vehicle = None  # last GLOBAL_POSITION_INT of system 1
-        self.heartbeat = None
-
-    def close(self) -> None:
-        self.m.close()
-
-    def recv(self, types: str | tuple[str, ...], timeout: float = 3.0, src: int | None = 1, cond=None):
-        types = (types,) if isinstance(types, str) else types
-        end = time.monotonic() + timeout
-        while time.monotonic() < end:
-            msg = self.m.recv_match(blocking=True, timeout=0.05)
-            if msg is None:
-                continue
-            self._note(msg)
-            if (
-                msg.get_type() in types
-                and (src is None or msg.get_srcSystem() == src)
-                and (cond is None or cond(msg))
-            ):
-                return msg
-        return None
+    vehicle = None  # last GLOBAL_POSITION_INT of system 1
+    heartbeat = None
 
     def _note(self, msg) -> None:
         if msg.get_srcSystem() == 1:
@@ -88,16 +61,6 @@ class Client:
                 self.vehicle = msg
             elif msg.get_type() == "HEARTBEAT":
                 self.heartbeat = msg
-
-    def drain(self, wall_s: float) -> list:
-        out = []
-        end = time.monotonic() + wall_s
-        while time.monotonic() < end:
-            msg = self.m.recv_match(blocking=True, timeout=0.02)
-            if msg is not None:
-                self._note(msg)
-                out.append(msg)
-        return out
 
     def command(self, cmd: int, *params: float, use_int: bool = False, timeout: float = 3.0):
         p = list(params) + [0.0] * (7 - len(params))
@@ -138,6 +101,144 @@ class Client:
         self.m.mav.set_position_target_local_ned_send(
             0, 1, 1, frame, mask, 0, 0, 0, vn, ve, 0, an, ae, 0, 0, yaw_rate
         )
+
+
+class Client(ClientHelpers):
+    """A companion-like MAVLink 2 client (system 1, component 191) on a socket."""
+
+    def __init__(self, url: str, deadline_s: float = 5.0) -> None:
+        end = time.monotonic() + deadline_s
+        while True:
+            try:
+                self.m = mavutil.mavlink_connection(
+                    url, source_system=1, source_component=191, dialect="ardupilotmega"
+                )
+                break
+            except OSError:
+                if time.monotonic() > end:
+                    raise
+                time.sleep(0.05)
+
+    def close(self) -> None:
+        self.m.close()
+
+    def recv(self, types: str | tuple[str, ...], timeout: float = 3.0, src: int | None = 1, cond=None):
+        types = (types,) if isinstance(types, str) else types
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            msg = self.m.recv_match(blocking=True, timeout=0.05)
+            if msg is None:
+                continue
+            self._note(msg)
+            if (
+                msg.get_type() in types
+                and (src is None or msg.get_srcSystem() == src)
+                and (cond is None or cond(msg))
+            ):
+                return msg
+        return None
+
+    def drain(self, wall_s: float) -> list:
+        out = []
+        end = time.monotonic() + wall_s
+        while time.monotonic() < end:
+            msg = self.m.recv_match(blocking=True, timeout=0.02)
+            if msg is not None:
+                self._note(msg)
+                out.append(msg)
+        return out
+
+    def read_queued(self) -> None:
+        """Read what is already queued (a client thread behind on a busy machine catches up)."""
+        end = time.monotonic() + 0.5
+        while time.monotonic() < end:
+            msg = self.m.recv_match(blocking=False)
+            if msg is None:
+                break
+            self._note(msg)
+
+
+class _ToFake:
+    """The file a :class:`MemClient` encoder writes to: the bytes go to the in-process fake's link."""
+
+    def __init__(self, fake: InProcessFake, link: int) -> None:
+        self.fake, self.link = fake, link
+
+    def write(self, buf: bytes) -> None:
+        self.fake.receive(self.link, buf)
+
+
+class MemClient(ClientHelpers):
+    """The same client on a link of an in-process fake. Waiting steps simulated time: a ``timeout`` (wall
+    seconds, as for :class:`Client`) is ``speedup`` times as many simulated seconds; every message is
+    answered before the next step."""
+
+    def __init__(self, fake: InProcessFake, link: int = 0, speedup: float = 20.0) -> None:
+        self.fake = fake
+        self.link = fake.connect(link)
+        self.speedup = speedup
+        self.parser = mavlink.MAVLink(None)
+        self.parser.robust_parsing = True
+        self.m = SimpleNamespace(mav=mavlink.MAVLink(_ToFake(fake, link), srcSystem=1, srcComponent=191))
+        self._queue: deque = deque()
+
+    def close(self) -> None:
+        pass
+
+    def _pull(self) -> None:
+        for msg in self.parser.parse_buffer(self.link.take()) or []:
+            if msg.get_type() != "BAD_DATA":
+                self._queue.append(msg)
+
+    def _messages(self, sim_s: float):
+        """What arrives within ``sim_s`` simulated seconds from now (or until the run ends)."""
+        core = self.fake.core
+        t_end = core.sim_time + sim_s
+        while True:
+            self._pull()
+            while self._queue:
+                msg = self._queue.popleft()
+                self._note(msg)
+                yield msg
+            if core.sim_time >= t_end - 1e-9 or not self.fake.step():
+                return
+
+    def recv(self, types: str | tuple[str, ...], timeout: float = 3.0, src: int | None = 1, cond=None):
+        types = (types,) if isinstance(types, str) else types
+        for msg in self._messages(timeout * self.speedup):
+            if (
+                msg.get_type() in types
+                and (src is None or msg.get_srcSystem() == src)
+                and (cond is None or cond(msg))
+            ):
+                return msg
+        return None
+
+    def drain(self, wall_s: float) -> list:
+        return list(self._messages(wall_s * self.speedup))
+
+    def read_queued(self) -> None:
+        self._pull()
+        while self._queue:
+            self._note(self._queue.popleft())
+
+
+class InProcess:
+    """An in-process fake (one link, the client's) for ``profile`` and its scenario, or ``scenario``."""
+
+    def __init__(self, profile: str, speedup: float = 20.0, duration: float = 60.0, scenario=None, **kw):
+        scenario = scenario if scenario is not None else load_scenario(SCENARIOS[profile])
+        self.fake = InProcessFake(profile, scenario, duration_s=duration, **kw)
+        self.speedup = speedup
+
+    def client(self) -> MemClient:
+        return MemClient(self.fake, 0, self.speedup)
+
+    def __enter__(self) -> InProcess:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        pass
 
 
 # The scripted clients answer positions with setpoints, as a companion does: the fake runs in lockstep with
@@ -182,7 +283,7 @@ class FakeThread:
         assert not self.thread.is_alive()
 
 
-def engage(client: Client, profile: str) -> None:
+def engage(client: ClientHelpers, profile: str) -> None:
     """Put the vehicle in its guided mode the way a companion must (after the EKF is ready)."""
     client.wait_sim(4500)
     if profile == "px4":
@@ -195,18 +296,13 @@ def engage(client: Client, profile: str) -> None:
     assert client.recv("HEARTBEAT", 3.0, cond=lambda h: h.custom_mode == GUIDED[profile]) is not None
 
 
-def stream_setpoints(client: Client, sim_ms: int, make, period_ms: int = 50) -> None:
+def stream_setpoints(client: ClientHelpers, sim_ms: int, make, period_ms: int = 50) -> None:
     """Send ``make(client)`` every ``period_ms`` of simulated time for ``sim_ms``.
 
     The stream is timed from the fake's present: what is queued is read first, so that a client thread
     running behind on a busy machine does not time a shorter stream from positions of the past.
     """
-    end = time.monotonic() + 0.5
-    while time.monotonic() < end:
-        msg = client.m.recv_match(blocking=False)
-        if msg is None:
-            break
-        client._note(msg)
+    client.read_queued()
     t_end = (client.vehicle.time_boot_ms if client.vehicle is not None else client.sim_time_ms()) + sim_ms
     next_t = 0
     end = time.monotonic() + 30.0
@@ -233,8 +329,8 @@ def stream_setpoints(client: Client, sim_ms: int, make, period_ms: int = 50) -> 
     ],
 )
 def test_heartbeat_identifies_the_firmware(profile, mav_type, autopilot, base_mode):
-    with FakeThread(profile) as fake:
-        c = Client(fake.url)
+    with InProcess(profile) as fake:
+        c = fake.client()
         try:
             hb = c.recv("HEARTBEAT")
             assert hb is not None and hb.get_srcComponent() == 1
@@ -255,8 +351,8 @@ def test_heartbeat_identifies_the_firmware(profile, mav_type, autopilot, base_mo
 
 
 def test_ground_station_view_params_and_version():
-    with FakeThread("arducopter") as fake:
-        c = Client(fake.url)
+    with InProcess("arducopter") as fake:
+        c = fake.client()
         try:
             c.m.mav.param_request_list_send(1, 1)
             values = []
@@ -282,8 +378,8 @@ def test_ground_station_view_params_and_version():
 
 
 def test_command_acks_copter():
-    with FakeThread("arducopter") as fake:
-        c = Client(fake.url)
+    with InProcess("arducopter") as fake:
+        c = fake.client()
         try:
             c.wait_sim(4500)
             assert c.command(mavlink.MAV_CMD_DO_SET_MODE, 1, 4) == mavlink.MAV_RESULT_ACCEPTED
@@ -298,8 +394,8 @@ def test_command_acks_copter():
 
 
 def test_command_acks_plane_heading():
-    with FakeThread("arduplane") as fake:
-        c = Client(fake.url)
+    with InProcess("arduplane") as fake:
+        c = fake.client()
         try:
             c.wait_sim(1000)
             # outside GUIDED the heading command fails
@@ -315,8 +411,8 @@ def test_command_acks_plane_heading():
 
 
 def test_px4_offboard_needs_a_setpoint_stream():
-    with FakeThread("px4") as fake:
-        c = Client(fake.url)
+    with InProcess("px4") as fake:
+        c = fake.client()
         try:
             c.wait_sim(2500)
             assert c.command(mavlink.MAV_CMD_DO_SET_MODE, 1, 6) == mavlink.MAV_RESULT_TEMPORARILY_REJECTED
@@ -331,8 +427,8 @@ def test_px4_offboard_needs_a_setpoint_stream():
 
 
 def test_px4_offboard_loss_fails_safe_to_hold():
-    with FakeThread("px4") as fake:
-        c = Client(fake.url)
+    with InProcess("px4") as fake:
+        c = fake.client()
         try:
             engage(c, "px4")
             t_stop = c.sim_time_ms()
@@ -356,8 +452,8 @@ def test_px4_offboard_loss_fails_safe_to_hold():
 
 
 def test_setpoints_ignored_outside_guided():
-    with FakeThread("arducopter") as fake:
-        c = Client(fake.url)
+    with InProcess("arducopter") as fake:
+        c = fake.client()
         try:
             c.wait_sim(6000)
             assert c.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 33, 50000) == mavlink.MAV_RESULT_ACCEPTED
@@ -383,8 +479,8 @@ def test_setpoints_ignored_outside_guided():
 
 
 def test_copter_guided_velocity_echo_and_timeout():
-    with FakeThread("arducopter") as fake:
-        c = Client(fake.url)
+    with InProcess("arducopter") as fake:
+        c = fake.client()
         try:
             engage(c, "arducopter")
             assert c.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 33, 50000) == mavlink.MAV_RESULT_ACCEPTED
@@ -406,8 +502,8 @@ def test_copter_guided_velocity_echo_and_timeout():
 
 
 def test_copter_frame_4_stops_and_holds():
-    with FakeThread("arducopter") as fake:
-        c = Client(fake.url)
+    with InProcess("arducopter") as fake:
+        c = fake.client()
         try:
             engage(c, "arducopter")
             stream_setpoints(c, 2500, lambda cl: cl.velocity_setpoint(5.0, 0.0))
@@ -421,8 +517,8 @@ def test_copter_frame_4_stops_and_holds():
 
 
 def test_set_message_interval_changes_the_rate():
-    with FakeThread("arducopter") as fake:
-        c = Client(fake.url)
+    with InProcess("arducopter") as fake:
+        c = fake.client()
         try:
 
             def measured_hz(wall_s: float) -> float:
@@ -448,8 +544,8 @@ def test_set_message_interval_changes_the_rate():
 
 
 def test_arducopter_startup_trap():
-    with FakeThread("arducopter", speedup=5.0) as fake:
-        c = Client(fake.url)
+    with InProcess("arducopter", speedup=5.0) as fake:
+        c = fake.client()
         try:
             assert c.sim_time_ms() < 3000
             assert c.command(mavlink.MAV_CMD_DO_SET_MODE, 1, 4) == mavlink.MAV_RESULT_ACCEPTED
@@ -477,8 +573,8 @@ def _left_turn_copter(cl: Client) -> None:
 @pytest.mark.parametrize("profile", ["arducopter", "px4", "arduplane"])
 def test_left_turn_decreases_ned_heading(profile):
     """Sign test at the fake level: a left-turn setpoint makes the NED course turn counter-clockwise."""
-    with FakeThread(profile) as fake:
-        c = Client(fake.url)
+    with InProcess(profile) as fake:
+        c = fake.client()
         try:
             engage(c, profile)
             assert c.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 33, 50000) == mavlink.MAV_RESULT_ACCEPTED
@@ -511,8 +607,8 @@ def test_left_turn_decreases_ned_heading(profile):
 
 
 def test_internal_target_as_system_2_with_dropout_and_follow_target():
-    with FakeThread("arducopter", target_as="follow_target") as fake:
-        c = Client(fake.url)
+    with InProcess("arducopter", target_as="follow_target") as fake:
+        c = fake.client()
         try:
             msgs = c.drain(0.6)
             tg = [m for m in msgs if m.get_srcSystem() == 2 and m.get_type() == "GLOBAL_POSITION_INT"]
@@ -531,34 +627,24 @@ def test_pilot_mode_fault_and_dropout(tmp_path):
     )
     path = tmp_path / "faulty.toml"
     path.write_text(text)
-    port = free_port()
-    ap = FakeAutopilot(
-        "arducopter", load_scenario(path), [f"tcpin:127.0.0.1:{port}"], speedup=20.0, duration_s=30
-    )
-    th = threading.Thread(target=ap.run, daemon=True)
-    th.start()
-    c = Client(f"tcp:127.0.0.1:{port}")
+    c = InProcess("arducopter", scenario=load_scenario(path), duration=30).client()
     try:
         engage(c, "arducopter")
         seen = []
-        end = time.monotonic() + 5
-        while time.monotonic() < end and (c.vehicle is None or c.vehicle.time_boot_ms < 9500):
+        while c.vehicle is None or c.vehicle.time_boot_ms < 9500:
             m = c.recv(("GLOBAL_POSITION_INT", "HEARTBEAT"), 1.0, src=None)
-            if m is not None:
-                t_msg = (
-                    m.time_boot_ms
-                    if m.get_type() == "GLOBAL_POSITION_INT"
-                    else (c.vehicle.time_boot_ms if c.vehicle else 0)
-                )
-                seen.append((m.get_srcSystem(), m.get_type(), t_msg, getattr(m, "custom_mode", None)))
+            assert m is not None
+            t_msg = (
+                m.time_boot_ms
+                if m.get_type() == "GLOBAL_POSITION_INT"
+                else (c.vehicle.time_boot_ms if c.vehicle else 0)
+            )
+            seen.append((m.get_srcSystem(), m.get_type(), t_msg, getattr(m, "custom_mode", None)))
         target_times = [t for s, k, t, _ in seen if s == 2]
         assert target_times and not [t for t in target_times if 6100 <= t <= 7900]
         assert any(s == 1 and k == "HEARTBEAT" and cm == 5 and t >= 7000 for s, k, t, cm in seen)
     finally:
         c.close()
-        ap.request_stop()
-        th.join(5)
-        ap.close()
 
 
 def _sim_json_keys() -> set[str]:
@@ -688,8 +774,8 @@ def test_plane_attitude_quaternion_yaw_crosses_the_controls():
     """ArduPlane feeds the quaternion's yaw to the rudder: the same bank turns far less (SITL trap)."""
     turned = {}
     for name, mask, yaw in (("yaw0", 0, 0.0), ("yaw_heading", 0, None)):
-        with FakeThread("arduplane") as fake:
-            c = Client(fake.url)
+        with InProcess("arduplane") as fake:
+            c = fake.client()
             try:
                 engage(c, "arduplane")
                 c.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 33, 50000)
@@ -717,8 +803,8 @@ def test_plane_attitude_quaternion_yaw_crosses_the_controls():
 
 
 def test_set_mode_message_and_px4_unsupported_frame_and_mission_count():
-    with FakeThread("arducopter") as fake:
-        c = Client(fake.url)
+    with InProcess("arducopter") as fake:
+        c = fake.client()
         try:
             c.wait_sim(4500)
             c.m.mav.set_mode_send(1, 1, 4)
@@ -731,12 +817,57 @@ def test_set_mode_message_and_px4_unsupported_frame_and_mission_count():
             assert mc is not None and mc.count == 0
         finally:
             c.close()
-    with FakeThread("px4") as fake:
-        c = Client(fake.url)
+    with InProcess("px4") as fake:
+        c = fake.client()
         try:
             c.velocity_setpoint(1.0, 0.0, frame=9)  # BODY_OFFSET_NED: not handled by PX4
             st = c.recv("STATUSTEXT", cond=lambda s: "unsupported" in s.text)
             assert st is not None
+        finally:
+            c.close()
+
+
+def test_tcpin_link_serves_a_client_and_a_new_connection_replaces_it():
+    """The shell on a real TCP socket: a client is served; a second connection takes the port over (a
+    restarted companion gets it back at once) and is served in turn."""
+    with FakeThread("arducopter") as fake:
+        first = Client(fake.url)
+        try:
+            hb = first.recv("HEARTBEAT")
+            assert hb is not None and (hb.type, hb.autopilot, hb.custom_mode) == (2, 3, CRUISE["arducopter"])
+            assert first.command(mavlink.MAV_CMD_REQUEST_MESSAGE, 148) == mavlink.MAV_RESULT_ACCEPTED
+            second = Client(fake.url)
+            try:
+                assert second.recv("HEARTBEAT") is not None
+                assert second.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 33, 50000) == 0
+                t0 = second.sim_time_ms()
+                gs = [m for m in second.drain(0.3) if m.get_type() == "GLOBAL_POSITION_INT"
+                      and m.get_srcSystem() == 1]
+                assert len(gs) >= 3 and all(m.time_boot_ms > t0 for m in gs)
+            finally:
+                second.close()
+        finally:
+            first.close()
+
+
+def test_signed_links_answer_only_frames_signed_with_the_key():
+    """``signing_key``: everything the fake sends is signed; unsigned or wrongly signed commands get no
+    answer, commands signed with the key do."""
+    key = bytes(range(32))
+    with FakeThread("arducopter", signing_key=key) as fake:
+        c = Client(fake.url)
+        try:
+            hb = c.recv("HEARTBEAT")
+            assert hb is not None and hb.get_header().incompat_flags & mavlink.MAVLINK_IFLAG_SIGNED
+            c.m.mav.command_long_send(1, 1, mavlink.MAV_CMD_REQUEST_MESSAGE, 0, 148, 0, 0, 0, 0, 0, 0)
+            assert c.recv("COMMAND_ACK", 1.0) is None  # unsigned: dropped
+            c.m.setup_signing(bytes(32), sign_outgoing=True)
+            c.m.mav.command_long_send(1, 1, mavlink.MAV_CMD_REQUEST_MESSAGE, 0, 148, 0, 0, 0, 0, 0, 0)
+            assert c.recv("COMMAND_ACK", 1.0) is None  # signed with another key: dropped
+            c.m.setup_signing(key, sign_outgoing=True)
+            assert c.command(mavlink.MAV_CMD_REQUEST_MESSAGE, 148) == mavlink.MAV_RESULT_ACCEPTED
+            ver = c.recv("AUTOPILOT_VERSION")
+            assert ver is not None and ver._signed  # checked against the key by the client
         finally:
             c.close()
 
@@ -782,8 +913,8 @@ def test_udpout_link_like_px4_sitl():
 
 def test_param_set_is_live_and_gcs_requests():
     """PARAM_SET GUID_TIMEOUT shortens the timeout; REQUEST_DATA_STREAM, GET_MESSAGE_INTERVAL, TIMESYNC."""
-    with FakeThread("arducopter") as fake:
-        c = Client(fake.url)
+    with InProcess("arducopter") as fake:
+        c = fake.client()
         try:
             c.m.mav.param_set_send(1, 1, b"GUID_TIMEOUT", 1.0, mavlink.MAV_PARAM_TYPE_REAL32)
             pv = c.recv("PARAM_VALUE", cond=lambda p: p.param_id == "GUID_TIMEOUT")
@@ -808,8 +939,8 @@ def test_param_set_is_live_and_gcs_requests():
 def test_px4_integer_parameters_are_bytewise():
     import struct
 
-    with FakeThread("px4") as fake:
-        c = Client(fake.url)
+    with InProcess("px4") as fake:
+        c = fake.client()
         try:
             c.m.mav.param_request_read_send(1, 1, b"MAV_SYS_ID", -1)
             pv = c.recv("PARAM_VALUE", cond=lambda p: p.param_id == "MAV_SYS_ID")
@@ -822,12 +953,7 @@ def test_px4_integer_parameters_are_bytewise():
 def test_px4_fixed_wing_attitude_offboard():
     """``--profile px4`` with a plane scenario: HEARTBEAT fixed wing, OFFBOARD after an attitude stream,
     a left bank flown as a left turn, loss of the stream -> HOLD."""
-    port = free_port()
-    ap = FakeAutopilot("px4", load_scenario(SCENARIOS["arduplane"]), [f"tcpin:127.0.0.1:{port}"],
-                       speedup=20.0, duration_s=60.0, lockstep_timeout_s=LOCKSTEP_S)
-    th = threading.Thread(target=ap.run, daemon=True)
-    th.start()
-    c = Client(f"tcp:127.0.0.1:{port}")
+    c = InProcess("px4", scenario=load_scenario(SCENARIOS["arduplane"]), duration=60.0).client()
     roll = math.radians(-25.0)
     q = [math.cos(roll / 2), math.sin(roll / 2), 0.0, 0.0]
 
@@ -850,9 +976,6 @@ def test_px4_fixed_wing_attitude_offboard():
         assert c.recv("HEARTBEAT", 3.0, cond=lambda h: h.custom_mode == CRUISE["px4"]) is not None
     finally:
         c.close()
-        ap.request_stop()
-        th.join(5)
-        ap.close()
 
 
 def test_ground_truth_does_not_depend_on_the_wall_clock():

@@ -7,7 +7,8 @@ from pathlib import Path
 import pytest
 
 from companion.config import ConfigError
-from sim.fake.server import FakeAutopilot
+from sim.fake.core import AutopilotCore
+from sim.fake.firmware import profile_for
 from sim.scenario import load_scenario
 from sim.vehicles import GRAVITY_M_S2
 
@@ -57,5 +58,6 @@ def test_scenario_mistakes_are_config_errors(tmp_path, old, new, match):
 
 def test_pilot_mode_must_exist_on_the_profile(tmp_path):
     path = _with(tmp_path, "", '[faults]\npilot_mode_s = [[1.0, "HOLD"]]')
+    scenario = load_scenario(path)
     with pytest.raises(ConfigError, match="HOLD"):
-        FakeAutopilot("arducopter", load_scenario(path), ["tcpin:127.0.0.1:0"])
+        AutopilotCore(profile_for("arducopter", scenario), scenario, 1)

@@ -2,17 +2,12 @@
 
 from __future__ import annotations
 
-import threading
-import time
-
 import numpy as np
 import pytest
-from test_fake_autopilot import SCENARIOS, Client
+from test_fake_autopilot import SCENARIOS, InProcess
 
 from companion.mavlink import units
 from companion.mavlink.geodesy import LocalFrame
-from sim.fake.server import FakeAutopilot
-from sim.loopback import free_port
 from sim.scenario import TargetTrajectory, load_scenario
 
 
@@ -22,23 +17,13 @@ def test_that_the_published_target_is_late_noisy_and_has_the_outlier_asked_for(t
     path.write_text(base + "\n[faults]\ntarget_delay_s = 0.3\ntarget_noise_m = 1.0\ntarget_noise_seed = 7\n"
                     "target_outliers_s = [3.0]\ntarget_outlier_m = 10000.0\n")
     scenario = load_scenario(path)
-    port = free_port()
-    ap = FakeAutopilot("arducopter", scenario, [f"tcpin:127.0.0.1:{port}"], speedup=20.0, duration_s=12.0)
-    th = threading.Thread(target=ap.run, daemon=True)
-    th.start()
-    c = Client(f"tcp:127.0.0.1:{port}")
-    try:
-        msgs = []
-        end = time.monotonic() + 8.0
-        while time.monotonic() < end and th.is_alive():
-            m = c.recv("GLOBAL_POSITION_INT", 0.5, src=2)
-            if m is not None:
-                msgs.append(m)
-    finally:
-        c.close()
-        ap.request_stop()
-        th.join(5)
-        ap.close()
+    fake = InProcess("arducopter", scenario=scenario, duration=12.0)
+    c = fake.client()
+    msgs = []
+    while not fake.fake.core.finished:  # the whole run
+        m = c.recv("GLOBAL_POSITION_INT", 0.5, src=2)
+        if m is not None:
+            msgs.append(m)
     assert len(msgs) >= 15
     frame, truth = LocalFrame(scenario.origin), TargetTrajectory(scenario.target, scenario.run.step_s)
     draws = np.random.default_rng(7).standard_normal((len(msgs) + 40, 2))  # one pair per publication

@@ -44,7 +44,7 @@ from sim.fake.wire import (
 from sim.scenario import Scenario, TargetTrajectory
 from sim.vehicles import CopterModel, PlaneModel
 
-__all__ = ["AutopilotCore", "LinkState", "TARGET_MODES", "TARGET_FORMS"]
+__all__ = ["AutopilotCore", "LinkState", "TARGET_MODES", "TARGET_FORMS", "deliver"]
 
 TARGET_MODES = ("internal", "external", "none")
 TARGET_FORMS = ("global_position_int", "follow_target", "adsb")
@@ -322,3 +322,18 @@ class AutopilotCore:
     def external_target_stats(self) -> dict:
         return self.external.stats()
 
+
+def deliver(items: list[Outgoing], links, position_sent: Callable[[int, int], None] | None = None) -> None:
+    """Send ``items`` on ``links`` (indexed by :attr:`Outgoing.link`; each with a ``vehicle`` and a
+    ``target`` pymavlink encoder and ``write_raw``); ``position_sent(link, time_boot_ms)`` is told of
+    each vehicle position of the telemetry stream."""
+    for item in items:
+        link = links[item.link]
+        if item.sender == RAW:
+            link.write_raw(item.message)
+        elif item.sender == TARGET:
+            link.target.send(item.message)
+        else:
+            link.vehicle.send(item.message)
+            if item.position and position_sent is not None:
+                position_sent(item.link, item.message.time_boot_ms)

@@ -29,12 +29,10 @@ from typing import TextIO
 from companion.config import ConfigError
 from companion.logs import TlogWriter
 from companion.mavlink.trust import SignedParser, enable_signing, signing_timestamp
-from sim.fake.core import AutopilotCore
+from sim.fake.core import AutopilotCore, deliver
 from sim.fake.firmware import profile_for
 from sim.fake.truth import TRUTH_FLUSH_WALL_S, rho_m
 from sim.fake.wire import (
-    RAW,
-    TARGET,
     TARGET_COMPID,
     TARGET_SYSID,
     VEHICLE_COMPID,
@@ -369,16 +367,10 @@ class FakeAutopilot:
 
     # ----- moving messages -----
     def _send(self, items: list[Outgoing]) -> None:
-        for item in items:
-            link = self.links[item.link]
-            if item.sender == RAW:
-                link.write_raw(item.message)
-            elif item.sender == TARGET:
-                link.target.send(item.message)
-            else:
-                link.vehicle.send(item.message)
-                if item.position and self.lockstep is not None:
-                    self.lockstep.position_sent(link.index, item.message.time_boot_ms, time.monotonic())
+        deliver(items, self.links, self._position_sent if self.lockstep is not None else None)
+
+    def _position_sent(self, link: int, time_boot_ms: int) -> None:
+        self.lockstep.position_sent(link, time_boot_ms, time.monotonic())
 
     def _on_connect(self, link: Link) -> None:
         self.log(f"link {link.url}: client connected")
