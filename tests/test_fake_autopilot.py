@@ -981,13 +981,10 @@ def test_px4_fixed_wing_attitude_offboard():
 def test_ground_truth_does_not_depend_on_the_wall_clock():
     """Fixed steps: the same scenario at two speedups gives identical ground truth and metrics."""
     def run(speedup: float) -> dict:
-        ap = FakeAutopilot("arduplane", load_scenario(SCENARIOS["arduplane"]),
+        with FakeAutopilot("arduplane", load_scenario(SCENARIOS["arduplane"]),
                            [f"tcpin:127.0.0.1:{free_port()}"], speedup=speedup, duration_s=25.0,
-                           wait_for_client=False)
-        try:
+                           wait_for_client=False) as ap:
             metrics = ap.run()
-        finally:
-            ap.close()
         metrics.pop("wall_time_s")
         return metrics
 

@@ -121,6 +121,22 @@ def test_that_attitude_setpoints_read_roll_and_yaw_from_the_zyx_quaternion():
         assert r == pytest.approx(roll, abs=1e-12) and y == pytest.approx(yaw, abs=1e-12)
 
 
+def test_that_the_shared_geodesy_puts_east_and_north_where_pymavlink_does():
+    """The fake and the companion share companion.mavlink.geodesy, so an error in it would cancel between
+    them; its axes and signs are pinned here by pymavlink's own (spherical) offset formula instead."""
+    from pymavlink import mavextra
+
+    o = load_scenario(COPTER).origin
+    frame = LocalFrame(o)
+    for east, north in ((100.0, 0.0), (0.0, 100.0), (-70.0, 50.0), (300.0, -400.0)):
+        geo = frame.to_geodetic(east, north, 0.0)
+        lat, lon = mavextra.gps_offset(o.lat_deg, o.lon_deg, east, north)
+        d_north = (geo.lat_deg - lat) * math.radians(1.0) * 6378100.0
+        d_east = (geo.lon_deg - lon) * math.radians(1.0) * 6378100.0 * math.cos(math.radians(lat))
+        # the sphere and the ellipsoid differ by well under 1 %; a swapped or flipped axis by 100 % or more
+        assert math.hypot(d_east, d_north) < 0.01 * math.hypot(east, north), (east, north, d_east, d_north)
+
+
 @pytest.mark.parametrize("form", ["global_position_int", "follow_target", "adsb"])
 def test_target_messages_decode_to_what_was_encoded(form):
     scenario = load_scenario(COPTER)
@@ -398,13 +414,10 @@ def test_recording_does_not_change_the_ground_truth(tmp_path):
     """The same run with and without --log-dir: identical metrics, and truth.csv holds them."""
 
     def run(log_dir) -> dict:
-        ap = FakeAutopilot("arduplane", load_scenario(SCENARIOS["arduplane"]),
+        with FakeAutopilot("arduplane", load_scenario(SCENARIOS["arduplane"]),
                            [f"tcpin:127.0.0.1:{free_port()}"], speedup=200.0, duration_s=25.0,
-                           wait_for_client=False, log_dir=log_dir)
-        try:
+                           wait_for_client=False, log_dir=log_dir) as ap:
             metrics = ap.run()
-        finally:
-            ap.close()
         metrics.pop("wall_time_s")
         return metrics
 

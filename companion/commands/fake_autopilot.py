@@ -109,7 +109,7 @@ def run(args) -> int:
         from companion.mavlink.trust import read_signing_key
 
         key = read_signing_key(args.signing_key, "--signing-key")
-    ap = FakeAutopilot(
+    with FakeAutopilot(
         args.profile,
         scenario,
         args.listen,
@@ -123,18 +123,15 @@ def run(args) -> int:
         log_dir=args.log_dir,
         signing_key=key,
         lockstep_timeout_s=(args.lockstep_timeout or DEFAULT_TIMEOUT_S) if args.lockstep else None,
-    )
-    install_signal_handlers(ap)
-    print(
-        f"enclose fake-autopilot: {args.profile} on {', '.join(args.listen)}, scenario {scenario.name}, "
-        f"{ap.duration_s:g} s at x{args.speedup:g}" + (" (lockstep)" if args.lockstep else ""),
-        file=sys.stderr,
-        flush=True,
-    )
-    try:
+    ) as ap:
+        install_signal_handlers(ap)
+        print(
+            f"enclose fake-autopilot: {args.profile} on {', '.join(args.listen)}, scenario {scenario.name}, "
+            f"{ap.duration_s:g} s at x{args.speedup:g}" + (" (lockstep)" if args.lockstep else ""),
+            file=sys.stderr,
+            flush=True,
+        )
         metrics = ap.run()
-    finally:
-        ap.close()
     if args.report:
         write_report(args.report, metrics)
     if metrics is None:
