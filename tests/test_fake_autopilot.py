@@ -55,6 +55,14 @@ class ClientHelpers:
     vehicle = None  # last GLOBAL_POSITION_INT of system 1
     heartbeat = None
 
+    @staticmethod
+    def _matches(msg, types: tuple[str, ...], src: int | None, cond) -> bool:
+        return (
+            msg.get_type() in types
+            and (src is None or msg.get_srcSystem() == src)
+            and (cond is None or cond(msg))
+        )
+
     def _note(self, msg) -> None:
         if msg.get_srcSystem() == 1:
             if msg.get_type() == "GLOBAL_POSITION_INT":
@@ -130,11 +138,7 @@ class Client(ClientHelpers):
             if msg is None:
                 continue
             self._note(msg)
-            if (
-                msg.get_type() in types
-                and (src is None or msg.get_srcSystem() == src)
-                and (cond is None or cond(msg))
-            ):
+            if self._matches(msg, types, src, cond):
                 return msg
         return None
 
@@ -206,11 +210,7 @@ class MemClient(ClientHelpers):
     def recv(self, types: str | tuple[str, ...], timeout: float = 3.0, src: int | None = 1, cond=None):
         types = (types,) if isinstance(types, str) else types
         for msg in self._messages(timeout * self.speedup):
-            if (
-                msg.get_type() in types
-                and (src is None or msg.get_srcSystem() == src)
-                and (cond is None or cond(msg))
-            ):
+            if self._matches(msg, types, src, cond):
                 return msg
         return None
 
@@ -860,10 +860,10 @@ def test_signed_links_answer_only_frames_signed_with_the_key():
             hb = c.recv("HEARTBEAT")
             assert hb is not None and hb.get_header().incompat_flags & mavlink.MAVLINK_IFLAG_SIGNED
             c.m.mav.command_long_send(1, 1, mavlink.MAV_CMD_REQUEST_MESSAGE, 0, 148, 0, 0, 0, 0, 0, 0)
-            assert c.recv("COMMAND_ACK", 1.0) is None  # unsigned: dropped
+            assert c.recv("COMMAND_ACK", 0.5) is None  # unsigned: dropped (10 s simulated)
             c.m.setup_signing(bytes(32), sign_outgoing=True)
             c.m.mav.command_long_send(1, 1, mavlink.MAV_CMD_REQUEST_MESSAGE, 0, 148, 0, 0, 0, 0, 0, 0)
-            assert c.recv("COMMAND_ACK", 1.0) is None  # signed with another key: dropped
+            assert c.recv("COMMAND_ACK", 0.5) is None  # signed with another key: dropped
             c.m.setup_signing(key, sign_outgoing=True)
             assert c.command(mavlink.MAV_CMD_REQUEST_MESSAGE, 148) == mavlink.MAV_RESULT_ACCEPTED
             ver = c.recv("AUTOPILOT_VERSION")

@@ -274,15 +274,3 @@ class Telemetry:
                 caps, self.profile.flight_sw_version, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0, 0, 0x0F4E0001
             )
         return None
-
-    STREAMABLE = (
-        MSG_HEARTBEAT,
-        MSG_SYS_STATUS,
-        MSG_GPS_RAW_INT,
-        MSG_ATTITUDE,
-        MSG_LOCAL_POSITION_NED,
-        MSG_GLOBAL_POSITION_INT,
-        MSG_EKF_STATUS_REPORT,
-        MSG_HOME_POSITION,
-        MSG_EXTENDED_SYS_STATE,
-    )

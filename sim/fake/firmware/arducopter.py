@@ -14,7 +14,6 @@ from sim.fake.wire import (
     F_GUIDED,
     F_MANUAL,
     F_STABILIZE,
-    FAILED,
     TM_ACC,
     TM_FORCE,
     TM_POS,
@@ -85,14 +84,9 @@ class ArduCopterFirmware(ArduPilotFirmware):
             flags |= F_ARMED
         return flags
 
-    def request_mode(self, custom_mode: int, sub_mode: int | None = None) -> int:
-        name = self.mode_name(custom_mode)
-        if name is None:
-            return FAILED  # AP_Vehicle::set_mode fails for a mode that does not exist: MAV_RESULT_FAILED
+    def mode_requested(self, name: str) -> None:
         if not self.initialised:
             self.changed_during_init = True
-        self.enter_mode(name, "GCS command")
-        return ACCEPTED
 
     def on_mode_entered(self, name: str) -> None:
         v: CopterModel = self.vehicle

@@ -78,13 +78,6 @@ class ArduPlaneFirmware(ArduPilotFirmware):
             flags |= F_ARMED
         return flags
 
-    def request_mode(self, custom_mode: int, sub_mode: int | None = None) -> int:
-        name = self.mode_name(custom_mode)
-        if name is None:
-            return FAILED
-        self.enter_mode(name, "GCS command")
-        return ACCEPTED
-
     def on_mode_entered(self, name: str) -> None:
         v: PlaneModel = self.vehicle
         self.heading_active = False

@@ -181,6 +181,17 @@ class ArduPilotFirmware(Firmware):
 
     honours_request_data_stream = True
 
+    def request_mode(self, custom_mode: int, sub_mode: int | None = None) -> int:
+        name = self.mode_name(custom_mode)
+        if name is None:
+            return FAILED  # AP_Vehicle::set_mode fails for a mode that does not exist: MAV_RESULT_FAILED
+        self.mode_requested(name)
+        self.enter_mode(name, "GCS command")
+        return ACCEPTED
+
+    def mode_requested(self, name: str) -> None:
+        """A ground station's request for mode ``name`` (which exists) is about to be granted."""
+
     def set_mode_message(self, base_mode: int, custom_mode: int) -> tuple[int, int]:
         result = self.request_mode(custom_mode) if base_mode & F_CUSTOM else UNSUPPORTED
         # GCS_MAVLINK::handle_set_mode answers with a COMMAND_ACK whose command is the message id (11)
