@@ -75,7 +75,7 @@ from companion.guidance.reference import Reference
 from companion.guidance.shapes import CourseRate
 from companion.mavlink import units
 from companion.mavlink.geodesy import GeodeticPoint, LocalFrame
-from companion.mavlink.link import HeartbeatPacer, LinkError, MessageSource, parse_connection
+from companion.mavlink.link import HeartbeatPacer, MessageSource
 from companion.mavlink.messages import (
     Received,
     decode_command_ack,
@@ -97,6 +97,7 @@ from companion.mavlink.profiles import (
 )
 from companion.mavlink.targets import _MESSAGE_OF_KIND as TARGET_MESSAGE_TYPES  # the one type each kind reads
 from companion.mavlink.targets import TARGET_KINDS, TargetFix, TargetSourceConfig, TargetTracker, VehicleClock
+from companion.mavlink.transport import LinkError, parse_connection
 from companion.mavlink.trust import FixGate, IntervalRequests, RateWatch, SequenceOrder, StepPacer
 
 __all__ = [

@@ -89,6 +89,8 @@ class Recorder:
         Host clock; sent frames are stamped with it.
     named_value_hz : float
         Rate of the NAMED_VALUE_FLOAT in vehicle time (0: none); see :meth:`publish`.
+
+    A context manager: the record is written out and its files closed on exit.
     """
 
     def __init__(self, tlog_path: str | os.PathLike | None, csv_path: str | os.PathLike | None,
@@ -188,6 +190,12 @@ class Recorder:
         for fh in (self.csv_file, self.events_file):
             if fh is not None and not fh.closed:
                 fh.close()
+
+    def __enter__(self) -> Recorder:
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        self.close()
 
 
 class RecordingSource:

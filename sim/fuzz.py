@@ -29,7 +29,7 @@ from companion.mavlink import units
 from companion.mavlink.geodesy import GeodeticPoint, LocalFrame
 from companion.mavlink.link import MavLink
 from companion.mavlink.messages import mavlink2
-from sim.loopback import free_port
+from companion.mavlink.transport import Transport
 
 __all__ = ["FUZZ_TYPES", "FuzzRig", "SetpointCheck", "SetpointViolation", "reframe", "mutate",
            "guided_mode", "sample_frames"]
@@ -109,22 +109,23 @@ class SetpointCheck:
             raise SetpointViolation(f"{what} {value!r} above {limit!r}: {msg}")
 
 
-class _MemoryTransport:
+class _MemoryTransport(Transport):
     """The link's transport, in memory: datagrams queued by the rig, bytes written are dropped."""
 
     def __init__(self) -> None:
         self.inbox: list[tuple[bytes, Any]] = []
         self.bytes_written = 0
 
-    def fileno(self) -> int:
-        return -1
+    def fileobjs(self) -> list[Any]:
+        return []
 
     def read(self) -> list[tuple[bytes, Any]]:
         out, self.inbox = self.inbox, []
         return out
 
-    def write(self, data: bytes, peer: Any = None) -> None:
+    def write(self, data: bytes, peer: Any = None) -> bool:
         self.bytes_written += len(data)
+        return True
 
     def close(self) -> None:
         pass
@@ -234,11 +235,11 @@ class FuzzRig:
         self.icao = icao
         self.check = SetpointCheck(config)
         self.host_s = 1_800_000_000.0
-        self.link = MavLink(f"udpin:127.0.0.1:{free_port()}", name="vehicle", system_id=config.link.system_id,
+        self._memory = _MemoryTransport()
+        self.link = MavLink("udpin:127.0.0.1:14550", name="vehicle", system_id=config.link.system_id,
                             component_id=config.link.component_id,
-                            peer_system_id=config.link.vehicle_system_id, clock=lambda: self.host_s)
-        self.link._transport.close()
-        self.link._transport = self._memory = _MemoryTransport()
+                            peer_system_id=config.link.vehicle_system_id, clock=lambda: self.host_s,
+                            transport=self._memory)
 
         def send(msg: Any) -> None:
             self.check(msg)

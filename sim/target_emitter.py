@@ -26,9 +26,9 @@ import math
 import os
 import select
 import signal
-import socket
 import sys
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 
 os.environ.setdefault("MAVLINK20", "1")
@@ -38,6 +38,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink  # noqa: E402
 from companion.config import ConfigError  # noqa: E402
 from companion.mavlink import units  # noqa: E402
 from companion.mavlink.geodesy import GeodeticPoint, LocalFrame  # noqa: E402
+from companion.mavlink.transport import LinkError, PeerPolicy, open_transport, parse_connection  # noqa: E402
 from companion.mavlink.trust import (  # noqa: E402
     SignedParser,
     enable_signing,
@@ -140,70 +141,42 @@ class AutopilotClock:
 class ClientLink:
     """A MAVLink 2 client link: ``tcp:HOST:PORT``, ``udpout:HOST:PORT`` or ``udpin:HOST:PORT``.
 
-    TCP reconnects by itself (every second) when the peer goes away, so the emitter
-    survives an autopilot restart; UDP ``udpin`` answers the last sender.
+    The bytes travel over a :mod:`companion.mavlink.transport`: TCP connects without blocking and
+    again at most once per second when the peer goes away (the emitter survives an autopilot
+    restart), with a bounded backlog of whole frames; ``udpin`` answers the last sender. ``clock``
+    is the monotonic clock the reconnections are timed on.
     """
 
     RECONNECT_S = 1.0
+    MAX_BACKLOG = 1 << 16  # bytes queued for a slow TCP peer; beyond that whole frames are dropped
 
-    def __init__(self, url: str, sysid: int, signing_key: bytes | None = None) -> None:
-        parts = url.split(":")
-        if len(parts) != 3 or parts[0] not in ("tcp", "udpout", "udpin", "udp"):
+    def __init__(self, url: str, sysid: int, signing_key: bytes | None = None,
+                 clock: Callable[[], float] = time.monotonic) -> None:
+        scheme = url.split(":", 1)[0]
+        if scheme not in ("tcp", "udpout", "udpin", "udp") or url.count(":") != 2:
             raise ConfigError(
                 f"--connect {url!r}: expected tcp:HOST:PORT, udpout:HOST:PORT or udpin:HOST:PORT"
             )
-        try:
-            self.addr = (parts[1], int(parts[2]))
-        except ValueError:
-            raise ConfigError(f"--connect {url!r}: port must be an integer") from None
-        self.kind = "udpin" if parts[0] == "udp" else parts[0]
-        try:  # a name that does not resolve now will not later: say so instead of retrying for ever
-            socket.getaddrinfo(self.addr[0], self.addr[1])
-        except (socket.gaierror, OverflowError) as exc:
-            raise ConfigError(f"--connect {url!r}: cannot resolve {self.addr[0]!r}: {exc}") from None
         self.url = url
-        self.sock: socket.socket | None = None
-        self.peer: tuple[str, int] | None = None
-        self._next_try = 0.0
-        self._out = bytearray()
         self.signing_key = signing_key
         self.rx = self._parser()
+        try:
+            self.transport = open_transport(
+                parse_connection(url), peer_policy=PeerPolicy.LAST_SENDER, connect_timeout_s=0.0,
+                retry_s=self.RECONNECT_S, max_backlog_bytes=self.MAX_BACKLOG, clock=clock,
+                on_connect=self._connected)
+        except LinkError as exc:
+            raise ConfigError(f"--connect: {exc}") from None
         self.mav = mavlink.MAVLink(self, srcSystem=sysid, srcComponent=1)
         if signing_key is not None:
             enable_signing(self.mav, signing_key, 0)
-        if self.kind == "udpin":
-            self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-            try:
-                self.sock.bind(self.addr)
-            except OSError as exc:
-                self.sock.close()
-                raise ConfigError(f"--connect {url!r}: cannot listen: {exc.strerror or exc}") from None
-        elif self.kind == "udpout":
-            self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-            self.peer = self.addr
-        if self.sock is not None:
-            self.sock.setblocking(False)
+
+    def _connected(self) -> None:
+        self.rx = self._parser()  # a new connection starts a new byte stream
 
     @property
     def connected(self) -> bool:
-        return self.sock is not None and (self.kind != "udpin" or self.peer is not None)
-
-    def ensure(self, now: float) -> None:
-        """(Re)connect a TCP link, at most once per second."""
-        if self.kind != "tcp" or self.sock is not None or now < self._next_try:
-            return
-        self._next_try = now + self.RECONNECT_S
-        s = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
-        try:
-            s.settimeout(0.5)
-            s.connect(self.addr)
-        except OSError:
-            s.close()
-            return
-        s.setblocking(False)
-        s.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-        self.sock = s
-        self.rx = self._parser()
+        return self.transport.connected
 
     def _parser(self) -> mavlink.MAVLink:
         rx = SignedParser(None)
@@ -212,87 +185,59 @@ class ClientLink:
             enable_signing(rx, self.signing_key, 0)
         return rx
 
-    MAX_BACKLOG = 1 << 16  # bytes queued for a slow TCP peer; beyond that whole frames are dropped
-
-    def _lost(self) -> None:
-        if self.sock is not None:
-            self.sock.close()
-        self.sock = None
-        self._out.clear()
-
     def write(self, buf: bytes) -> None:
-        if self.sock is None:
-            return
+        """File-like write for the encoder: one packed frame."""
         if self.signing_key is not None:
             # the next frame's signing timestamp follows the wall clock (MAVLink signing)
             self.mav.signing.timestamp = max(self.mav.signing.timestamp, signing_timestamp())
-        if self.kind == "tcp":
-            # Whole frames only: a frame that does not fit is dropped (as a radio link would drop it), and
-            # a partly sent one is finished first, so the peer never sees a cut frame.
-            if len(self._out) <= self.MAX_BACKLOG:
-                self._out += buf
-            self.flush()
-            return
-        if self.peer is None:
-            return
-        try:
-            self.sock.sendto(buf, self.peer)
-        except OSError:
-            pass  # a full buffer drops the sample; no listener yet (connection refused) is ignored
+        self.transport.write(buf)
 
     def flush(self) -> None:
-        """Send what the TCP peer will take now."""
-        if self.kind != "tcp" or self.sock is None or not self._out:
-            return
-        try:
-            sent = self.sock.send(self._out)
-            del self._out[:sent]
-        except (BlockingIOError, InterruptedError):
-            pass
-        except OSError:
-            self._lost()  # peer gone: reconnect later
+        """(Re)connect a TCP link if due, and send what the TCP peer will take now."""
+        self.transport.flush()
 
     def read(self) -> list:
-        if self.sock is None:
-            return []
         out = []
-        while True:
-            try:
-                if self.kind == "tcp":
-                    data = self.sock.recv(65536)
-                    if not data:
-                        self._lost()
-                        break
-                else:
-                    data, addr = self.sock.recvfrom(65536)
-                    if self.kind == "udpin":
-                        self.peer = addr
-            except (BlockingIOError, InterruptedError):
-                break
-            except OSError:
-                if self.kind == "tcp":
-                    self._lost()
-                break
+        for data, _ in self.transport.read():
             out += [m for m in (self.rx.parse_buffer(data) or []) if m.get_type() != "BAD_DATA"]
         return out
 
-    def fileno(self) -> int | None:
-        return self.sock.fileno() if self.sock is not None else None
+    def fds(self) -> list[int]:
+        return self.transport.fds()
 
     def close(self) -> None:
-        self._lost()
+        self.transport.close()
+
+    def __enter__(self) -> ClientLink:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
 
 
 class TargetEmitter:
-    def __init__(self, scenario: Scenario, params: EmitterParams, verbose: bool = False) -> None:
+    """Publishes the scenario's target on a :class:`ClientLink` (``conn``, opened by :meth:`run` if None).
+
+    ``clock`` is the monotonic wall clock (s) everything is timed on. :meth:`run` alternates
+    :meth:`turn` (publish what is due) and :meth:`receive` (follow the autopilot's clock), waiting on
+    the link between them; a test can call both itself, with times of its own.
+    """
+
+    def __init__(self, scenario: Scenario, params: EmitterParams, verbose: bool = False, *,
+                 clock: Callable[[], float] = time.monotonic, conn: ClientLink | None = None) -> None:
         self.scenario = scenario
         self.p = params
         self.verbose = verbose
         self.frame = LocalFrame(params.origin)
         self.trajectory = TargetTrajectory(scenario.target, scenario.run.step_s)
+        self.clock = clock
+        self.conn = conn
+        self.autopilot_clock: AutopilotClock | None = None
         self._stop = False
         self.sent = 0
-        self.conn = None
+        self._period_s = 1.0 / params.rate_hz
+        self._next_pub = 0.0
+        self._was_connected = False
 
     def stop(self) -> None:
         self._stop = True
@@ -301,64 +246,75 @@ class TargetEmitter:
         if self.verbose:
             print(f"[target] {text}", file=sys.stderr, flush=True)
 
-    def run(self) -> int:
+    def _link(self) -> ClientLink:
         if self.conn is None:
-            self.conn = ClientLink(self.p.connect, self.p.sysid, self.p.signing_key)
-        conn = self.conn
-        clock = AutopilotClock(self.p.speedup, time.monotonic())
-        period = 1.0 / self.p.rate_hz
-        next_pub = 0.0
-        dropout = self.scenario.faults.target_dropout_s
-        was_connected = False
+            self.conn = ClientLink(self.p.connect, self.p.sysid, self.p.signing_key, clock=self.clock)
+        return self.conn
+
+    def turn(self, wall: float) -> float | None:
+        """Publish the sample due at wall time ``wall``, if any.
+
+        Returns the wall time (s) to wait before the next turn, or None once ``duration_s`` is simulated.
+        """
+        conn = self._link()
+        if self.autopilot_clock is None:
+            self.autopilot_clock = AutopilotClock(self.p.speedup, wall)
+        clock = self.autopilot_clock
+        conn.flush()
+        if conn.connected != self._was_connected:
+            self._was_connected = conn.connected
+            self._log(f"link {self.p.connect} {'up' if self._was_connected else 'down'}")
+        sim = clock.now(wall)
+        if self.p.duration_s is not None and sim >= self.p.duration_s:
+            return None
+        if sim + 1e-9 >= self._next_pub:
+            # the target's time: the autopilot's clock as estimated here, plus the offset if asked
+            t_target = max(0.0, sim + self.p.clock_offset_s)
+            dropout = self.scenario.faults.target_dropout_s
+            if conn.connected and (dropout is None or not dropout[0] <= t_target < dropout[1]):
+                sample = self.trajectory.at(t_target)
+                # stamped with the time the state was computed for (time_boot_ms, timestamp)
+                for msg in encode_target_messages(conn.mav, self.frame, sample, int(round(t_target * 1000)),
+                                                  self.p.form, self.scenario.target.icao):
+                    conn.mav.send(msg)
+                self.sent += 1
+            self._next_pub += self._period_s
+            if self._next_pub < sim:
+                self._next_pub = sim + self._period_s
+        return max(0.0, min(0.05, (self._next_pub - clock.now(self.clock())) / self.p.speedup))
+
+    def receive(self, messages: list, wall: float) -> None:
+        """Follow the autopilot's clock on its messages that carry ``time_boot_ms``, received at ``wall``."""
+        clock = self.autopilot_clock
+        if clock is None:
+            clock = self.autopilot_clock = AutopilotClock(self.p.speedup, wall)
+        for msg in messages:
+            if msg.get_srcSystem() == AUTOPILOT_SYSID and msg.get_type() in _TIMED:
+                first = not clock.following
+                t_ap = units.ms_to_s(msg.time_boot_ms)
+                clock.anchor(t_ap, wall)
+                if first:
+                    self._log(f"following the autopilot's clock at t = {t_ap:.2f} s")
+                    self._next_pub = t_ap
+                elif self._next_pub > t_ap + 2.0 * self._period_s:
+                    self._next_pub = t_ap  # the autopilot restarted or its clock jumped back
+
+    def run(self) -> int:
+        conn = self._link()
         try:
             while not self._stop:
-                wall = time.monotonic()
-                conn.ensure(wall)
-                conn.flush()
-                if conn.connected != was_connected:
-                    was_connected = conn.connected
-                    self._log(f"link {self.p.connect} {'up' if was_connected else 'down'}")
-                sim = clock.now(wall)
-                if self.p.duration_s is not None and sim >= self.p.duration_s:
+                wait = self.turn(self.clock())
+                if wait is None:
                     break
-                if sim + 1e-9 >= next_pub:
-                    # the target's time: the autopilot's clock as estimated here, plus the offset if asked
-                    t_target = max(0.0, sim + self.p.clock_offset_s)
-                    if conn.connected and (dropout is None or not dropout[0] <= t_target < dropout[1]):
-                        sample = self.trajectory.at(t_target)
-                        # stamped with the time the state was computed for (time_boot_ms, timestamp)
-                        for msg in encode_target_messages(
-                            conn.mav,
-                            self.frame,
-                            sample,
-                            int(round(t_target * 1000)),
-                            self.p.form,
-                            self.scenario.target.icao,
-                        ):
-                            conn.mav.send(msg)
-                        self.sent += 1
-                    next_pub += period
-                    if next_pub < sim:
-                        next_pub = sim + period
-                wait = max(0.0, min(0.05, (next_pub - clock.now(time.monotonic())) / self.p.speedup))
-                fd = conn.fileno()
-                if fd is None:
+                fds = conn.fds()
+                if not fds:
                     time.sleep(wait)
                     continue
                 try:
-                    select.select([fd], [], [], wait)
+                    select.select(fds, [], [], wait)
                 except (OSError, ValueError):
                     continue
-                for msg in conn.read():
-                    if msg.get_srcSystem() == AUTOPILOT_SYSID and msg.get_type() in _TIMED:
-                        first = not clock.following
-                        t_ap = units.ms_to_s(msg.time_boot_ms)
-                        clock.anchor(t_ap, time.monotonic())
-                        if first:
-                            self._log(f"following the autopilot's clock at t = {t_ap:.2f} s")
-                            next_pub = t_ap
-                        elif next_pub > t_ap + 2.0 * period:
-                            next_pub = t_ap  # the autopilot restarted or its clock jumped back
+                self.receive(conn.read(), self.clock())
         finally:
             conn.close()
         self._log(f"published {self.sent} target samples")
@@ -378,9 +334,9 @@ def main_from_args(args) -> int:
         clock_offset_s=args.clock_offset,
         signing_key=read_signing_key(args.signing_key, "--signing-key") if args.signing_key else None,
     )
-    emitter = TargetEmitter(scenario, params, verbose=args.verbose)
     # A bad --connect is refused before anything runs.
-    emitter.conn = ClientLink(params.connect, params.sysid, params.signing_key)
+    conn = ClientLink(params.connect, params.sysid, params.signing_key)
+    emitter = TargetEmitter(scenario, params, verbose=args.verbose, conn=conn)
 
     def handler(_signum, _frame):
         emitter.stop()

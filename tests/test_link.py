@@ -12,8 +12,9 @@ from pathlib import Path
 
 import pytest
 
-from companion.mavlink.link import IterableSource, LinkError, LinkSet, MavLink, parse_connection
+from companion.mavlink.link import IterableSource, LinkSet, MavLink
 from companion.mavlink.messages import Received, heartbeat_message, mavlink2
+from companion.mavlink.transport import LinkError, parse_connection
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -145,6 +146,18 @@ def test_a_link_set_sends_only_on_the_vehicle_link():
     assert sent == {"vehicle": 1, "target": 0}
     links.send_heartbeat()
     assert sent == {"vehicle": 2, "target": 1}
+
+
+def test_links_and_link_sets_close_their_sockets_on_exit():
+    with LinkSet(MavLink(f"udpin:127.0.0.1:{_free_udp_port()}"),
+                 MavLink(f"udpin:127.0.0.1:{_free_udp_port()}", name="target")) as links:
+        assert len(links.vehicle.fds() + links.target.fds()) == 2
+    assert links.vehicle.fds() == [] and links.target.fds() == []
+    with MavLink(f"udpin:127.0.0.1:{(port := _free_udp_port())}") as link:
+        pass
+    with MavLink(f"udpin:127.0.0.1:{port}") as again:  # the port is free again
+        assert again.fds()
+    assert link.fds() == []
 
 
 def test_enclose_run_prints_status_sends_heartbeats_and_exits_cleanly_on_sigterm(tmp_path):

@@ -86,6 +86,15 @@ def test_that_records_are_written_after_their_batch_in_time_order(tmp_path):
     assert [e.timestamp_us for e in entries][0::2] == [stamp_us(t0 + k * 0.01) for k in (1, 2, 3)]
 
 
+def test_that_a_recorder_used_with_with_writes_out_its_records_and_closes_its_files(tmp_path):
+    vehicle = as_received_from(mavlink2.MAVLink_heartbeat_message(2, 3, 0, 4, 4, 3), 1, 1)
+    with Recorder(tmp_path / "c.tlog", tmp_path / "g.csv", tmp_path / "e.log", RecordClock()) as rec:
+        rec.received([Received(vehicle, 1_800_000_000.0)])
+        rec.event("started")
+    assert rec.csv_file.closed and rec.events_file.closed
+    assert len(list(read_tlog(tmp_path / "c.tlog", stats=TlogStats()))) == 1
+
+
 def test_that_named_values_go_out_at_the_configured_rate_of_vehicle_time(tmp_path):
     rec = Recorder(None, None, None, RecordClock(), named_value_hz=2.0)
     sent = []

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 import os
+import select
 import signal
 import socket
 import subprocess
@@ -23,7 +24,7 @@ from companion.mavlink.units import deg_e7_to_deg  # noqa: E402
 from sim.fake_autopilot import FakeAutopilot  # noqa: E402
 from sim.loopback import free_port  # noqa: E402
 from sim.scenario import TargetTrajectory, load_scenario  # noqa: E402
-from sim.target_emitter import AutopilotClock, parse_origin  # noqa: E402
+from sim.target_emitter import AutopilotClock, ClientLink, EmitterParams, TargetEmitter, parse_origin  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 SCENARIO = ROOT / "configs/scenarios/arducopter-maneuvering.toml"
@@ -87,48 +88,54 @@ def test_origin_parsing():
         parse_origin("1,2")
 
 
-def _receive(sock: socket.socket, seconds: float) -> list:
+def _drain(sock: socket.socket) -> list:
+    """Every datagram queued on ``sock`` now, parsed (loopback delivers within the sender's call)."""
     parser = mavlink.MAVLink(None)
     parser.robust_parsing = True
     out = []
-    end = time.monotonic() + seconds
-    sock.settimeout(0.05)
-    while time.monotonic() < end:
+    sock.setblocking(False)
+    while True:
         try:
             data, _ = sock.recvfrom(65536)
-        except TimeoutError:
-            continue
+        except BlockingIOError:
+            return out
         out += [m for m in (parser.parse_buffer(data) or []) if m.get_type() != "BAD_DATA"]
-    return out
+
+
+class _Wall:
+    """A wall clock the test moves by hand."""
+
+    def __init__(self) -> None:
+        self.s = 0.0
+
+    def __call__(self) -> float:
+        return self.s
+
+
+def _emitter(connect: str, wall: _Wall, **params) -> TargetEmitter:
+    p = EmitterParams(connect=connect, origin=parse_origin("-35.363261,149.165230,584"), **params)
+    conn = ClientLink(p.connect, p.sysid, clock=wall)
+    return TargetEmitter(load_scenario(SCENARIO), p, clock=wall, conn=conn)
+
+
+def _run_for(emitter: TargetEmitter, wall: _Wall, seconds: float) -> None:
+    """Turns of the emitter over ``seconds`` of wall time, each after the wait it asked for."""
+    end = wall.s + seconds
+    while wall.s < end:
+        wait = emitter.turn(wall.s)
+        assert wait is not None
+        wall.s += max(wait, 1e-3)
 
 
 def test_emitter_runs_its_own_clock_without_an_autopilot():
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     sock.bind(("127.0.0.1", 0))
     port = sock.getsockname()[1]
-    proc = subprocess.Popen(
-        ENCLOSE
-        + [
-            "target",
-            "--scenario",
-            str(SCENARIO),
-            "--connect",
-            f"udpout:127.0.0.1:{port}",
-            "--origin=-35.363261,149.165230,584",
-            "--as",
-            "adsb",
-            "--speedup",
-            "10",
-            "--sysid",
-            "7",
-        ],
-        cwd=ROOT,
-        start_new_session=True,
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-    )
+    wall = _Wall()
+    emitter = _emitter(f"udpout:127.0.0.1:{port}", wall, form="adsb", speedup=10.0, sysid=7)
     try:
-        msgs = _receive(sock, 2.5)
+        _run_for(emitter, wall, 2.5)
+        msgs = _drain(sock)
         gpi = [m for m in msgs if m.get_type() == "GLOBAL_POSITION_INT"]
         adsb = [m for m in msgs if m.get_type() == "ADSB_VEHICLE"]
         assert len(gpi) > 20 and adsb
@@ -145,13 +152,7 @@ def test_emitter_runs_its_own_clock_without_an_autopilot():
         assert math.hypot(e - s.east_m, n - s.north_m) < 0.05
     finally:
         sock.close()
-        if proc.poll() is None:
-            os.killpg(proc.pid, signal.SIGTERM)
-        try:
-            assert proc.wait(timeout=10) == 0
-        finally:
-            if proc.poll() is None:
-                os.killpg(proc.pid, signal.SIGKILL)
+        emitter.conn.close()
 
 
 def test_emitter_follows_the_fake_autopilot_clock_and_is_forwarded():
@@ -188,7 +189,10 @@ def test_emitter_follows_the_fake_autopilot_clock_and_is_forwarded():
     )
     m = None
     try:
-        time.sleep(1.0)  # the emitter starts (its own clock at 0) while the fake is already at ~20 s
+        # the emitter starts (its own clock at 0) while the fake's simulated clock runs on to 20 s
+        deadline = time.monotonic() + 10.0
+        while ap.sim_time < 20.0 and time.monotonic() < deadline:
+            time.sleep(0.02)
         m = mavutil.mavlink_connection(
             f"tcp:127.0.0.1:{tcp_port}", source_system=1, source_component=191, dialect="ardupilotmega"
         )
@@ -212,57 +216,75 @@ def test_emitter_follows_the_fake_autopilot_clock_and_is_forwarded():
         if proc.poll() is None:
             os.killpg(proc.pid, signal.SIGTERM)
         try:
-            proc.wait(timeout=10)
+            _, err = proc.communicate(timeout=10)
         finally:
             if proc.poll() is None:
                 os.killpg(proc.pid, signal.SIGKILL)
         ap.request_stop()
         th.join(5)
         ap.close()
+    assert proc.returncode == 0 and b"Traceback" not in err  # `enclose target` stops cleanly on SIGTERM
+
+
+def _target_fixes(sock: socket.socket, parser, timeout_s: float = 2.0) -> list:
+    """The target's GLOBAL_POSITION_INT frames that reach the autopilot's end of a TCP link."""
+    sock.settimeout(timeout_s)
+    try:
+        data = sock.recv(65536)
+    except TimeoutError:
+        return []
+    return [m for m in parser.parse_buffer(data) or []
+            if m.get_type() == "GLOBAL_POSITION_INT" and m.get_srcSystem() == 2]
 
 
 def test_emitter_over_tcp_waits_for_the_autopilot_and_reconnects():
-    """No autopilot yet: no traceback, it keeps trying; once one listens it connects and follows its clock."""
-    from pymavlink import mavutil
-
+    """No autopilot yet: it keeps trying, once a second; once one listens it connects, follows its clock,
+    and connects again when the autopilot goes away and comes back."""
     port = free_port()
-    proc = subprocess.Popen(
-        ENCLOSE + ["target", "--scenario", str(SCENARIO), "--connect", f"tcp:127.0.0.1:{port}",
-                   "--origin=-35.363261,149.165230,584", "--speedup", "20", "-v"],
-        cwd=ROOT, start_new_session=True, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-    )
-    ap = th = m = None
+    wall = _Wall()
+    emitter = _emitter(f"tcp:127.0.0.1:{port}", wall, speedup=20.0)
+    transport = emitter.conn.transport
+    server = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+    accepted = []
     try:
-        time.sleep(1.5)
-        assert proc.poll() is None
-        ap = FakeAutopilot("arducopter", load_scenario(SCENARIO), [f"tcpin:127.0.0.1:{port}",
-                           f"tcpin:127.0.0.1:{(client_port := free_port())}"],
-                           speedup=20.0, duration_s=120.0, target="external")
-        th = threading.Thread(target=ap.run, daemon=True)
-        th.start()
-        m = mavutil.mavlink_connection(f"tcp:127.0.0.1:{client_port}", source_system=1, source_component=191,
-                                       dialect="ardupilotmega")
-        seen = m.recv_match(type="GLOBAL_POSITION_INT", blocking=True, timeout=4.0,
-                            condition="GLOBAL_POSITION_INT.time_boot_ms > 0")
-        got = None
-        end = time.monotonic() + 4.0
-        while time.monotonic() < end and got is None:
-            msg = m.recv_match(type="GLOBAL_POSITION_INT", blocking=True, timeout=0.5)
-            if msg is not None and msg.get_srcSystem() == 2:
-                got = msg
-        assert seen is not None and got is not None, "the emitter did not connect once the autopilot listened"
+        _run_for(emitter, wall, 3.0)  # nobody listens
+        assert not emitter.conn.connected and transport.attempts == 3 and emitter.sent == 0
+        server.bind(("127.0.0.1", port))
+        server.listen(1)
+        server.settimeout(2.0)
+        wall.s += 1.0
+        emitter.turn(wall.s)  # the next attempt is due
+        client, _ = server.accept()
+        accepted.append(client)
+        _run_for(emitter, wall, 0.05)
+        assert emitter.conn.connected and transport.attempts == 4
+        parser = mavlink.MAVLink(None)
+        own = _target_fixes(client, parser)
+        assert own and own[-1].time_boot_ms > 60_000  # its own clock: 3 s of wall time x 20 and more
+        # the autopilot's clock is at 40 s: the emitter follows it from there, at x20
+        ap = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+        client.sendall(ap.global_position_int_encode(40_000, 0, 0, 0, 0, 0, 0, 0, 0).pack(ap))
+        select.select(emitter.conn.fds(), [], [], 2.0)
+        emitter.receive(emitter.conn.read(), wall.s)
+        _run_for(emitter, wall, 0.1)
+        fixes = [m.time_boot_ms for m in _target_fixes(client, parser)]
+        assert fixes[0] == 40_000 and all(40_000 <= t <= 42_000 for t in fixes) and len(fixes) >= 15
+        # the autopilot goes away: the link goes down, and is tried again a second after the last attempt
+        client.close()
+        select.select(emitter.conn.fds(), [], [], 2.0)
+        emitter.conn.read()
+        assert not emitter.conn.connected
+        _run_for(emitter, wall, 0.5)
+        assert transport.attempts == 4 and not emitter.conn.connected  # at most one attempt a second
+        _run_for(emitter, wall, 0.5)
+        assert transport.attempts == 5
+        client, _ = server.accept()
+        accepted.append(client)
+        _run_for(emitter, wall, 0.1)
+        assert emitter.conn.connected
+        assert _target_fixes(client, mavlink.MAVLink(None))
     finally:
-        if m is not None:
-            m.close()
-        if proc.poll() is None:
-            os.killpg(proc.pid, signal.SIGTERM)
-        try:
-            out, err = proc.communicate(timeout=10)
-        finally:
-            if proc.poll() is None:
-                os.killpg(proc.pid, signal.SIGKILL)
-        if ap is not None:
-            ap.request_stop()
-            th.join(5)
-            ap.close()
-    assert proc.returncode == 0 and "Traceback" not in err
+        for sock in accepted:
+            sock.close()
+        server.close()
+        emitter.conn.close()

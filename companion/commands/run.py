@@ -55,7 +55,8 @@ def register(sub) -> None:
 def run(args) -> int:
     from companion.app import load_companion_config
     from companion.commands import UserError, output_file, output_folder
-    from companion.mavlink.link import LinkError, LinkSet, MavLink
+    from companion.mavlink.link import LinkSet, MavLink
+    from companion.mavlink.transport import LinkError
     from companion.mavlink.trust import read_signing_key
 
     config = load_companion_config(args.config)

@@ -57,7 +57,6 @@ from collections.abc import Callable
 from typing import Any
 
 from companion.mavlink import units
-from companion.mavlink.link import LinkError, parse_connection
 from companion.mavlink.messages import Received, mavlink2
 from companion.mavlink.profiles import (
     PX4_CUSTOM_MODE_OF_FLIGHT_MODE,
@@ -65,6 +64,7 @@ from companion.mavlink.profiles import (
     TYPE_MASK_VEL_YAW_RATE,
     Px4Profile,
 )
+from companion.mavlink.transport import LinkError, parse_connection
 
 __all__ = ["MavsdkLink", "mavsdk_available", "mavsdk_url", "config_problem", "REQUIREMENT"]
 
