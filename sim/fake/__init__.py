@@ -15,7 +15,8 @@ A pure core and a thin shell around it (docs/fake-autopilot.md):
 * :mod:`sim.fake.core` -- :class:`~sim.fake.core.AutopilotCore`: decoded messages in, messages out,
   simulated time stepped explicitly; no socket, no clock;
 * :mod:`sim.fake.memory` -- :class:`~sim.fake.memory.InProcessFake`: the core with in-memory links;
-* :mod:`sim.fake.links` -- :class:`~sim.fake.links.Link`: one listening socket (tcpin, udpin, udpout);
+* :mod:`sim.fake.links` -- :class:`~sim.fake.links.Link`: one endpoint (tcpin, udpin, udpout) on
+  :mod:`companion.mavlink.transport`;
 * :mod:`sim.fake.server` -- :class:`~sim.fake.server.FakeAutopilot`: the links, pacing, lockstep,
   recording, signals.
 """

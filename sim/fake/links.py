@@ -1,20 +1,21 @@
-"""The fake autopilot's links: listening MAVLink 2 sockets with at most one peer each, like SITL's ports.
+"""The fake autopilot's links: one listening MAVLink 2 endpoint with at most one peer each, like SITL's ports.
 
-``tcpin:HOST:PORT`` listens for one TCP client (a new connection replaces the old one, and a slow peer
-gets at most :attr:`Link.MAX_BACKLOG` bytes queued); ``udpin:HOST:PORT`` answers the last sender;
-``udpout:HOST:PORT`` sends to a fixed address from a port of its own and reads the replies there
-(PX4 SITL's offboard port).
+The sockets are :mod:`companion.mavlink.transport`'s, opened as SITL's behave: ``tcpin:HOST:PORT``
+listens for one TCP client (a new connection replaces the old one; a slow peer gets at most
+:attr:`Link.MAX_BACKLOG` bytes queued, then whole frames are dropped as a full serial buffer drops
+them); ``udpin:HOST:PORT`` answers the last sender; ``udpout:HOST:PORT`` sends to a fixed address from
+a port of its own and reads the replies there (PX4 SITL's offboard port). The transport moves bytes;
+parsing, signing and the recording are this module's.
 """
 
 from __future__ import annotations
 
-import errno
-import socket
 import time
 from collections.abc import Callable
 
 from companion.config import ConfigError
 from companion.logs import TlogWriter
+from companion.mavlink.transport import ConnectionSpec, PeerPolicy, open_transport
 from companion.mavlink.trust import SignedParser, enable_signing, signing_timestamp
 from sim.fake.wire import TARGET_COMPID, TARGET_SYSID, VEHICLE_COMPID, VEHICLE_SYSID, mavlink
 
@@ -39,12 +40,15 @@ def parse_listen_url(url: str) -> tuple[str, str, int]:
     return parts[0], parts[1], port
 
 
+
+
 class Link:
     """One listening MAVLink 2 endpoint with at most one peer, like a SITL serial port.
 
     Received bytes are parsed with the ardupilotmega dialect; outgoing messages
     are packed by two encoders, one for the vehicle (system 1) and one for the
-    simulated target (system 2), each with its own sequence numbers.
+    simulated target (system 2), each with its own sequence numbers. Opening it may raise
+    :class:`companion.mavlink.transport.LinkError` (the port is taken).
     """
 
     MAX_BACKLOG = 1 << 20  # bytes queued for a slow TCP peer before dropping (like a full serial buffer)
@@ -54,23 +58,12 @@ class Link:
         self.signing_key = signing_key
         self.index = index
         self.kind, host, port = parse_listen_url(url)
-        self.client: socket.socket | None = None
-        self.peer: tuple[str, int] | None = None
-        self._out = bytearray()
-        if self.kind == "tcpin":
-            self.sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
-            self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-            self.sock.bind((host, port))
-            self.sock.listen(1)
-        elif self.kind == "udpin":
-            self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-            self.sock.bind((host, port))
-        else:  # udpout: fixed destination, replies read on our own (ephemeral) port
-            self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-            self.sock.bind((host, 0))
-            self.peer = (host, port)
-        self.sock.setblocking(False)
+        self.on_connect: Callable[[Link], None] | None = None
         self.rx = self._parser()
+        self.transport = open_transport(
+            ConnectionSpec(self.kind, host=host, port=port), peer_policy=PeerPolicy.LAST_SENDER,
+            max_backlog_bytes=self.MAX_BACKLOG, on_connect=self._connected,
+        )
         self.vehicle = mavlink.MAVLink(self, srcSystem=VEHICLE_SYSID, srcComponent=VEHICLE_COMPID)
         self.target = mavlink.MAVLink(self, srcSystem=TARGET_SYSID, srcComponent=TARGET_COMPID)
         if signing_key is not None:
@@ -78,7 +71,6 @@ class Link:
             # wrongly signed frames are dropped.
             enable_signing(self.vehicle, signing_key, index)
             enable_signing(self.target, signing_key, index)
-        self.on_connect: Callable[[Link], None] | None = None
         self.received = 0
         # Recording (--log-dir): every frame sent or received on this link, stamped with wall-clock Unix
         # time as telemetry logs are; shared by all links of the fake.
@@ -86,20 +78,17 @@ class Link:
 
     @property
     def connected(self) -> bool:
-        return self.client is not None if self.kind == "tcpin" else self.peer is not None
+        return self.transport.connected
 
-    def fileobjs(self) -> list[socket.socket]:
-        return [self.sock] + ([self.client] if self.client is not None else [])
+    def fileobjs(self) -> list:
+        return self.transport.fileobjs()
 
-    def _drop_client(self) -> None:
-        if self.client is not None:
-            try:
-                self.client.close()
-            except OSError:
-                pass
-        self.client = None
-        self._out.clear()
+    def _connected(self) -> None:
+        # A new peer (a TCP client accepted, replacing the old one; the first datagram on udpin) starts
+        # with a parser of its own.
         self.rx = self._parser()
+        if self.on_connect:
+            self.on_connect(self)
 
     def _parser(self) -> mavlink.MAVLink:
         rx = SignedParser(None)
@@ -108,44 +97,11 @@ class Link:
             enable_signing(rx, self.signing_key, self.index)
         return rx
 
-    def read(self, fileobj: socket.socket) -> list:
-        """Read what is available on ``fileobj``; returns the parsed messages."""
-        data = b""
-        if self.kind == "tcpin":
-            if fileobj is self.sock:
-                try:
-                    conn, _ = self.sock.accept()
-                except OSError:
-                    return []
-                # A new connection replaces the old one: a restarted client gets the port back at once.
-                self._drop_client()
-                conn.setblocking(False)
-                conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-                self.client = conn
-                if self.on_connect:
-                    self.on_connect(self)
-                return []
-            try:
-                data = fileobj.recv(65536)
-            except (BlockingIOError, InterruptedError):
-                return []
-            except OSError:
-                data = b""
-            if not data:
-                self._drop_client()
-                return []
-        else:
-            try:
-                data, addr = self.sock.recvfrom(65536)
-            except (BlockingIOError, InterruptedError, ConnectionRefusedError):
-                return []
-            if self.kind == "udpin":
-                first = self.peer is None
-                self.peer = addr
-                if first and self.on_connect:
-                    self.on_connect(self)
-        msgs = self.rx.parse_buffer(data) or []
-        out = [m for m in msgs if m.get_type() != "BAD_DATA"]
+    def read(self) -> list:
+        """Read what is available; returns the parsed messages."""
+        out = []
+        for data, _ in self.transport.read():
+            out += [m for m in self.rx.parse_buffer(data) or [] if m.get_type() != "BAD_DATA"]
         self.received += len(out)
         if self.tlog is not None and out:
             now = time.time()
@@ -155,20 +111,8 @@ class Link:
 
     # file-like write for the pymavlink encoders
     def write(self, buf: bytes) -> None:
-        if self.kind == "tcpin":
-            if self.client is None:
-                return
-            if len(self._out) > self.MAX_BACKLOG:
-                return
-            self._out += buf
-        elif self.peer is not None:
-            try:
-                self.sock.sendto(buf, self.peer)
-            except OSError:
-                return
-        else:
-            return
-        if self.tlog is not None:  # one frame per call: pymavlink's send() writes each packed frame at once
+        # one frame per call: pymavlink's send() writes each packed frame at once; recorded if it was taken
+        if self.transport.write(buf) and self.tlog is not None:
             self.tlog.write(buf, time.time())
 
     def write_raw(self, buf: bytes) -> None:
@@ -180,20 +124,7 @@ class Link:
             now = signing_timestamp()
             for mav in (self.vehicle, self.target):
                 mav.signing.timestamp = max(mav.signing.timestamp, now)
-        if self.kind != "tcpin" or self.client is None or not self._out:
-            return
-        try:
-            sent = self.client.send(self._out)
-            del self._out[:sent]
-        except (BlockingIOError, InterruptedError):
-            pass
-        except OSError as exc:
-            if exc.errno in (errno.EPIPE, errno.ECONNRESET, errno.ENOTCONN):
-                self._drop_client()
+        self.transport.flush()
 
     def close(self) -> None:
-        self._drop_client()
-        try:
-            self.sock.close()
-        except OSError:
-            pass
+        self.transport.close()

@@ -27,6 +27,7 @@ from typing import TextIO
 
 from companion.config import ConfigError
 from companion.logs import TlogWriter
+from companion.mavlink.transport import LinkError
 from sim.fake.core import AutopilotCore, deliver
 from sim.fake.firmware import profile_for
 from sim.fake.links import Link
@@ -121,6 +122,9 @@ class FakeAutopilot:
                 link.on_connect = self._on_connect
                 self.links.append(link)
                 self.core.set_connected(i, link.connected)
+        except LinkError as exc:
+            self.close()
+            raise ConfigError(f"--listen {exc}") from None
         except OSError as exc:
             self.close()
             raise ConfigError(f"cannot listen on {url}: {exc}") from None
@@ -257,9 +261,8 @@ class FakeAutopilot:
                     timeout = max(0.0, next_wall - now)
                     if held:  # waiting for the companion's answer: wake up for it, or at the timeout
                         timeout = max(timeout, lockstep.release_s() - now)
-                for key, _ in sel.select(timeout):
-                    link: Link = key.data
-                    msgs = link.read(key.fileobj)
+                for link in {key.data: None for key, _ in sel.select(timeout)}:
+                    msgs = link.read()
                     core.set_connected(link.index, link.connected)
                     for msg in msgs:
                         if lockstep is not None:
