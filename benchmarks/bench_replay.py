@@ -10,11 +10,13 @@ process:
 * replay: :func:`companion.replay.replay` with the run's own configuration (read the log, rebuild the
   states, step the law at every vehicle update, compare the setpoints);
 * baseline: ``mavutil.mavlink_connection(log)`` and ``recv_match()`` until the end, nothing else;
-* for the breakdown, the reader alone: :func:`companion.logs.scan_tlog` (every frame length- and
-  CRC-checked, nothing decoded) and :func:`companion.logs.read_tlog` over the types replay decodes;
+* for the breakdown, the reader alone: :func:`companion.tlog.scan_tlog` (every frame length- and
+  CRC-checked, nothing decoded) and :func:`companion.tlog.read_tlog` over the types replay decodes;
 
-and prints the median messages per second of each (messages = records in the log), the ratios, and what
-the companion itself costs per vehicle update (replay time less reading time, per guidance step).
+and prints the median messages per second of each (messages = records in the log), the ratios, what
+the companion itself costs per vehicle update (replay time less reading time, per guidance step), and
+the replay's speed in vehicle time: seconds of the vehicle's clock (its GLOBAL_POSITION_INT
+``time_boot_ms``) replayed per second.
 """
 
 from __future__ import annotations
@@ -31,8 +33,8 @@ sys.path.insert(0, str(ROOT))
 from pymavlink import mavutil  # noqa: E402
 
 from companion.app import load_companion_config  # noqa: E402
-from companion.logs import read_tlog, scan_tlog  # noqa: E402
 from companion.replay import REPLAY_TYPES, replay  # noqa: E402
+from companion.tlog import read_tlog, scan_tlog  # noqa: E402
 from sim.loopback import record_engagement  # noqa: E402
 
 
@@ -43,6 +45,13 @@ def recv_match_loop(path: Path) -> int:
         n += 1
     conn.close()
     return n
+
+
+def vehicle_seconds(path: Path, system_id: int = 1) -> float:
+    """The span of the vehicle's clock in the log: first to last GLOBAL_POSITION_INT ``time_boot_ms``."""
+    index = scan_tlog(path)
+    entries = list(index.messages(index.of_types({"GLOBAL_POSITION_INT"}) & (index.sysid == system_id)))
+    return (entries[-1].message.time_boot_ms - entries[0].message.time_boot_ms) / 1000.0
 
 
 def main() -> int:
@@ -107,6 +116,10 @@ def main() -> int:
               f"companion together "
               f"({s['messages'] / steps:.2f} messages per update)")
     print(f"ratio replay / recv_match: {r / b:.2f}x (target >= 5x: {'met' if r / b >= 5 else 'NOT met'})")
+    vehicle_s = vehicle_seconds(path, config.link.vehicle_system_id)
+    replay_median_s = statistics.median(replay_s)
+    print(f"replay speed: {vehicle_s / replay_median_s:,.0f}x real time ({vehicle_s:.0f} s of vehicle time "
+          f"in a median {replay_median_s:.2f} s)")
     return 0
 
 

@@ -38,7 +38,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from companion.identify import fit_response, lateral_series  # noqa: E402
-from companion.logs import scan_tlog  # noqa: E402
+from companion.tlog import scan_tlog  # noqa: E402
 from sim.fidelity import UNCALIBRATED, load_recording, replay_open_loop  # noqa: E402
 from sim.loopback import record_engagement  # noqa: E402
 from sim.scenario import load_scenario  # noqa: E402

@@ -42,8 +42,8 @@ import numpy as np
 from scipy.optimize import minimize
 from scipy.signal import lfilter
 
-from companion.logs import TlogIndex
 from companion.mavlink import profiles, units
+from companion.tlog import TlogIndex
 
 __all__ = ["ResponseFit", "LateralSeries", "VehicleTrack", "Command", "fit_response", "lateral_series",
            "vehicle_track", "companion_commands", "IdentifyError", "simulate_response"]

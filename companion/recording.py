@@ -4,7 +4,7 @@ One folder per engagement (``[log] dir`` / the start time formatted by ``[log] f
 ``--log-dir``) holds:
 
 * ``companion.tlog``: every MAVLink frame the companion received and sent, each as an 8-byte
-  big-endian Unix timestamp in microseconds followed by the raw frame (:class:`~companion.logs.TlogWriter`,
+  big-endian Unix timestamp in microseconds followed by the raw frame (:class:`~companion.tlog.TlogWriter`,
   unbuffered: each batch of records reaches the operating system in one write after the batch of
   messages it belongs to has been handled, at least every poll of the loop, 20 ms);
 * ``guidance.csv``: one row of :data:`companion.app.CSV_COLUMNS` per guidance step, flushed at least every
@@ -26,8 +26,8 @@ from collections.abc import Callable, Iterable
 from pathlib import Path
 from typing import Any, TextIO
 
-from companion.logs import TlogWriter
 from companion.mavlink.messages import Received, mavlink2
+from companion.tlog import TlogWriter
 
 __all__ = ["RecordClock", "host_seconds", "stamp_us", "Recorder", "RecordingSource", "engagement_folder",
            "CSV_FLUSH_S", "NAMED_VALUES"]

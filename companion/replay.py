@@ -37,10 +37,10 @@ from typing import Any, TextIO
 import numpy as np
 
 from companion.app import CSV_COLUMNS, NOTHING, Companion, CompanionConfig, Decision, run_loop
-from companion.logs import LogFormatError, TlogStats, probe_tlog, scan_tlog
 from companion.mavlink.messages import Received, mavlink2
 from companion.metrics import compute_metrics
 from companion.recording import host_seconds
+from companion.tlog import LogFormatError, TlogStats, probe_tlog, scan_tlog
 
 __all__ = ["ReplayResult", "replay", "LogSource", "SETPOINT_TYPES", "REPLAY_TYPES", "REL_DIFF_FLOOR",
            "REPRODUCED_REL_DIFF", "detect_format", "AlwaysEngaged"]
@@ -520,7 +520,7 @@ def replay(path: str | os.PathLike, config: CompanionConfig, *, engaged: str = "
     for logs flown without the companion); ``"auto"`` is ``"log"`` when the log holds setpoints of the
     companion (its own system and component), else ``"always"``.
 
-    Raises :class:`~companion.logs.LogFormatError` for a file that is not a supported log.
+    Raises :class:`~companion.tlog.LogFormatError` for a file that is not a supported log.
     """
     path = Path(path)
     fmt = check_log(path)

@@ -65,11 +65,11 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink  # noqa: E402
 from companion.config import ConfigError  # noqa: E402
 from companion.guidance.angles import wrap_angle  # noqa: E402
 from companion.guidance.kinematics import PlanarState, relative_state  # noqa: E402
-from companion.logs import TlogWriter  # noqa: E402
 from companion.mavlink import units  # noqa: E402
 from companion.mavlink.geodesy import LocalFrame  # noqa: E402
 from companion.mavlink.trust import SignedParser, enable_signing, signing_timestamp  # noqa: E402
 from companion.metrics import compute_metrics  # noqa: E402
+from companion.tlog import TlogWriter  # noqa: E402
 from sim.pacing import Lockstep  # noqa: E402
 from sim.scenario import Scenario, TargetSample, TargetTrajectory  # noqa: E402
 from sim.vehicles import CopterModel, PlaneModel  # noqa: E402

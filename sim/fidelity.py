@@ -33,7 +33,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from companion.identify import Command, VehicleTrack, companion_commands, vehicle_track
-from companion.logs import scan_tlog
+from companion.tlog import scan_tlog
 from sim.vehicles import GRAVITY_M_S2, CopterModel, CopterParams, PlaneModel, PlaneParams
 
 __all__ = ["Recording", "FidelityResult", "load_recording", "replay_open_loop", "UNCALIBRATED"]

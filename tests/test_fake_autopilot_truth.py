@@ -33,10 +33,10 @@ from test_fake_autopilot import (  # noqa: E402
 )
 
 from companion.config import ConfigError  # noqa: E402
-from companion.logs import TlogStats, read_tlog  # noqa: E402
 from companion.mavlink import units  # noqa: E402
 from companion.mavlink.geodesy import LocalFrame  # noqa: E402
 from companion.metrics import compute_metrics  # noqa: E402
+from companion.tlog import TlogStats, read_tlog  # noqa: E402
 from sim.fake_autopilot import (  # noqa: E402
     TRUTH_COLUMNS,
     FakeAutopilot,

@@ -10,8 +10,8 @@ import pytest
 
 from companion.cli import main
 from companion.identify import IdentifyError, fit_response, lateral_series, simulate_response
-from companion.logs import TlogWriter, scan_tlog
 from companion.mavlink.messages import mavlink2
+from companion.tlog import TlogWriter, scan_tlog
 
 ROOT = Path(__file__).resolve().parents[1]
 DATA = ROOT / "tests" / "data" / "sitl"

@@ -191,7 +191,7 @@ def test_enclose_run_prints_status_sends_heartbeats_and_exits_cleanly_on_sigterm
         assert b"no autopilot" in out  # one status line per second
         assert b"SIGTERM" in err
         # The record holds the HEARTBEATs it sent, and was closed cleanly.
-        from companion.logs import TlogStats, read_tlog
+        from companion.tlog import TlogStats, read_tlog
 
         stats = TlogStats()
         beats = [e for e in read_tlog(tmp_path / "record" / "companion.tlog", {"HEARTBEAT"}, stats)]

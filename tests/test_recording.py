@@ -9,7 +9,6 @@ import pytest
 
 from companion.app import CSV_COLUMNS, load_companion_config, parse_companion_config
 from companion.config import ConfigError, Table
-from companion.logs import TlogStats, read_tlog
 from companion.mavlink.messages import Received, as_received_from, heartbeat_message, mavlink2
 from companion.recording import (
     RecordClock,
@@ -19,6 +18,7 @@ from companion.recording import (
     host_seconds,
     stamp_us,
 )
+from companion.tlog import TlogStats, read_tlog
 
 ROOT = Path(__file__).resolve().parents[1]
 

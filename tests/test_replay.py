@@ -14,8 +14,8 @@ from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from companion.cli import main
-from companion.logs import TlogStats, read_tlog
 from companion.replay import REPRODUCED_REL_DIFF
+from companion.tlog import TlogStats, read_tlog
 
 GOLDEN = Path(__file__).resolve().parent / "data" / "golden"
 TLOG = GOLDEN / "companion.tlog"

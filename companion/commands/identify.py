@@ -73,7 +73,7 @@ def run(args) -> int:
 
     from companion.commands import UserError
     from companion.identify import IdentifyError, fit_response, lateral_series
-    from companion.logs import LogFormatError, scan_tlog
+    from companion.tlog import LogFormatError, scan_tlog
 
     for name, value in (("--skip", args.skip), ("--max-delay", args.max_delay)):
         if not (math.isfinite(value) and value >= 0.0):

@@ -114,9 +114,9 @@ def format_summary(summary: dict, config_path: Path) -> str:
 
 def run(args) -> int:
     from companion.commands import UserError, output_file, output_folder
-    from companion.logs import LogFormatError
     from companion.progress import ProgressBar
     from companion.replay import check_log, replay
+    from companion.tlog import LogFormatError
 
     try:
         check_log(args.log)

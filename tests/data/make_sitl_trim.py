@@ -8,7 +8,7 @@ keeps, from the companion's log, the first ``--span`` seconds (wall time of the 
 speed-up) from one second before the companion's first setpoint: the vehicle's GLOBAL_POSITION_INT
 and PARAM_VALUE and the setpoints the companion sent
 (SET_POSITION_TARGET_LOCAL_NED, MAV_CMD_GUIDED_CHANGE_HEADING), each record unchanged (timestamp and
-frame), so the copy reads back through companion.logs like the original. The config and the metrics
+frame), so the copy reads back through companion.tlog like the original. The config and the metrics
 are copied as they are.
 """
 
@@ -25,7 +25,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT))
 
-from companion.logs import TlogWriter, scan_tlog  # noqa: E402
+from companion.tlog import TlogWriter, scan_tlog  # noqa: E402
 
 PROFILES = ("arducopter", "arduplane", "px4")
 GUIDED_CHANGE_HEADING = 43002

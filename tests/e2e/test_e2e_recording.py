@@ -19,7 +19,7 @@ import pytest
 from harness import COMPANION_CONFIGS, ENCLOSE, SCENARIOS, Processes, _wait_for_port
 
 from companion.cli import main
-from companion.logs import TlogStats, read_tlog
+from companion.tlog import TlogStats, read_tlog
 from sim.loopback import free_port
 
 pytestmark = pytest.mark.e2e

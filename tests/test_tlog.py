@@ -13,8 +13,18 @@ from pymavlink import mavutil
 from pymavlink.dialects.v10 import ardupilotmega as mavlink1
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from companion import logs
-from companion.logs import LogFormatError, TlogIndex, TlogStats, TlogWriter, read_tlog, scan_tlog
+from companion.tlog import (
+    GENERATED,
+    Decoders,
+    LogFormatError,
+    TlogIndex,
+    TlogStats,
+    TlogWriter,
+    read_tlog,
+    scan_tlog,
+)
+from companion.tlog.decode import Decoder, builder_source
+from companion.tlog.frame import frame_crcs
 
 T0 = 1.7e9
 
@@ -249,7 +259,7 @@ def test_that_the_vectorised_crc_is_mavlinks_on_every_frame_of_the_golden_log():
     # Header after the magic and payload: 9 + length in MAVLink 2, 5 + length in MAVLink 1.
     count = np.array([(9 if data[o + 8] == 0xFD else 5) + data[o + 9] for o in index.offset.tolist()])
     extra = np.array([mavlink.mavlink_map[i].crc_extra for i in index.msgid.tolist()])
-    ours = logs._frame_crcs(data, start, count, extra)
+    ours = frame_crcs(data, start, count, extra)
     ranges = list(zip(start.tolist(), count.tolist(), extra.tolist()))
     theirs = [mcrf4xx(data[s:s + c] + bytes([e])) for s, c, e in ranges]
     pymav = [mavlink.x25crc(data[s:s + c] + bytes([e])).crc for s, c, e in ranges]
@@ -263,7 +273,7 @@ def test_that_the_vectorised_crc_agrees_with_fastcrc_on_random_ranges():
     start = np.array([rng.randrange(0, 4700) for _ in range(3000)])
     count = np.array([rng.choice([0, 1, 2, 3, rng.randrange(0, 290)]) for _ in range(3000)])
     extra = np.array([rng.randrange(256) for _ in range(3000)])
-    ours = logs._frame_crcs(buf, start, count, extra).tolist()
+    ours = frame_crcs(buf, start, count, extra).tolist()
     assert ours == [mcrf4xx(buf[s:s + c] + bytes([e])) for s, c, e in zip(start.tolist(), count.tolist(),
                                                                            extra.tolist())]
     assert len({(c, s % 2) for s, c in zip(start.tolist(), count.tolist())}) > 300  # many groups
@@ -284,12 +294,22 @@ def test_that_the_vectorised_check_agrees_with_the_scalar_check_on_corrupted_fra
                 frame[at] ^= 1 << rng.randrange(8)
         frames.append(bytes(frame))
     buf = b"".join(STAMP.pack(i) + f for i, f in enumerate(frames))
-    starts, stop = logs._chain(buf, 0, len(buf))
-    assert len(starts) == 3000 and stop == len(buf)
-    _, sound = logs._block_fields(buf, np.frombuffer(buf, np.uint8), np.array(starts), stop)
-    scanner = logs._Scanner(buf, TlogStats())
-    expected = [scanner._check(s) is not None for s in starts]
-    assert sound.tolist() == expected
+    starts = np.cumsum([0] + [8 + len(f) for f in frames[:-1]]).tolist()
+    reference = _ScalarReader(buf)
+    expected = [reference.check(s) is not None for s in starts]
+    # The damage leaves every frame's length as it was: the scan keeps exactly the records the
+    # record-by-record check finds sound, each where it starts, except that after an unsound one it
+    # resumes at the next sound record of a known message id (one stretch of damage each).
+    kept, stretches, skipping = [], 0, False
+    for start, ok in zip(starts, expected):
+        if not ok:
+            stretches += not skipping
+            skipping = True
+        elif not (skipping and not reference.check(start)[2]):
+            skipping = False
+            kept.append(start)
+    index = scan_tlog(buf)
+    assert index.offset.tolist() == kept and index.stats.bad_frames == stretches
     assert 600 < expected.count(False) < 1000  # the damage was seen (some flips hit unknown ids' bytes)
 
 
@@ -357,27 +377,28 @@ def test_that_every_message_type_of_the_dialect_decodes_as_pymavlink_decodes_it(
     assert len(ours) == len(frames) > 1500
     for entry, frame in zip(ours, frames):
         _same_message(entry.message, parser.decode(bytearray(frame)))
-    assert all(logs._decoder(i).vectorised for i in mavlink.mavlink_map)  # none fell back to pymavlink
+    assert all(GENERATED[i].vectorised for i in mavlink.mavlink_map)  # none fell back to pymavlink
 
 
-def test_that_a_type_failing_the_self_check_is_decoded_by_pymavlink(tmp_path, monkeypatch):
+def test_that_a_type_failing_the_self_check_is_decoded_by_pymavlink(tmp_path):
     frames = _many_types_log()
-    path = _write_frames(tmp_path / "many.tlog", frames)
-    wrong = logs._builder_source
+    index = scan_tlog(_write_frames(tmp_path / "many.tlog", frames))
 
     def swapped(msgid, keys, *args):  # a builder that gets two attributes the wrong way round
-        source = wrong(msgid, keys, *args)
+        source = builder_source(msgid, keys, *args)
         source = source.replace("o.lat = ", "o.LAT = ").replace("o.lon = ", "o.lat = ")
         return source.replace("o.LAT = ", "o.lon = ")
 
-    monkeypatch.setattr(logs, "_builder_source", swapped)
-    monkeypatch.setattr(logs, "_DECODERS", {})
-    ours = list(read_tlog(path))
-    assert not logs._decoder(mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT).vectorised
-    assert logs._decoder(mavlink.MAVLINK_MSG_ID_HEARTBEAT).vectorised
+    position = Decoder(mavlink.MAVLink_global_position_int_message, source=swapped)
+    heartbeat = Decoder(mavlink.MAVLink_heartbeat_message, source=swapped)
+    assert not position.vectorised and heartbeat.vectorised
     parser = mavlink.MAVLink(None)
-    for entry, frame in zip(ours, frames):
-        _same_message(entry.message, parser.decode(bytearray(frame)))
+    for decoder, name in ((position, "GLOBAL_POSITION_INT"), (heartbeat, "HEARTBEAT")):
+        rows = np.flatnonzero(index.of_types({name}))
+        ours = decoder.decode(index, rows)
+        assert len(ours) == len(rows) > 0
+        for entry, i in zip(ours, rows.tolist()):
+            _same_message(entry.message, parser.decode(bytearray(frames[i])))
 
 
 def test_that_masks_select_records_by_type_and_by_source(tmp_path):
@@ -613,8 +634,6 @@ def test_that_a_frame_pymavlink_refuses_is_counted_and_left_out(tmp_path, monkey
     # Never seen on a CRC-checked frame; forced here on the types decoded by pymavlink frame by frame.
     frames = _many_types_log()
     path = _write_frames(tmp_path / "many.tlog", frames)
-    monkeypatch.setattr(logs, "_DECODERS", {})
-    monkeypatch.setattr(logs, "_payload_dtype", lambda msgtype: None)  # every type by MAVLink.decode
     real_decode = mavlink.MAVLink.decode
 
     def refusing(self, msgbuf):
@@ -624,7 +643,7 @@ def test_that_a_frame_pymavlink_refuses_is_counted_and_left_out(tmp_path, monkey
 
     monkeypatch.setattr(mavlink.MAVLink, "decode", refusing)
     stats = TlogStats()
-    ours = list(read_tlog(path, stats=stats))
+    ours = list(read_tlog(path, stats=stats, decoders=Decoders(generated=False)))  # every type by decode
     kept = [f for f in frames if not (f[0] == 0xFE and f[5] == mavlink.MAVLINK_MSG_ID_HEARTBEAT)]
     assert len(frames) - len(kept) == 40
     assert [bytes(e.message.get_msgbuf()) for e in ours] == kept
