@@ -89,6 +89,19 @@ def test_udpout_sends_to_its_fixed_address_from_an_ephemeral_port_bound_at_once(
         stranger.close()
 
 
+def test_udpout_to_a_port_nobody_listens_on_keeps_trying_quietly():
+    port = free_port(socket.SOCK_DGRAM)
+    with open_transport(parse_connection(f"udpout:127.0.0.1:{port}"), peer_policy=PeerPolicy.LAST_SENDER) as t:
+        for _ in range(3):  # each datagram draws an ICMP port unreachable: neither read nor write raises
+            t.write(b"telemetry")
+            select.select(t.fileobjs(), [], [], 0.2)
+            assert t.read() == []
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as late:  # the peer comes up
+            late.bind(("127.0.0.1", port))
+            late.settimeout(2.0)
+            assert t.write(b"now") and late.recv(100) == b"now"
+
+
 def test_udpout_to_a_name_that_does_not_resolve_is_a_link_error():
     with pytest.raises(LinkError, match="cannot resolve"):
         open_transport(parse_connection("udpout:no-such-host.invalid:14550"), peer_policy=PeerPolicy.PINNED)

@@ -31,6 +31,11 @@ is dropped, as a full radio or serial buffer drops it, and a partly sent one is 
 so the peer never sees a cut frame. A TCP client connects without blocking and tries again at
 most once per ``retry_s`` when the peer goes away (an autopilot restart).
 
+Shared by the companion and the fake autopilot, a transport carries bytes and nothing else: it
+packs, parses, signs, checks and scales nothing, so an error in a frame or in the meaning of a field
+cannot be made on both sides by it and cancel out in an end-to-end test. What it could get wrong
+(a lost, cut or misrouted frame) shows on either side as a missing or unparsable frame.
+
 How the fake autopilot's server loop uses a transport: each endpoint of ``--listen`` is
 ``open_transport(parse_connection(url), peer_policy=PeerPolicy.LAST_SENDER,
 max_backlog_bytes=1 << 20, on_connect=...)``, at most one peer each (``udpin`` answers the last
