@@ -58,6 +58,27 @@ def cpu_seconds(pid: int) -> float:
     return (int(fields[11]) + int(fields[12])) / ticks  # utime, stime
 
 
+def circle_positions(frame: LocalFrame, t_boot_ms: int, t_s: float, *,
+                     heading: bool = False) -> tuple[mavlink2.MAVLink_message, mavlink2.MAVLink_message]:
+    """GLOBAL_POSITION_INT of the vehicle and of the target at ``t_s``.
+
+    The copter flies a 35 m circle at 8 m/s, 20 m up, around a target walking north at 1 m/s; its
+    ``hdg`` is its course if ``heading`` (PX4 fills it), else 0 (unknown).
+    """
+    w = 8.0 / 35.0
+    tx, ty = 0.0, 1.0 * t_s
+    x, y = tx + 35.0 * math.cos(w * t_s), ty + 35.0 * math.sin(w * t_s)
+    ve, vn = -8.0 * math.sin(w * t_s), 8.0 * math.cos(w * t_s) + 1.0
+    p, q = frame.to_geodetic(x, y, 20.0), frame.to_geodetic(tx, ty, 0.0)
+    hdg = units.ned_heading_to_cdeg(math.atan2(ve, vn)) if heading else 0
+    vehicle = mavlink2.MAVLink_global_position_int_message(
+        t_boot_ms, units.deg_to_deg_e7(p.lat_deg), units.deg_to_deg_e7(p.lon_deg), units.m_to_mm(p.alt_m),
+        20000, units.m_s_to_cm_s(vn), units.m_s_to_cm_s(ve), 0, hdg)
+    target = mavlink2.MAVLink_global_position_int_message(
+        t_boot_ms, units.deg_to_deg_e7(q.lat_deg), units.deg_to_deg_e7(q.lon_deg), 584000, 0, 100, 0, 0, 0)
+    return vehicle, target
+
+
 def percentile(values, q):
     s = sorted(values)
     if not s:
@@ -125,24 +146,12 @@ def main() -> int:
                 break
             if now >= next_tick:
                 t_boot_ms = int(round(k * period * 1000)) + 1
-                ts = k * period
-                # copter on a 35 m circle at 8 m/s around a target walking north at 1 m/s
-                w = 8.0 / 35.0
-                tx, ty = 0.0, 1.0 * ts
-                x, y = tx + 35.0 * math.cos(w * ts), ty + 35.0 * math.sin(w * ts)
-                ve, vn = -8.0 * math.sin(w * ts), 8.0 * math.cos(w * ts) + 1.0
-                p = frame.to_geodetic(x, y, 20.0)
+                vehicle, target = circle_positions(frame, t_boot_ms, k * period)
                 out = b""
                 if k % max(1, int(round(args.rate / 10))) == 0:
                     out += mavlink2.MAVLink_heartbeat_message(2, 3, 217, mode, 4, 3).pack(mav_v)
-                    q = frame.to_geodetic(tx, ty, 0.0)
-                    out += mavlink2.MAVLink_global_position_int_message(
-                        t_boot_ms, units.deg_to_deg_e7(q.lat_deg), units.deg_to_deg_e7(q.lon_deg), 584000, 0,
-                        100, 0, 0, 0).pack(mav_t)
-                msg = mavlink2.MAVLink_global_position_int_message(
-                    t_boot_ms, units.deg_to_deg_e7(p.lat_deg), units.deg_to_deg_e7(p.lon_deg),
-                    units.m_to_mm(p.alt_m), 20000, units.m_s_to_cm_s(vn), units.m_s_to_cm_s(ve), 0, 0)
-                out += msg.pack(mav_v)
+                    out += target.pack(mav_t)
+                out += vehicle.pack(mav_v)
                 conn.sendall(out)
                 sent_at[t_boot_ms] = time.monotonic()
                 k += 1

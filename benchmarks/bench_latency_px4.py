@@ -21,11 +21,10 @@ import tempfile
 import time
 from pathlib import Path
 
-from bench_latency import ORIGIN, ROOT, cpu_seconds, percentile
+from bench_latency import ORIGIN, ROOT, circle_positions, cpu_seconds, percentile
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
-from companion.mavlink import units
 from companion.mavlink.geodesy import LocalFrame
 
 OFFBOARD = 6 << 16
@@ -95,25 +94,14 @@ def measure(backend: str, seconds: float, rate_hz: float) -> dict:
                 break
             if now >= next_tick:
                 t_boot_ms = int(round(k * period * 1000)) + 1
-                ts = k * period
-                w = 8.0 / 35.0
-                tx, ty = 0.0, 1.0 * ts
-                x, y = tx + 35.0 * math.cos(w * ts), ty + 35.0 * math.sin(w * ts)
-                ve, vn = -8.0 * math.sin(w * ts), 8.0 * math.cos(w * ts) + 1.0
-                p = frame.to_geodetic(x, y, 20.0)
+                vehicle, target = circle_positions(frame, t_boot_ms, k * period, heading=True)
                 out = b""
                 if k % max(1, int(round(rate_hz / 10))) == 0:
                     out += mavlink2.MAVLink_heartbeat_message(
                         mavlink2.MAV_TYPE_QUADROTOR, mavlink2.MAV_AUTOPILOT_PX4, 129, OFFBOARD, 4, 3
                     ).pack(mav_v)
-                    q = frame.to_geodetic(tx, ty, 0.0)
-                    target_conn.sendall(mavlink2.MAVLink_global_position_int_message(
-                        t_boot_ms, units.deg_to_deg_e7(q.lat_deg), units.deg_to_deg_e7(q.lon_deg), 584000, 0,
-                        100, 0, 0, 0).pack(mav_t))
-                out += mavlink2.MAVLink_global_position_int_message(
-                    t_boot_ms, units.deg_to_deg_e7(p.lat_deg), units.deg_to_deg_e7(p.lon_deg),
-                    units.m_to_mm(p.alt_m), 20000, units.m_s_to_cm_s(vn), units.m_s_to_cm_s(ve), 0,
-                    units.ned_heading_to_cdeg(math.atan2(ve, vn))).pack(mav_v)
+                    target_conn.sendall(target.pack(mav_t))
+                out += vehicle.pack(mav_v)
                 try:
                     conn.send(out)
                 except ConnectionRefusedError:
