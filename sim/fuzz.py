@@ -1,7 +1,7 @@
 """Fuzzing the companion's input path: hostile bytes through the real decode and handling, setpoints checked.
 
 One :class:`FuzzRig` is one companion (:class:`companion.app.Companion`, a shipped configuration) behind a
-real :class:`companion.mavlink.link.MavLink` whose socket is replaced by an in-memory transport: every
+real :class:`companion.mavlink.link.MavLink` given an in-memory transport instead of a socket: every
 datagram given to :meth:`FuzzRig.feed` goes through the link's own read (MAVLink 2 parsing, bad-frame
 counting), then :meth:`Companion.handle` and :meth:`Companion.tick`, as the live loop
 (:func:`companion.app.run_loop`) does, but without its last-resort ``except``: an exception escapes to

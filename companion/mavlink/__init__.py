@@ -1,1 +1,1 @@
-"""The MAVLink edge: units, geodesy, links, autopilot profiles, target sources."""
+"""The MAVLink edge: units, geodesy, transports, links, autopilot profiles, target sources."""
