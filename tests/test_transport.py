@@ -91,7 +91,8 @@ def test_udpout_sends_to_its_fixed_address_from_an_ephemeral_port_bound_at_once(
 
 def test_udpout_to_a_port_nobody_listens_on_keeps_trying_quietly():
     port = free_port(socket.SOCK_DGRAM)
-    with open_transport(parse_connection(f"udpout:127.0.0.1:{port}"), peer_policy=PeerPolicy.LAST_SENDER) as t:
+    spec = parse_connection(f"udpout:127.0.0.1:{port}")
+    with open_transport(spec, peer_policy=PeerPolicy.LAST_SENDER) as t:
         for _ in range(3):  # each datagram draws an ICMP port unreachable: neither read nor write raises
             t.write(b"telemetry")
             select.select(t.fileobjs(), [], [], 0.2)
