@@ -48,6 +48,10 @@ where the shell starts its telemetry streams and resets its parser; its selector
 whether the frame was taken, which is what its telemetry log records), calls
 :meth:`Transport.flush` once per loop turn and uses :attr:`Transport.connected` to know whether a
 peer is there.
+
+Length: some 550 lines, as the one home of every way bytes reach a MAVLink peer here (connection
+strings, the four transports and their options), so that each option the companion, the fake
+autopilot and the target emitter need is defined once.
 """
 
 from __future__ import annotations
