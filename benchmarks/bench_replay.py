@@ -30,7 +30,7 @@ sys.path.insert(0, str(ROOT))
 
 from pymavlink import mavutil  # noqa: E402
 
-from companion.app import load_companion_config  # noqa: E402
+from companion.companion_config import load_companion_config  # noqa: E402
 from companion.logs import read_tlog, scan_tlog  # noqa: E402
 from companion.replay import REPLAY_TYPES, replay  # noqa: E402
 from sim.loopback import record_engagement  # noqa: E402

@@ -21,7 +21,7 @@ import time
 import traceback
 from pathlib import Path
 
-from companion.app import load_companion_config
+from companion.companion_config import load_companion_config
 from sim.fuzz import FuzzRig, SetpointViolation, mutate, sample_frames
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -7,7 +7,7 @@ One folder per engagement (``[log] dir`` / the start time formatted by ``[log] f
   big-endian Unix timestamp in microseconds followed by the raw frame (:class:`~companion.logs.TlogWriter`,
   unbuffered: each batch of records reaches the operating system in one write after the batch of
   messages it belongs to has been handled, at least every poll of the loop, 20 ms);
-* ``guidance.csv``: one row of :data:`companion.app.CSV_COLUMNS` per guidance step, flushed at least every
+* ``guidance.csv``: one row of :data:`companion.loop.CSV_COLUMNS` per guidance step, flushed at least every
   :data:`CSV_FLUSH_S` of wall time;
 * ``events.log``: the event lines and status lines, flushed line by line.
 
@@ -161,7 +161,7 @@ class Recorder:
 
     # ------------------------------------------------------------------ NAMED_VALUE_FLOAT
     def publish(self, row: tuple) -> None:
-        """Step hook of :class:`~companion.app.Companion`: a few internals at ``named_value_hz``."""
+        """Step hook of :class:`~companion.loop.Companion`: a few internals at ``named_value_hz``."""
         if self._period_s is None or self.send is None:
             return
         t_s = row[0]
@@ -173,7 +173,7 @@ class Recorder:
         late = t_s - self._next_publish_s >= self._period_s
         self._next_publish_s = t_s + self._period_s if late else self._next_publish_s + self._period_s
         if self._columns is None:
-            from companion.app import CSV_COLUMNS
+            from companion.loop import CSV_COLUMNS
 
             self._columns = {name: CSV_COLUMNS.index(column) for name, column in NAMED_VALUES}
             self._boot_ms = CSV_COLUMNS.index("time_boot_ms")

@@ -3,8 +3,8 @@
 A log is one more :class:`~companion.mavlink.link.MessageSource`: :class:`LogSource` turns its records
 into :class:`~companion.mavlink.messages.Received` items whose receipt time is the record's timestamp
 (:func:`companion.recording.host_seconds`), batched as a live read batches them (records with one
-timestamp arrive in one poll), and :func:`companion.app.run_loop` hands them to a
-:class:`~companion.app.Companion` whose host clock is the timestamp of the batch being handled. The
+timestamp arrive in one poll), and :func:`companion.loop.run_loop` hands them to a
+:class:`~companion.loop.Companion` whose host clock is the timestamp of the batch being handled. The
 vehicle and target states are therefore rebuilt at each vehicle update exactly as live, and the
 host-time housekeeping (heartbeat pacing, the silent-link check) runs on the record timestamps: the
 replay is a pure function of the file and the configuration.
@@ -36,8 +36,10 @@ from typing import Any, TextIO
 
 import numpy as np
 
-from companion.app import CSV_COLUMNS, NOTHING, Companion, CompanionConfig, Decision, run_loop
+from companion.companion_config import CompanionConfig
+from companion.engagement import NOTHING, Decision
 from companion.logs import LogFormatError, TlogStats, probe_tlog, scan_tlog
+from companion.loop import CSV_COLUMNS, Companion, run_loop
 from companion.mavlink.messages import Received, mavlink2
 from companion.metrics import compute_metrics
 from companion.recording import host_seconds
@@ -49,7 +51,7 @@ __all__ = ["ReplayResult", "replay", "LogSource", "SETPOINT_TYPES", "REPLAY_TYPE
 SETPOINT_TYPES = frozenset({"SET_POSITION_TARGET_LOCAL_NED", "SET_POSITION_TARGET_GLOBAL_INT",
                             "SET_ATTITUDE_TARGET", "COMMAND_INT"})
 
-# Message types the companion reads (app.Companion.handle, targets.decode_target) and every type carrying
+# Message types the companion reads (loop.Companion.handle, targets.decode_target) and every type carrying
 # time_boot_ms (each one from the vehicle moves the vehicle clock). Other frames are CRC-checked only.
 REPLAY_TYPES = frozenset(
     {"GLOBAL_POSITION_INT", "HEARTBEAT", "COMMAND_ACK", "HOME_POSITION", "FOLLOW_TARGET", "ADSB_VEHICLE"}
@@ -180,7 +182,7 @@ class LogSource:
 class AlwaysEngaged:
     """Engagement stand-in for logs flown without the companion: the law runs at every fresh update.
 
-    Same interface as :class:`companion.app.Engagement`; it never requests a mode.
+    Same interface as :class:`companion.engagement.Engagement`; it never requests a mode.
     """
 
     def __init__(self) -> None:
@@ -559,7 +561,7 @@ def replay(path: str | os.PathLike, config: CompanionConfig, *, engaged: str = "
         companion.engagement = AlwaysEngaged()
 
     # Engagements: the runs of guidance steps between resets of the law (every (re)engagement and every
-    # recovery from stale data resets it, see companion.app), keeping those with at least one step.
+    # recovery from stale data resets it, see companion.engagement), keeping those with at least one step.
     rows = companion.rows
     resets: list[int] = []
     reset_guidance = companion._reset_guidance

@@ -1,10 +1,10 @@
 """Fuzzing the companion's input path: hostile bytes through the real decode and handling, setpoints checked.
 
-One :class:`FuzzRig` is one companion (:class:`companion.app.Companion`, a shipped configuration) behind a
+One :class:`FuzzRig` is one companion (:class:`companion.loop.Companion`, a shipped configuration) behind a
 real :class:`companion.mavlink.link.MavLink` whose socket is replaced by an in-memory transport: every
 datagram given to :meth:`FuzzRig.feed` goes through the link's own read (MAVLink 2 parsing, bad-frame
 counting), then :meth:`Companion.handle` and :meth:`Companion.tick`, as the live loop
-(:func:`companion.app.run_loop`) does, but without its last-resort ``except``: an exception escapes to
+(:func:`companion.loop.run_loop`) does, but without its last-resort ``except``: an exception escapes to
 the caller. Every message the companion sends goes through the link's packing and is checked by
 :class:`SetpointCheck`: finite fields, and the setpoints within the configuration's limits.
 
@@ -24,7 +24,8 @@ import random
 import struct
 from typing import Any
 
-from companion.app import Companion, CompanionConfig
+from companion.companion_config import CompanionConfig
+from companion.loop import Companion
 from companion.mavlink import units
 from companion.mavlink.geodesy import GeodeticPoint, LocalFrame
 from companion.mavlink.link import MavLink
@@ -63,7 +64,7 @@ class SetpointCheck:
         v, law = config.vehicle, config.law
         self.speed_max = max(v.speed_m_s, v.min_speed_m_s) * (1 + 1e-6) + 1e-6
         # a_P within the law's limit; with speed keeping, a_P and the along-course part together
-        # within [vehicle] speed_accel_m_s2 (companion.app.along_course_accel).
+        # within [vehicle] speed_accel_m_s2 (companion.setpoints.along_course_accel).
         self.accel_max = max(law.a_max_m_s2, v.speed_accel_m_s2) * (1 + 1e-6) + 1e-6
         # The GUIDED_CHANGE_HEADING limit the profile sends (from the roll limit unless configured).
         lateral = getattr(config.make_profile(), "lateral_accel_limit_m_s2", v.lateral_accel_limit_m_s2)

@@ -7,18 +7,14 @@ from pathlib import Path
 
 import pytest
 
-from companion.app import (
-    Companion,
-    CourseCommand,
-    Engagement,
-    StaleMonitor,
-    load_companion_config,
-    parse_companion_config,
-)
+from companion.companion_config import load_companion_config, parse_companion_config
 from companion.config import ConfigError, Table
+from companion.engagement import Engagement, StaleMonitor
+from companion.loop import Companion
 from companion.mavlink import units
 from companion.mavlink.geodesy import GeodeticPoint, LocalFrame
 from companion.mavlink.messages import Received, as_received_from, mavlink2
+from companion.setpoints import CourseCommand
 
 ROOT = Path(__file__).resolve().parents[1]
 CONFIGS = ROOT / "configs" / "companion"

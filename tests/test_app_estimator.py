@@ -9,8 +9,9 @@ import math
 import numpy as np
 from test_app import CONFIGS, World
 
-from companion.app import CSV_COLUMNS, load_companion_config
+from companion.companion_config import load_companion_config
 from companion.guidance.estimation import EstimatorParams
+from companion.loop import CSV_COLUMNS
 
 COL = {name: i for i, name in enumerate(CSV_COLUMNS)}
 

@@ -26,9 +26,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from companion.app import load_companion_config
 from companion.cli import build_parser
 from companion.commands.tune import inputs
+from companion.companion_config import load_companion_config
 from companion.guidance.kinematics import PlanarState, relative_state
 from companion.guidance.law import EnclosingLaw, LawParams
 from companion.guidance.riccati import solve_closed_form

@@ -119,7 +119,7 @@ def test_that_the_bounds_of_the_desired_range_are_accepted():
 
 @pytest.mark.parametrize("folder", ["../../../x", "/tmp/x", "runs/../../x", "a/../.."])
 def test_that_the_record_folder_cannot_leave_the_run_folder(folder):
-    from companion.app import _parse_log
+    from companion.companion_config import _parse_log
     from companion.config import Table
 
     with pytest.raises(ConfigError, match="log.folder: .* leaves the run folder"):
@@ -127,7 +127,7 @@ def test_that_the_record_folder_cannot_leave_the_run_folder(folder):
 
 
 def test_that_a_record_folder_with_subfolders_is_accepted():
-    from companion.app import _parse_log
+    from companion.companion_config import _parse_log
     from companion.config import Table
 
     assert _parse_log(Table({"folder": "%Y/%m/%dT%H-%M-%S"}, "log")).folder == "%Y/%m/%dT%H-%M-%S"

@@ -9,13 +9,14 @@ import math
 import numpy as np
 import pytest
 
-from companion.app import VehicleConfig, along_course_accel
+from companion.companion_config import VehicleConfig
 from companion.config import ConfigError, Table, parse_law
 from companion.guidance.batch import BatchEnclosingLaw
 from companion.guidance.entry import ARRAY, SCALAR, approach_range_rate
 from companion.guidance.law import LawParams
 from companion.mavlink import profiles as P
 from companion.metrics import saturated_reversals
+from companion.setpoints import along_course_accel
 from sim.cases import load_case
 from sim.engagement import simulate
 from tests.test_entry import COPTER, _copter_case

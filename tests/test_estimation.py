@@ -254,7 +254,7 @@ def test_that_bad_estimator_parameters_are_one_clear_error(table, message):
 
 
 def test_that_bad_target_latency_in_a_companion_config_is_one_clear_error(tmp_path):
-    from companion.app import load_companion_config
+    from companion.companion_config import load_companion_config
 
     configs = Path(__file__).resolve().parents[1] / "configs" / "companion"
     text = (configs / "fake-arducopter.toml").read_text()

@@ -24,7 +24,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from companion.app import load_companion_config, parse_companion_config
+from companion.companion_config import load_companion_config, parse_companion_config
 from companion.config import ConfigError, Table, read_toml
 from companion.mavlink import units
 from sim.fuzz import FUZZ_TYPES, FuzzRig, mutate, reframe, sample_frames

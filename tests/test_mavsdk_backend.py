@@ -11,8 +11,8 @@ from pathlib import Path
 
 import pytest
 
-from companion.app import load_companion_config
 from companion.cli import main
+from companion.companion_config import load_companion_config
 from companion.config import ConfigError
 from companion.mavlink import units
 from companion.mavlink.mavsdk_backend import MavsdkLink, mavsdk_available, mavsdk_url

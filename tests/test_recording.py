@@ -7,9 +7,10 @@ from pathlib import Path
 
 import pytest
 
-from companion.app import CSV_COLUMNS, load_companion_config, parse_companion_config
+from companion.companion_config import load_companion_config, parse_companion_config
 from companion.config import ConfigError, Table
 from companion.logs import TlogStats, read_tlog
+from companion.loop import CSV_COLUMNS
 from companion.mavlink.messages import Received, as_received_from, heartbeat_message, mavlink2
 from companion.recording import (
     RecordClock,

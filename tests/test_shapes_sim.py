@@ -63,7 +63,7 @@ def test_that_the_course_rate_follows_a_steady_turn_through_the_wrap():
 
 @pytest.mark.parametrize("profile", ["arducopter", "arduplane"])
 def test_that_the_ellipse_scenarios_and_their_companion_configs_agree(profile):
-    from companion.app import load_companion_config
+    from companion.companion_config import load_companion_config
     from sim.scenario import load_scenario
 
     scenario = load_scenario(ROOT / "configs" / "scenarios" / f"{profile}-ellipse.toml")

@@ -18,9 +18,9 @@ import numpy as np
 import pytest
 from scipy.linalg import expm
 
-from companion.app import load_companion_config
 from companion.cli import main
 from companion.commands.tune import parse_printed
+from companion.companion_config import load_companion_config
 from companion.guidance.riccati import solve_closed_form
 from companion.guidance.tuning import (
     DesignGoals,

@@ -43,7 +43,7 @@ def _vehicle_sysid(args) -> int:
             raise UserError(f"--vehicle-sysid: MAVLink system ids are 1..255, got {args.vehicle_sysid}")
         return args.vehicle_sysid
     if args.config:
-        from companion.app import load_companion_config
+        from companion.companion_config import load_companion_config
 
         if not Path(args.config).is_file():
             raise UserError(f"--config {args.config}: no such file")

@@ -39,8 +39,8 @@ def register(sub) -> None:
 
 
 def _config(args):
-    from companion.app import load_companion_config
     from companion.commands import UserError
+    from companion.companion_config import load_companion_config
 
     log = Path(args.log)
     beside = log.parent / "config.toml"

@@ -53,8 +53,8 @@ def register(sub) -> None:
 
 
 def run(args) -> int:
-    from companion.app import load_companion_config
     from companion.commands import UserError, output_file, output_folder
+    from companion.companion_config import load_companion_config
     from companion.mavlink.link import LinkError, LinkSet, MavLink
     from companion.mavlink.trust import read_signing_key
 
@@ -138,8 +138,8 @@ def run(args) -> int:
 
 
 def _run(args, config, links, stop) -> int:
-    from companion.app import Companion, run_loop
     from companion.commands import UserError, output_folder
+    from companion.loop import Companion, run_loop
     from companion.mavlink.messages import heartbeat_message
     from companion.recording import RecordClock, Recorder, RecordingSource, engagement_folder
 

@@ -48,7 +48,7 @@ track:
 
 Time
 ----
-Times are explicit arguments (seconds of the vehicle's clock, see ``companion.app``); the filter has no
+Times are explicit arguments (seconds of the vehicle's clock, see ``companion.loop``); the filter has no
 clock. A measurement older than the last update is dropped as late (its information is already
 superseded); one older by more than ``CLOCK_BACK_S`` means the clock went back (an autopilot reboot)
 and restarts the track. :meth:`TargetFilter.predict` does not change the filter: it extrapolates the

@@ -1,7 +1,7 @@
 """The PX4 vehicle link through MAVSDK (``[link] backend = "mavsdk"``): the same companion, another edge.
 
 :class:`MavsdkLink` stands where :class:`~companion.mavlink.link.MavLink` stands for the vehicle: the
-companion (:class:`companion.app.Companion`), its engagement logic, estimator, recording and replay are
+companion (:class:`companion.loop.Companion`), its engagement logic, estimator, recording and replay are
 unchanged; they see :class:`~companion.mavlink.messages.Received` messages and send pymavlink messages.
 This module turns MAVSDK's plugins into the former and the latter into MAVSDK calls:
 

@@ -1,7 +1,7 @@
 """Who may steer the companion, and what the companion believes: signing keys, sequence order, plausibility.
 
 Small pieces with time passed in (no sockets, no clocks), used by :mod:`companion.mavlink.link` (signing)
-and :mod:`companion.app` (heartbeat order, the law's pace, stream-rate requests, the vehicle fix gate):
+and :mod:`companion.loop` (heartbeat order, the law's pace, stream-rate requests, the vehicle fix gate):
 
 * :func:`read_signing_key` reads a MAVLink 2 signing secret (32 bytes, MAVLink signing specification)
   from a key file that only its owner may read; :class:`SignedParser` is pymavlink's parser with the

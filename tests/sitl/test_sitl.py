@@ -21,7 +21,7 @@ from pathlib import Path
 
 import pytest
 
-from companion.app import load_companion_config
+from companion.companion_config import load_companion_config
 from companion.mavlink.link import MavLink
 from companion.mavlink.messages import mavlink2, set_message_interval
 from companion.mavlink.profiles import get_profile
