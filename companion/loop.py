@@ -33,15 +33,14 @@ The decision logic (:class:`~companion.engagement.Engagement`, :class:`~companio
 
 from __future__ import annotations
 
-import csv
 import math
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import Any, TextIO
+from typing import Any
 
 from companion.companion_config import CompanionConfig
-from companion.engagement import Decision, Engagement, StaleMonitor
+from companion.engagement import Decision, Engagement, EngagementPolicy, StaleMonitor
 from companion.guidance.estimation import UpdateResult
 from companion.guidance.kinematics import PlanarState, relative_state
 from companion.guidance.law import EnclosingLaw, GuidanceError
@@ -64,30 +63,16 @@ from companion.mavlink.profiles import GuidanceSetpoint
 from companion.mavlink.targets import _MESSAGE_OF_KIND as TARGET_MESSAGE_TYPES  # the one type each kind reads
 from companion.mavlink.targets import TargetFix, TargetTracker, VehicleClock
 from companion.mavlink.trust import FixGate, IntervalRequests, RateWatch, SequenceOrder, StepPacer
+from companion.observers import CompanionObserver
 from companion.setpoints import CourseCommand, along_course_accel, climb_rate
 
-__all__ = ["Companion", "run_loop", "CSV_COLUMNS"]
+__all__ = ["Companion", "run_loop"]
 
 # MAVLink severities (common.xml MAV_SEVERITY)
 SEVERITY_WARNING = mavlink2.MAV_SEVERITY_WARNING  # 4
 SEVERITY_NOTICE = mavlink2.MAV_SEVERITY_NOTICE    # 5
 SEVERITY_INFO = mavlink2.MAV_SEVERITY_INFO        # 6
 
-CSV_COLUMNS = (
-    "t", "pursuer_x", "pursuer_y", "pursuer_heading", "pursuer_speed", "target_x", "target_y",
-    "target_heading", "target_speed", "range", "r_d", "rho", "rhodot", "sigma", "los_rate",
-    "a_P", "a_Pn", "a_Pd", "S", "w", "saturated", "singular", "course_cmd", "receipt_s", "sent_s",
-    # Appended (older readers index by name): the vehicle clock of the step, the rest of the relative
-    # state, and the profile-independent setpoint that was encoded and sent.
-    "time_boot_ms", "los_angle", "range_rate", "sp_speed", "sp_climb_rate", "sp_heading_ned",
-    # The target estimate the law ran on (target_x, ... above): its velocity, age (s since the last
-    # accepted fix), position 1-sigma and the count of fixes its gate rejected; and the last fix received.
-    "target_vx", "target_vy", "target_age", "target_sigma", "target_rejected", "target_fix_x", "target_fix_y",
-    # 1 while the law's entry phase (or its hand-over blend) commands, or the course was not measured.
-    "entry",
-)
-
-_RECEIPT_COLUMN, _SENT_COLUMN = CSV_COLUMNS.index("receipt_s"), CSV_COLUMNS.index("sent_s")
 
 @dataclass
 class _Status:
@@ -111,13 +96,16 @@ class Companion:
         Sends one message on every link (our HEARTBEAT); defaults to ``send``.
     log : callable, optional
         Receives human-readable log lines (already prefixed with vehicle time).
-    csv_file : text file, optional
-        Receives one row of :data:`CSV_COLUMNS` per guidance step.
     record_latency : bool
         Keep (receipt, sent) host times of every guidance setpoint (benchmark).
-    step_hook : callable, optional
-        Called with the :data:`CSV_COLUMNS` row of every guidance step, after its setpoint was sent
-        (the recorder's live NAMED_VALUE_FLOAT).
+    engagement : EngagementPolicy, optional
+        Who flies the vehicle (:mod:`companion.engagement`); by default the live :class:`Engagement` of
+        ``config.engage`` and the profile (replay of a log flown without the companion passes
+        :class:`companion.replay.AlwaysEngaged`).
+    observers : sequence of CompanionObserver
+        Told every guidance step (its :data:`~companion.observers.CSV_COLUMNS` row, after its setpoint
+        was sent), every event and every reset of the law, in this order (:mod:`companion.observers`:
+        the guidance CSV, a step log; the recorder's live NAMED_VALUE_FLOAT).
     link_counts : callable, optional
         The links' drop counters (bad, junk, unsigned, badsig, impostor), shown with the companion's own
         (:meth:`counts`).
@@ -125,9 +113,9 @@ class Companion:
 
     def __init__(self, config: CompanionConfig, send: Callable[[Any], None], *,
                  send_all: Callable[[Any], None] | None = None, log: Callable[[str], None] | None = None,
-                 status: Callable[[str], None] | None = None, csv_file: TextIO | None = None,
+                 status: Callable[[str], None] | None = None,
                  record_latency: bool = False, host_clock: Callable[[], float] = time.monotonic,
-                 step_hook: Callable[[tuple], None] | None = None,
+                 engagement: EngagementPolicy | None = None, observers: Sequence[CompanionObserver] = (),
                  link_counts: Callable[[], dict[str, int]] | None = None) -> None:
         self.config = config
         self.profile = config.make_profile()
@@ -143,11 +131,13 @@ class Companion:
         self.tracker = TargetTracker(config.target)
         self._target_text_t = -math.inf  # vehicle time of the last STATUSTEXT about a rejected target fix
         self._target_type = TARGET_MESSAGE_TYPES[config.target.kind]
-        e = config.engage
-        self.engagement = Engagement(
-            self.profile.guided_label, engage=e.engage, confirm_s=e.confirm_s, retry_s=e.retry_s,
-            max_attempts=e.max_attempts, stream_before_s=self.profile.stream_before_engage_s,
-        )
+        if engagement is None:
+            e = config.engage
+            engagement = Engagement(
+                self.profile.guided_label, engage=e.engage, confirm_s=e.confirm_s, retry_s=e.retry_s,
+                max_attempts=e.max_attempts, stream_before_s=self.profile.stream_before_engage_s,
+            )
+        self.engagement: EngagementPolicy = engagement
         self.stale = StaleMonitor(config.stale.limit_s)
         self.course = CourseCommand(math.radians(config.vehicle.max_course_lead_deg),
                                     config.vehicle.course_reference, config.vehicle.course_lead_s)
@@ -182,16 +172,10 @@ class Companion:
         self._next_arm_request = 0.0
         self._next_status = 0.0
         self._status_window = _Status()
-        self._step_hook = step_hook
-        self._csv = csv.writer(csv_file) if csv_file is not None else None
-        if self._csv is not None:
-            self._csv.writerow(CSV_COLUMNS)
+        self._observers = tuple(observers)
         self.latencies: list[tuple[float, float]] | None = [] if record_latency else None
         self.setpoints_sent = 0
         self._statustext_id = 0
-        self.events: list[tuple[float, str]] = []
-        self.rows: list[tuple] = []
-        self.keep_rows = False
         self._vehicle_ids = (config.link.vehicle_system_id, config.link.vehicle_component_id)
         # The encodings of these profiles command the configured speed; the others fly their own.
         self._commands_speed = self.profile.name in ("arducopter", "px4")
@@ -202,11 +186,13 @@ class Companion:
         return self._vehicle_ids
 
     def _say(self, text: str, severity: int = SEVERITY_NOTICE, *, send: bool = True) -> None:
-        """An event: the log, :attr:`events` and (``send``) a STATUSTEXT to the vehicle."""
+        """An event: the log, the observers and (``send``) a STATUSTEXT to the vehicle."""
         t = self.clock.at(self.host_clock(), capped=True)
         stamp = f"[t {t:8.2f} s] " if t is not None else "[t      -   ] "
         self._log(stamp + text)
-        self.events.append((t if t is not None else math.nan, text))
+        t_event = t if t is not None else math.nan
+        for observer in self._observers:
+            observer.on_event(t_event, text)
         if not send:
             return
         try:
@@ -359,6 +345,8 @@ class Companion:
         ``engaging``: the guided mode has just come on, so the profile's one-off messages (ArduPlane's
         airspeed) are sent too; they are never sent outside the guided mode.
         """
+        for observer in self._observers:
+            observer.on_reset(engaging)
         self.law.reset()
         self.course.reset()
         self._target_course_rate.reset()
@@ -609,15 +597,8 @@ class Companion:
                sp.speed_m_s, sp.climb_rate_m_s, sp.heading_ned_rad, estimate.vx_m_s, estimate.vy_m_s,
                estimate.age_s, estimate.sigma_position_m, estimate.rejected, last.x_m, last.y_m,
                int(cmd.entry))
-        if self._step_hook is not None:
-            self._step_hook(row)
-        if self._csv is not None:
-            out = [f"{x:.9g}" if isinstance(x, float) else x for x in row]
-            # Host times are Unix seconds: nine significant digits would keep whole seconds only.
-            out[_RECEIPT_COLUMN], out[_SENT_COLUMN] = f"{received.receipt_s:.6f}", f"{sent:.6f}"
-            self._csv.writerow(out)
-        if self.keep_rows:
-            self.rows.append(row)
+        for observer in self._observers:
+            observer.on_step(row)
 
     # ------------------------------------------------------------------ host-time housekeeping
     def tick(self, host_now_s: float) -> None:

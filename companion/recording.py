@@ -7,8 +7,8 @@ One folder per engagement (``[log] dir`` / the start time formatted by ``[log] f
   big-endian Unix timestamp in microseconds followed by the raw frame (:class:`~companion.logs.TlogWriter`,
   unbuffered: each batch of records reaches the operating system in one write after the batch of
   messages it belongs to has been handled, at least every poll of the loop, 20 ms);
-* ``guidance.csv``: one row of :data:`companion.loop.CSV_COLUMNS` per guidance step, flushed at least every
-  :data:`CSV_FLUSH_S` of wall time;
+* ``guidance.csv``: one row of :data:`companion.observers.CSV_COLUMNS` per guidance step
+  (:class:`~companion.observers.GuidanceCsv`), flushed at least every :data:`CSV_FLUSH_S` of wall time;
 * ``events.log``: the event lines and status lines, flushed line by line.
 
 Host time. The companion's host clock (:class:`RecordClock`) is the Unix time of the monotonic clock
@@ -28,9 +28,10 @@ from typing import Any, TextIO
 
 from companion.logs import TlogWriter
 from companion.mavlink.messages import Received, mavlink2
+from companion.observers import CSV_COLUMNS
 
 __all__ = ["RecordClock", "host_seconds", "stamp_us", "Recorder", "RecordingSource", "engagement_folder",
-           "CSV_FLUSH_S", "NAMED_VALUES"]
+           "NamedValuePublisher", "CSV_FLUSH_S", "NAMED_VALUES"]
 
 CSV_FLUSH_S = 0.5  # the guidance CSV reaches the operating system at least this often (wall time)
 
@@ -87,13 +88,10 @@ class Recorder:
         The guidance CSV and the event log (None: none).
     clock : RecordClock
         Host clock; sent frames are stamped with it.
-    named_value_hz : float
-        Rate of the NAMED_VALUE_FLOAT in vehicle time (0: none); see :meth:`publish`.
     """
 
     def __init__(self, tlog_path: str | os.PathLike | None, csv_path: str | os.PathLike | None,
-                 events_path: str | os.PathLike | None, clock: RecordClock,
-                 named_value_hz: float = 0.0) -> None:
+                 events_path: str | os.PathLike | None, clock: RecordClock) -> None:
         self.clock = clock
         self._pending: list[tuple[bytes, int]] = []
         self.tlog = None
@@ -114,11 +112,7 @@ class Recorder:
         except OSError:
             self.close()
             raise
-        self._period_s = 1.0 / named_value_hz if named_value_hz > 0.0 else None
-        self._next_publish_s = float("-inf")
         self._next_flush = 0.0
-        self._columns: dict[str, int] | None = None
-        self.send: Callable[[Any], None] | None = None
 
     # ------------------------------------------------------------------ the telemetry log
     # Records are collected in memory while a batch of messages is handled and written in one call at the
@@ -159,28 +153,6 @@ class Recorder:
             if self.csv_file is not None:
                 self.csv_file.flush()
 
-    # ------------------------------------------------------------------ NAMED_VALUE_FLOAT
-    def publish(self, row: tuple) -> None:
-        """Step hook of :class:`~companion.loop.Companion`: a few internals at ``named_value_hz``."""
-        if self._period_s is None or self.send is None:
-            return
-        t_s = row[0]
-        if t_s < self._next_publish_s - self._period_s:
-            self._next_publish_s = float("-inf")  # the vehicle's clock went back (reboot, wrap): a new grid
-        if t_s < self._next_publish_s:
-            return
-        # Keep to the grid unless the loop fell behind by more than a period (e.g. after a pause).
-        late = t_s - self._next_publish_s >= self._period_s
-        self._next_publish_s = t_s + self._period_s if late else self._next_publish_s + self._period_s
-        if self._columns is None:
-            from companion.loop import CSV_COLUMNS
-
-            self._columns = {name: CSV_COLUMNS.index(column) for name, column in NAMED_VALUES}
-            self._boot_ms = CSV_COLUMNS.index("time_boot_ms")
-        boot_ms = int(row[self._boot_ms]) & 0xFFFFFFFF
-        for name, index in self._columns.items():
-            self.send(mavlink2.MAVLink_named_value_float_message(boot_ms, name.encode(), float(row[index])))
-
     def close(self) -> None:
         if self.tlog is not None:
             self.write_pending()
@@ -205,3 +177,39 @@ class RecordingSource:
         if items:
             self.recorder.received(items)
         return items
+
+
+class NamedValuePublisher:
+    """A companion observer (:mod:`companion.observers`) that sends a few internals as NAMED_VALUE_FLOAT.
+
+    The :data:`NAMED_VALUES` of every step go to ``send`` at ``named_value_hz`` of vehicle time, on a
+    fixed grid (a ground station plots them live).
+    """
+
+    def __init__(self, send: Callable[[Any], None], named_value_hz: float) -> None:
+        if not named_value_hz > 0.0:
+            raise ValueError(f"named_value_hz must be > 0, got {named_value_hz!r}")
+        self._send = send
+        self._period_s = 1.0 / named_value_hz
+        self._next_publish_s = float("-inf")
+        self._columns = {name: CSV_COLUMNS.index(column) for name, column in NAMED_VALUES}
+        self._boot_ms = CSV_COLUMNS.index("time_boot_ms")
+
+    def on_step(self, row: tuple) -> None:
+        t_s = row[0]
+        if t_s < self._next_publish_s - self._period_s:
+            self._next_publish_s = float("-inf")  # the vehicle's clock went back (reboot, wrap): a new grid
+        if t_s < self._next_publish_s:
+            return
+        # Keep to the grid unless the loop fell behind by more than a period (e.g. after a pause).
+        late = t_s - self._next_publish_s >= self._period_s
+        self._next_publish_s = t_s + self._period_s if late else self._next_publish_s + self._period_s
+        boot_ms = int(row[self._boot_ms]) & 0xFFFFFFFF
+        for name, index in self._columns.items():
+            self._send(mavlink2.MAVLink_named_value_float_message(boot_ms, name.encode(), float(row[index])))
+
+    def on_event(self, t_s: float, text: str) -> None:
+        pass  # events go out as STATUSTEXT from the companion itself
+
+    def on_reset(self, engaging: bool) -> None:
+        pass  # the grid follows the vehicle clock, not the engagement

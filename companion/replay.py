@@ -39,9 +39,10 @@ import numpy as np
 from companion.companion_config import CompanionConfig
 from companion.engagement import NOTHING, Decision
 from companion.logs import LogFormatError, TlogStats, probe_tlog, scan_tlog
-from companion.loop import CSV_COLUMNS, Companion, run_loop
+from companion.loop import Companion, run_loop
 from companion.mavlink.messages import Received, mavlink2
 from companion.metrics import compute_metrics
+from companion.observers import CSV_COLUMNS, GuidanceCsv, StepLog
 from companion.recording import host_seconds
 
 __all__ = ["ReplayResult", "replay", "LogSource", "SETPOINT_TYPES", "REPLAY_TYPES", "REL_DIFF_FLOOR",
@@ -180,16 +181,13 @@ class LogSource:
 
 
 class AlwaysEngaged:
-    """Engagement stand-in for logs flown without the companion: the law runs at every fresh update.
+    """Engagement policy for logs flown without the companion: the law runs at every fresh update.
 
-    Same interface as :class:`companion.engagement.Engagement`; it never requests a mode.
+    A :class:`companion.engagement.EngagementPolicy`; it never requests a mode.
     """
 
     def __init__(self) -> None:
         self.state = "engaged"
-        self.in_guided = True
-        self.mode_known = True
-        self._started = False
 
     @property
     def commanding(self) -> bool:
@@ -203,6 +201,9 @@ class AlwaysEngaged:
 
     def relinquish(self, t_s: float) -> Decision:
         return NOTHING
+
+    def on_time_reset(self, t_s: float) -> None:
+        pass
 
     def on_fresh_again(self) -> None:
         pass
@@ -554,33 +555,19 @@ def replay(path: str | os.PathLike, config: CompanionConfig, *, engaged: str = "
                        progress=(lambda: progress(stats.bytes_read / size)) if progress and fmt == "tlog"
                        else None)
     capture = SetpointCapture()
-    companion = Companion(config, capture, send_all=lambda m: None, csv_file=csv_file,
-                          host_clock=lambda: source.now_s)
-    companion.keep_rows = True
-    if mode == "always":
-        companion.engagement = AlwaysEngaged()
-
-    # Engagements: the runs of guidance steps between resets of the law (every (re)engagement and every
-    # recovery from stale data resets it, see companion.engagement), keeping those with at least one step.
-    rows = companion.rows
-    resets: list[int] = []
-    reset_guidance = companion._reset_guidance
-
-    def on_reset(engaging: bool = False) -> None:
-        resets.append(len(rows))
-        reset_guidance(engaging)
-
-    companion._reset_guidance = on_reset
+    # The engagements are the runs of guidance steps between resets of the law (StepLog.segments).
+    steps = StepLog()
+    observers = [steps] if csv_file is None else [GuidanceCsv(csv_file), steps]
+    companion = Companion(config, capture, send_all=lambda m: None, host_clock=lambda: source.now_s,
+                          engagement=AlwaysEngaged() if mode == "always" else None, observers=observers)
     with _collector_paused():
         run_loop(companion, source, should_stop=lambda: source.exhausted, host_clock=lambda: source.now_s,
                  poll_s=0.0)
-        del companion._reset_guidance  # no cycle through the closure: the companion is freed with the result
         if progress is not None:
             progress(1.0)
         recorded = [m for _, m in source.sent if m.msgname in SETPOINT_TYPES]
         comparison = compare_setpoints(recorded, capture.messages)
-    bounds = sorted(set([0] + resets + [len(rows)]))
-    segments = [(a, b) for a, b in zip(bounds, bounds[1:]) if b > a]
+    rows, segments = steps.rows, steps.segments()
     target_found = companion.tracker.accepted > 0
     if not target_found:
         notes.append(f"no target in this log for [target] kind = {config.target.kind!r}"
@@ -592,4 +579,4 @@ def replay(path: str | os.PathLike, config: CompanionConfig, *, engaged: str = "
         notes.append(f"no GLOBAL_POSITION_INT from the vehicle (system {vehicle_ids[0]}, component "
                      f"{vehicle_ids[1]}) in this log")
     return ReplayResult(path, fmt, stats, config.name, mode, rows, segments, comparison, target_found, notes,
-                        companion.events)
+                        steps.events)

@@ -14,6 +14,7 @@ from companion.loop import Companion
 from companion.mavlink import units
 from companion.mavlink.geodesy import GeodeticPoint, LocalFrame
 from companion.mavlink.messages import Received, as_received_from, mavlink2
+from companion.observers import StepLog
 from companion.setpoints import CourseCommand
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -230,7 +231,8 @@ def test_that_a_stale_limit_below_two_updates_is_rejected():
 class World:
     """Ideal ArduCopter-like vehicle (GUIDED = 4, LOITER = 5) and a target, exchanging real messages."""
 
-    def __init__(self, config, *, start_mode: int = 5, target_speed: float = 2.0, base_mode: int = 217):
+    def __init__(self, config, *, start_mode: int = 5, target_speed: float = 2.0, base_mode: int = 217,
+                 engagement=None, observers=()):
         self.frame = LocalFrame(ORIGIN)
         self.t = 0.0
         self.mode = start_mode
@@ -240,8 +242,9 @@ class World:
         self.sent: list[tuple[float, object]] = []
         self.target_on = True
         self.base_mode = base_mode
-        self.companion = Companion(config, self.receive, host_clock=lambda: self.t)
-        self.companion.keep_rows = True
+        self.steps = StepLog()
+        self.companion = Companion(config, self.receive, host_clock=lambda: self.t, engagement=engagement,
+                                   observers=[self.steps, *observers])
 
     def receive(self, msg) -> None:
         self.sent.append((self.t, msg))
@@ -315,10 +318,32 @@ def test_that_the_in_process_loop_engages_and_converges_on_the_circle(copter_con
     world = World(copter_config)
     world.run(80.0)
     assert world.mode == 4
-    rows = world.companion.rows
+    rows = world.steps.rows
     assert rows, "no guidance step ran"
     late = [abs(r[11]) for r in rows if r[0] > 60.0]
     assert max(late) < 1.0, f"|rho| after 60 s up to {max(late):.2f} m"
+
+
+def test_that_the_observers_are_told_every_step_reset_and_event(copter_config):
+    world = World(copter_config)
+    world.run(20.0)
+    steps = world.steps
+    assert len(steps.rows) == world.companion.setpoints_sent == len(world.setpoints()) > 200
+    # GUIDED on (our request): one reset before the first step, none while it flies on.
+    assert steps.resets[-1] == 0 and steps.segments() == [(0, len(steps.rows))]
+    assert any("guidance engaged" in text for _, text in steps.events)
+    assert all(a[0] < b[0] for a, b in zip(steps.rows, steps.rows[1:]))
+
+
+def test_that_an_engagement_policy_given_to_the_companion_decides_who_flies(copter_config):
+    from companion.replay import AlwaysEngaged
+
+    world = World(copter_config, engagement=AlwaysEngaged())  # the vehicle stays in LOITER
+    world.run(10.0)
+    assert world.mode == 5 and world.companion.engagement.state == "engaged"
+    assert not [m for _, m in world.sent
+                if m.get_type() == "COMMAND_LONG" and m.command == mavlink2.MAV_CMD_DO_SET_MODE]
+    assert len(world.setpoints()) > 100  # flown in LOITER: the policy, not the HEARTBEAT, said so
 
 
 def test_that_no_setpoint_is_sent_before_guided_and_none_after_the_pilot_leaves(copter_config):

@@ -11,7 +11,7 @@ from test_app import CONFIGS, World
 
 from companion.companion_config import load_companion_config
 from companion.guidance.estimation import EstimatorParams
-from companion.loop import CSV_COLUMNS
+from companion.observers import CSV_COLUMNS
 
 COL = {name: i for i, name in enumerate(CSV_COLUMNS)}
 
@@ -46,10 +46,10 @@ def test_that_a_10_km_outlier_is_rejected_reported_and_invisible_to_the_law():
 
     world = DisturbedWorld(_config(), once_at_40)
     world.run(60.0)
-    events = [text for _, text in world.companion.events if "target fix rejected" in text]
+    events = [text for _, text in world.steps.events if "target fix rejected" in text]
     assert len(events) == 1 and events[0].startswith("target fix rejected: 1000")
     assert any("target fix rejected" in text for text in world.statustexts())
-    rows = world.companion.rows
+    rows = world.steps.rows
     near = [r for r in rows if 38.0 <= r[0] <= 42.0]
     # The outlier reached the companion (the last fix), not the estimate.
     assert any(r[COL["target_fix_x"]] - r[COL["target_x"]] > 9_000.0 for r in near)
@@ -68,7 +68,7 @@ def test_that_a_source_sending_only_outliers_goes_stale_and_is_reported_at_most_
 
     world = DisturbedWorld(_config(), garbage_30_to_35)
     world.run(60.0)
-    rejected = [t for t, text in world.companion.events if "target fix rejected" in text]
+    rejected = [t for t, text in world.steps.events if "target fix rejected" in text]
     assert len(rejected) >= 45  # every one of the 10 Hz fixes is an event line
     sent = [text for text in world.statustexts() if "target fix rejected" in text]
     assert 4 <= len(sent) <= 6  # but a STATUSTEXT at most once a second
@@ -76,13 +76,13 @@ def test_that_a_source_sending_only_outliers_goes_stale_and_is_reported_at_most_
     sps = [t for t, _ in world.setpoints()]
     assert not [t for t in sps if 31.0 + 0.05 + 1e-6 < t < 35.0], "setpoints on an estimate older than 1 s"
     assert any(t > 35.2 for t in sps) and any("resumes" in text for text in world.statustexts())
-    assert not any("re-acquired" in text for _, text in world.companion.events)
+    assert not any("re-acquired" in text for _, text in world.steps.events)
 
 
 def test_that_the_rows_carry_the_estimate_and_the_off_switch_gives_the_last_fix():
     world = World(_config())
     world.run(20.0)
-    rows = world.companion.rows
+    rows = world.steps.rows
     r = rows[-1]
     assert 0.0 <= r[COL["target_age"]] <= 0.2 and 0.0 < r[COL["target_sigma"]] < 1.0
     assert math.hypot(r[COL["target_vx"]], r[COL["target_vy"]]) == np.float64(r[COL["target_speed"]])
@@ -92,7 +92,7 @@ def test_that_the_rows_carry_the_estimate_and_the_off_switch_gives_the_last_fix(
     off = dataclasses.replace(cfg, target=dataclasses.replace(cfg.target, estimator=none))
     world = World(off)
     world.run(20.0)
-    r = world.companion.rows[-1]
+    r = world.steps.rows[-1]
     assert math.isnan(r[COL["target_sigma"]]) and r[COL["target_rejected"]] == 0
     # Without the filter the target is the last fix moved along its reported velocity.
     age = r[COL["target_age"]]

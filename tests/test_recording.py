@@ -10,9 +10,10 @@ import pytest
 from companion.companion_config import load_companion_config, parse_companion_config
 from companion.config import ConfigError, Table
 from companion.logs import TlogStats, read_tlog
-from companion.loop import CSV_COLUMNS
 from companion.mavlink.messages import Received, as_received_from, heartbeat_message, mavlink2
+from companion.observers import CSV_COLUMNS
 from companion.recording import (
+    NamedValuePublisher,
     RecordClock,
     Recorder,
     RecordingSource,
@@ -88,14 +89,13 @@ def test_that_records_are_written_after_their_batch_in_time_order(tmp_path):
 
 
 def test_that_named_values_go_out_at_the_configured_rate_of_vehicle_time(tmp_path):
-    rec = Recorder(None, None, None, RecordClock(), named_value_hz=2.0)
     sent = []
-    rec.send = sent.append
+    publisher = NamedValuePublisher(sent.append, named_value_hz=2.0)
     row = [0.0] * len(CSV_COLUMNS)
     for k in range(201):  # 10 s at 20 Hz
         row[0], row[CSV_COLUMNS.index("time_boot_ms")] = k * 0.05, k * 50
         row[CSV_COLUMNS.index("rho")] = 0.1 * k
-        rec.publish(tuple(row))
+        publisher.on_step(tuple(row))
     names = [m.name for m in sent]
     assert names[:4] == ["rho", "a_P", "S", "range"] and len(sent) == 4 * 21
     assert sorted({m.time_boot_ms for m in sent})[:3] == [0, 500, 1000]

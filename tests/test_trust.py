@@ -22,7 +22,7 @@ from companion.mavlink.trust import (
     enable_signing,
     read_signing_key,
 )
-from companion.recording import RecordClock, Recorder
+from companion.recording import NamedValuePublisher
 
 KEY = bytes(range(32))
 OTHER_KEY = bytes(range(100, 132))
@@ -271,10 +271,10 @@ def test_a_flood_of_positions_from_the_autopilot_does_not_make_the_law_step_fast
                 extra["n"] += 1
 
     world.run(40.0, on_step=flood)
-    steps = [r[0] for r in world.companion.rows if r[0] > 15.0]
+    steps = [r[0] for r in world.steps.rows if r[0] > 15.0]
     rate = (len(steps) - 1) / (steps[-1] - steps[0])
     assert extra["n"] > 4000 and 18.0 <= rate <= 20.0 * 1.1, rate
-    late = [abs(r[11]) for r in world.companion.rows if r[0] > 30.0]
+    late = [abs(r[11]) for r in world.steps.rows if r[0] > 30.0]
     assert max(late) < 1.5
 
 
@@ -290,7 +290,7 @@ def test_jumping_vehicle_fixes_are_rejected_counted_and_the_engagement_holds(cop
     world.run(50.0, on_step=jump)
     counts = world.companion.counts()
     assert counts["fix"] > 500
-    late = [r for r in world.companion.rows if r[0] > 30.0]
+    late = [r for r in world.steps.rows if r[0] > 30.0]
     assert late and max(abs(r[11]) for r in late) < 1.0 and max(abs(r[1]) for r in late) < 200.0
     assert any("implausible vehicle fix" in text for text in world.statustexts())
     assert "fix" in world.companion.status_line(50.0)
@@ -324,18 +324,15 @@ def test_interval_requests_are_sent_one_at_a_time(copter_config):  # noqa: F811
 
 
 def test_after_the_vehicle_clock_goes_back_guidance_and_named_values_recover(copter_config):  # noqa: F811
-    world = _Sequenced(copter_config)
     published = []
-    recorder = Recorder(None, None, None, RecordClock(), named_value_hz=2.0)
-    recorder.send = published.append
-    world.companion._step_hook = recorder.publish
+    world = _Sequenced(copter_config, observers=[NamedValuePublisher(published.append, named_value_hz=2.0)])
     world.run(40.0)
     before = len(published)
     assert before > 0
     world.t = 0.0  # the autopilot rebooted: time_boot_ms starts again
     world.run(30.0)
     assert any("vehicle time went back" in text for text in world.statustexts())
-    late = [r for r in world.companion.rows if 20.0 < r[0] < 30.0]
+    late = [r for r in world.steps.rows if 20.0 < r[0] < 30.0]
     assert late, "no guidance step after the clock went back"
     assert len(published) > before + 4 * 15
 
@@ -357,13 +354,13 @@ def test_enclose_run_refuses_a_key_file_others_can_read_in_one_line(tmp_path, ca
 def test_the_target_is_locked_to_its_first_source(copter_config):  # noqa: F811
     world = _Sequenced(copter_config)
     world.run(20.0)
-    before = len(world.companion.rows)
+    before = len(world.steps.rows)
     for _ in range(20):  # the target's system id from another component, 500 m away
         world.deliver(world.position_message(world.tx + 500.0, world.ty, world.tgamma, world.tv, 10.0), 2, 7)
     world.run(25.0)
     assert world.companion.counts()["tgt"] == 20
     assert any("locked to system 2 component 1" in text for text in world.statustexts())
-    assert max(r[9] for r in world.companion.rows[before:]) < 60.0  # range: the impostor was never used
+    assert max(r[9] for r in world.steps.rows[before:]) < 60.0  # range: the impostor was never used
 
 
 def test_a_low_position_rate_is_reported_and_flagged(copter_config):  # noqa: F811

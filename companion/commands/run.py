@@ -141,7 +141,14 @@ def _run(args, config, links, stop) -> int:
     from companion.commands import UserError, output_folder
     from companion.loop import Companion, run_loop
     from companion.mavlink.messages import heartbeat_message
-    from companion.recording import RecordClock, Recorder, RecordingSource, engagement_folder
+    from companion.observers import GuidanceCsv
+    from companion.recording import (
+        NamedValuePublisher,
+        RecordClock,
+        Recorder,
+        RecordingSource,
+        engagement_folder,
+    )
 
     link_cfg, engage = config.link, config.engage
     target = links.target
@@ -156,10 +163,9 @@ def _run(args, config, links, stop) -> int:
     csv_path = args.csv or (folder / lc.csv if folder is not None else None)
     events_path = args.log or (folder / lc.events if folder is not None else None)
     try:
-        recorder = Recorder(tlog_path, csv_path, events_path, clock, lc.named_value_hz)
+        recorder = Recorder(tlog_path, csv_path, events_path, clock)
     except OSError as exc:
         raise UserError(f"cannot write the record: {exc}") from None
-    csv_file = recorder.csv_file
     if folder is not None:
         # What replay needs to run the same companion again: the configuration and the command-line choices.
         try:
@@ -198,10 +204,13 @@ def _run(args, config, links, stop) -> int:
                 link.send(beat)
                 recorder.sent(beat)
 
-        recorder.send = send
-        companion = Companion(config, send, send_all=send_all, log=log, status=status, csv_file=csv_file,
-                              record_latency=bool(args.latency), host_clock=clock,
-                              step_hook=recorder.publish if lc.named_value_hz > 0 else None,
+        observers = []
+        if lc.named_value_hz > 0:
+            observers.append(NamedValuePublisher(send, lc.named_value_hz))
+        if recorder.csv_file is not None:
+            observers.append(GuidanceCsv(recorder.csv_file))
+        companion = Companion(config, send, send_all=send_all, log=log, status=status,
+                              record_latency=bool(args.latency), host_clock=clock, observers=observers,
                               link_counts=lambda: _link_counts(links.links))
         for link in links.links:
             link.on_event = companion.report
