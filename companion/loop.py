@@ -177,8 +177,7 @@ class Companion:
         self.setpoints_sent = 0
         self._statustext_id = 0
         self._vehicle_ids = (config.link.vehicle_system_id, config.link.vehicle_component_id)
-        # The encodings of these profiles command the configured speed; the others fly their own.
-        self._commands_speed = self.profile.name in ("arducopter", "px4")
+        self._commands_speed = self.profile.commands_speed
 
     # ------------------------------------------------------------------ messages
     @property
@@ -396,13 +395,14 @@ class Companion:
         if not self._pacer.due(t):
             return
         if d.prestream and self.engagement.state in ("prestream", "requested"):
-            hold = getattr(self.profile, "hold_velocity", None)
+            # Hold the present velocity, but never faster than the configured speed: a corrupt or
+            # implausible velocity in the fix must not become a setpoint.
+            vn, ve, vd = fix.velocity_ned_m_s
+            scale = min(1.0, self.config.vehicle.speed_m_s / max(math.hypot(vn, ve), 1e-9))
+            hold = self.profile.hold_velocity(int(round(t * 1000)), (vn * scale, ve * scale, vd),
+                                              *self.vehicle_ids)
             if hold is not None:
-                # Hold the present velocity, but never faster than the configured speed: a corrupt or
-                # implausible velocity in the fix must not become a setpoint.
-                vn, ve, vd = fix.velocity_ned_m_s
-                scale = min(1.0, self.config.vehicle.speed_m_s / max(math.hypot(vn, ve), 1e-9))
-                self._send(hold(int(round(t * 1000)), (vn * scale, ve * scale, vd), *self.vehicle_ids))
+                self._send(hold)
 
         if self.config.engage.arm and self.armed is False:
             now = self.host_clock()
@@ -496,8 +496,7 @@ class Companion:
             out.update(self._link_counts())
         out.update(self._counts)
         out["tgt"] = self.tracker.foreign  # the target from another source than the one it is locked to
-        estimator = getattr(self.tracker, "estimator", None)  # a target estimator's outlier gate, if any
-        out["tgtfix"] = int(getattr(estimator, "rejected", 0))
+        out["tgtfix"] = self.tracker.gate_rejected
         return out
 
     def summary(self) -> str:
@@ -515,14 +514,11 @@ class Companion:
                 and self.config.stale_action == "safe_command":
             self._send(self.profile.safe_mode_request(*self.vehicle_ids))
             self._apply(self.engagement.relinquish(t), t)
-            self._say(f"requested the safe mode ({self.profile.mode_name(self._safe_mode_number())})",
+            self._say(f"requested the safe mode ({self.profile.mode_name(self.profile.safe_custom_mode)})",
                       SEVERITY_WARNING)
         if became_fresh:
             self.engagement.on_fresh_again()
             self._reset_guidance()
-
-    def _safe_mode_number(self) -> int:
-        return getattr(self.profile, "LOITER", getattr(self.profile, "HOLD", -1))
 
     def _guidance_step(self, received: Received, fix, t: float, dt: float) -> None:
         v = self.config.vehicle

@@ -62,6 +62,38 @@ def test_that_the_safe_modes_are_loiter_and_hold():
     assert (m.param2, m.param3) == (4, 3)
 
 
+ALL_PROFILES = [P.ArduCopterProfile(), P.ArduPlaneProfile(), P.Px4Profile(), P.Px4FixedWingProfile(),
+                P.Px4VelocityYawProfile()]
+
+
+@pytest.mark.parametrize("profile", ALL_PROFILES, ids=lambda p: type(p).__name__)
+def test_that_the_declared_safe_mode_is_the_one_the_safe_mode_request_asks_for(profile):
+    m = profile.safe_mode_request(1, 1)
+    if isinstance(profile, P.Px4Profile):  # DO_SET_MODE p2 = main mode, p3 = sub mode
+        requested = (int(m.param2) << 16) | (int(m.param3) << 24)
+    else:
+        requested = int(m.param2)
+    assert requested == profile.safe_custom_mode
+    assert profile.mode_name(profile.safe_custom_mode) in ("LOITER", "HOLD")
+
+
+@pytest.mark.parametrize("profile,commands_speed", [
+    (P.ArduCopterProfile(), True), (P.ArduPlaneProfile(), False), (P.Px4Profile(), True),
+    (P.Px4FixedWingProfile(), False), (P.Px4VelocityYawProfile(), True),
+], ids=lambda p: type(p).__name__ if isinstance(p, P.Profile) else str(p))
+def test_that_the_velocity_encodings_declare_that_they_command_the_speed(profile, commands_speed):
+    assert profile.commands_speed is commands_speed
+
+
+@pytest.mark.parametrize("profile", ALL_PROFILES, ids=lambda p: type(p).__name__)
+def test_that_a_hold_setpoint_exists_exactly_where_a_stream_must_precede_the_guided_mode(profile):
+    hold = profile.hold_velocity(1500, (3.0, -4.0, 0.5), 1, 1)
+    assert (hold is not None) == (profile.stream_before_engage_s > 0.0)
+    if hold is not None:
+        assert hold.get_type() in ("SET_POSITION_TARGET_LOCAL_NED", "SET_ATTITUDE_TARGET")
+        assert hold.time_boot_ms == 1500
+
+
 def test_arducopter_turn_rate_setpoint_fields():
     (m,) = P.ArduCopterProfile().encode(sp(a=2.0, course=math.radians(30.0), climb=0.5), "turn_rate", 1, 1)
     assert m.get_type() == "SET_POSITION_TARGET_LOCAL_NED"

@@ -199,6 +199,11 @@ class Profile:
     stream_before_engage_s: ClassVar[float] = 0.0   # PX4: setpoints must flow before OFFBOARD
     default_stale_action: ClassVar[str] = "autopilot_timeout"
     setpoint_timeout_s: ClassVar[float] = 3.0       # the autopilot's own setpoint timeout
+    safe_custom_mode: ClassVar[int]          # the custom mode :meth:`safe_mode_request` asks for
+    # True: the setpoint commands [vehicle] speed_m_s (and the speed-keeping feed-forward); False: the
+    # vehicle flies its own speed (an airspeed set once, a cruise thrust) and the setpoint carries the
+    # measured one.
+    commands_speed: ClassVar[bool]
 
     def is_guided(self, custom_mode: int) -> bool:
         raise NotImplementedError
@@ -219,6 +224,14 @@ class Profile:
     def engage_messages(self, target_system: int, target_component: int, speed_m_s: float) -> list[Any]:
         """Messages sent once when guidance (re)starts, besides the setpoints (e.g. airspeed)."""
         return []
+
+    def hold_velocity(self, time_boot_ms: int, velocity_ned_m_s: tuple[float, float, float],
+                      target_system: int, target_component: int) -> Any | None:
+        """The setpoint streamed for ``stream_before_engage_s`` before the guided mode is requested.
+
+        None: this autopilot needs no stream before its guided mode (``stream_before_engage_s = 0``).
+        """
+        return None
 
     def arm_request(self, target_system: int, target_component: int) -> Any:
         # MAV_CMD_COMPONENT_ARM_DISARM (400): p1 = 1 arm.
@@ -271,6 +284,8 @@ class ArduCopterProfile(_ArduPilotProfile):
     # ArduCopter mode.h Mode::Number
     GUIDED = 4
     LOITER = 5
+    safe_custom_mode = LOITER
+    commands_speed = True
     mode_names = {0: "STABILIZE", 2: "ALT_HOLD", 3: "AUTO", 4: "GUIDED", 5: "LOITER", 6: "RTL",
                   9: "LAND", 16: "POSHOLD", 17: "BRAKE"}
     default_stale_action = "autopilot_timeout"   # GUID_TIMEOUT (3 s): velocity/accel zeroed, copter holds
@@ -301,6 +316,8 @@ class ArduPlaneProfile(_ArduPilotProfile):
     # ArduPlane mode.h Mode::Number
     GUIDED = 15
     LOITER = 12
+    safe_custom_mode = LOITER
+    commands_speed = False  # the airspeed goes once at engagement (DO_CHANGE_SPEED), not per setpoint
     mode_names = {0: "MANUAL", 2: "STABILIZE", 5: "FBWA", 6: "FBWB", 7: "CRUISE", 10: "AUTO", 11: "RTL",
                   12: "LOITER", 13: "TAKEOFF", 15: "GUIDED"}
     # A plane in GUIDED keeps flying its last course or attitude when setpoints stop (no GUID_TIMEOUT
@@ -371,6 +388,8 @@ class Px4Profile(Profile):
     SUB_AUTO_LOITER = 3          # AUTO sub mode LOITER ("Hold")
     OFFBOARD = MAIN_OFFBOARD << 16
     HOLD = (MAIN_AUTO << 16) | (SUB_AUTO_LOITER << 24)
+    safe_custom_mode = HOLD
+    commands_speed = True
     mode_names = {1 << 16: "MANUAL", 2 << 16: "ALTCTL", 3 << 16: "POSCTL", OFFBOARD: "OFFBOARD",
                   HOLD: "HOLD", (4 << 16) | (4 << 24): "MISSION", (4 << 16) | (5 << 24): "RTL",
                   (4 << 16) | (6 << 24): "LAND", 7 << 16: "STABILIZED"}
@@ -462,6 +481,7 @@ class Px4FixedWingProfile(Px4Profile):
     """PX4 fixed wing in OFFBOARD: SET_ATTITUDE_TARGET with the coordinated-turn bank and a cruise thrust."""
 
     name = "px4_fw"
+    commands_speed = False  # an attitude setpoint at cruise thrust: the plane flies its own speed
 
     def __init__(self, cruise_thrust: float = 0.6, pitch_trim_rad: float = 0.0) -> None:
         super().__init__(accel_feedforward=False)

@@ -364,6 +364,11 @@ class TargetTracker:
         self.accepted += 1
         return fix
 
+    @property
+    def gate_rejected(self) -> int:
+        """Fixes the target estimator's outlier gate rejected (0 without an estimator)."""
+        return self.estimator.rejected if self.estimator is not None else 0
+
     def age_s(self, t_vehicle_s: float) -> float:
         """Vehicle time since the last fix the estimate holds (inf before any)."""
         if self.estimator is not None:
