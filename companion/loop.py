@@ -554,9 +554,10 @@ class Companion:
                                                      target.speed_m_s)
             ref = self.reference.sample(t, rel, target.heading_rad, turn)
             cmd = self.law.step(dt if self._law_started else 0.0, rel, ref)
-        except (GuidanceError, ValueError) as exc:
-            # Pursuer on the target, or a state the law cannot act on: no setpoint this period, start
-            # the law afresh next time.
+        except GuidanceError as exc:
+            # The failures the guidance core defines (companion.guidance.errors): the pursuer on the target
+            # (CoincidentError), a state the law cannot act on. No setpoint this period, the law afresh
+            # next time. Any other exception is a defect and is not taken for one of these.
             self._say(f"guidance step skipped: {exc}", SEVERITY_WARNING)
             self.law.reset()
             self._law_started = False

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from pathlib import Path
 
@@ -10,6 +11,7 @@ import pytest
 from companion.companion_config import load_companion_config, parse_companion_config
 from companion.config import ConfigError, Table
 from companion.engagement import Engagement, StaleMonitor
+from companion.guidance.errors import GuidanceError
 from companion.loop import Companion
 from companion.mavlink import units
 from companion.mavlink.geodesy import GeodeticPoint, LocalFrame
@@ -344,6 +346,41 @@ def test_that_an_engagement_policy_given_to_the_companion_decides_who_flies(copt
     assert not [m for _, m in world.sent
                 if m.get_type() == "COMMAND_LONG" and m.command == mavlink2.MAV_CMD_DO_SET_MODE]
     assert len(world.setpoints()) > 100  # flown in LOITER: the policy, not the HEARTBEAT, said so
+
+
+class _FailingReference:
+    """The configured reference, failing with ``error`` for vehicle times in [t_from, t_to)."""
+
+    frame = "fixed"
+
+    def __init__(self, reference, error, t_from: float, t_to: float = math.inf) -> None:
+        self.reference, self.error, self.t_from, self.t_to = reference, error, t_from, t_to
+
+    def sample(self, t_s, rel=None, target_heading_rad=0.0, target_turn_rate_rad_s=0.0):
+        if self.t_from <= t_s < self.t_to:
+            raise self.error
+        return self.reference.sample(t_s, rel, target_heading_rad, target_turn_rate_rad_s)
+
+
+def test_that_a_defined_guidance_failure_skips_the_step_and_the_law_starts_afresh(copter_config):
+    failing = _FailingReference(copter_config.reference, GuidanceError("no reference here"), 10.0, 10.5)
+    world = World(dataclasses.replace(copter_config, reference=failing))
+    world.run(15.0)
+    times = [r[0] for r in world.steps.rows]
+    assert not [t for t in times if 10.0 <= t < 10.5]
+    assert [t for t in times if t < 10.0] and [t for t in times if t >= 10.5]
+    skipped = [t for t, text in world.steps.events if text.startswith("guidance step skipped: no reference")]
+    assert len(skipped) == 10  # 0.5 s at 20 Hz
+
+
+def test_that_a_defect_raising_value_error_is_not_taken_for_a_skipped_step(copter_config):
+    failing = _FailingReference(copter_config.reference, ValueError("math domain error"), 10.0)
+    world = World(dataclasses.replace(copter_config, reference=failing))
+    with pytest.raises(ValueError, match="math domain error") as caught:
+        world.run(15.0)
+    assert not isinstance(caught.value, GuidanceError)
+    assert 9.9 <= world.t <= 10.1
+    assert not any("guidance step skipped" in text for _, text in world.steps.events)
 
 
 def test_that_no_setpoint_is_sent_before_guided_and_none_after_the_pilot_leaves(copter_config):

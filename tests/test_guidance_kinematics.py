@@ -10,6 +10,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from companion.guidance.angles import angle_difference, wrap_angle
+from companion.guidance.errors import CoincidentError, GuidanceError
 from companion.guidance.kinematics import PlanarState, relative_state, relative_state_from_polar
 from companion.guidance.law import Command, LawParams
 from companion.guidance.reference import Reference, SinusoidTerm, SumOfSinusoids
@@ -68,9 +69,11 @@ def test_that_range_and_los_rates_match_the_cartesian_motion(px, py, gp, vp, tx,
     assert rel.los_rate_rad_s == pytest.approx((dx * dvy - dy * dvx) / r**2, abs=1e-9)
 
 
-def test_that_a_pursuer_on_the_target_is_rejected():
-    with pytest.raises(ValueError, match="range must be positive"):
+def test_that_a_pursuer_on_the_target_is_rejected_with_the_defined_guidance_failure():
+    with pytest.raises(CoincidentError, match="range must be positive"):
         relative_state_from_polar(0.0, 0.0, 0.0, 0.0, 40.0, 0.0)
+    with pytest.raises(GuidanceError, match="pursuer on the target"):
+        relative_state(PlanarState(3.0, -4.0, 8.0, 0.0), PlanarState(3.0, -4.0, 2.0, 1.0))
 
 
 class ConstantTurn:

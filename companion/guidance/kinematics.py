@@ -28,6 +28,7 @@ import math
 from typing import NamedTuple
 
 from companion.guidance.angles import wrap_angle
+from companion.guidance.errors import CoincidentError
 
 __all__ = ["PlanarState", "RelativeState", "relative_state", "relative_state_from_polar"]
 
@@ -88,7 +89,7 @@ def relative_state_from_polar(
 ) -> RelativeState:
     """Relative state from range, LOS angle and both headings, by [rdot] and [thetadot]."""
     if not range_m > 0.0:
-        raise ValueError(f"range must be positive, got {range_m!r} m (pursuer on the target)")
+        raise CoincidentError(f"range must be positive, got {range_m!r} m (pursuer on the target)")
     sigma = wrap_angle(pursuer_heading_rad - los_angle_rad)
     aspect = wrap_angle(target_heading_rad - los_angle_rad)
     rdot = target_speed_m_s * math.cos(aspect) - pursuer_speed_m_s * math.cos(sigma)

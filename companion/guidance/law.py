@@ -79,6 +79,7 @@ from companion.guidance.entry import (
     turn_accel,
     turn_sense,
 )
+from companion.guidance.errors import GuidanceError
 from companion.guidance.kinematics import RelativeState
 from companion.guidance.reference import ReferenceSample
 from companion.guidance.riccati import BACKENDS, RiccatiError
@@ -86,10 +87,6 @@ from companion.guidance.riccati import BACKENDS, RiccatiError
 __all__ = ["LawParams", "Command", "EnclosingLaw", "GuidanceError", "CURVATURE_MODES"]
 
 CURVATURE_MODES = ("known", "unknown", "measured")
-
-
-class GuidanceError(ValueError):
-    """Input the law cannot act on (non-finite state, bad step) or an unrecoverable solver failure."""
 
 
 @dataclass(frozen=True, slots=True)
