@@ -563,7 +563,7 @@ class Companion:
             self._law_started = False
             return
         self._law_started = True
-        a_p = cmd.lateral_accel
+        a_p = cmd.lateral_accel_m_s2
         command_speed = v.speed_m_s
         course_cmd = self.course.step(dt, a_p, command_speed, course)
         sp = GuidanceSetpoint(
@@ -583,13 +583,13 @@ class Companion:
         self.setpoints_sent += 1
         window = self._status_window
         window.setpoints += 1
-        window.last_step = (rel.range_m, cmd.range_error, a_p, sp.speed_m_s)
+        window.last_step = (rel.range_m, cmd.range_error_m, a_p, sp.speed_m_s)
         if self.latencies is not None:
             self.latencies.append((received.receipt_s, sent))
         row = (t, east, north, course, speed, target.x_m, target.y_m, target.heading_rad,
-               target.speed_m_s, rel.range_m, ref.r_d_m, cmd.range_error, cmd.range_error_rate,
-               rel.look_angle_rad, rel.los_rate_rad_s, a_p, cmd.nominal_accel, cmd.robust_accel,
-               cmd.sliding_surface, cmd.twisting_integral, int(cmd.saturated), int(cmd.singular),
+               target.speed_m_s, rel.range_m, ref.r_d_m, cmd.range_error_m, cmd.range_error_rate_m_s,
+               rel.look_angle_rad, rel.los_rate_rad_s, a_p, cmd.nominal_accel_m_s2, cmd.robust_accel_m_s2,
+               cmd.sliding_surface_m_s, cmd.twisting_integral_m_s2, int(cmd.saturated), int(cmd.singular),
                course_cmd, received.receipt_s, sent, sp.time_boot_ms, rel.los_angle_rad, rel.range_rate_m_s,
                sp.speed_m_s, sp.climb_rate_m_s, sp.heading_ned_rad, estimate.vx_m_s, estimate.vy_m_s,
                estimate.age_s, estimate.sigma_position_m, estimate.rejected, last.x_m, last.y_m,

@@ -426,15 +426,15 @@ def _run_in_order(cases: list[CaseConfig], params: Sequence[Any] | None, law_pro
                                                         cgt, sgt, vt)
         cmd = law.step(period, measured, BatchReference(r_d, r_d1, r_d2))
         rho = rel.range_m - r_d
-        acc.add(t, rho, cmd.lateral_accel, rel.sin_sigma, rel.cos_sigma, cmd.saturated, rel.range_m)
+        acc.add(t, rho, cmd.lateral_accel_m_s2, rel.sin_sigma, rel.cos_sigma, cmd.saturated, rel.range_m)
         if record:
-            values = (np.full(n, t), xp, yp, gp, xt, yt, gt, rel.range_m, rho, cmd.lateral_accel,
+            values = (np.full(n, t), xp, yp, gp, xt, yt, gt, rel.range_m, rho, cmd.lateral_accel_m_s2,
                       cmd.saturated)
             for key, value in zip(RECORDED, values, strict=True):
                 rows[key].append(np.array(value))
         if k == n_control:
             break
-        u = cmd.lateral_accel
+        u = cmd.lateral_accel_m_s2
         for _ in range(per_control):
             ts = step_index * h
             if all_lagged:

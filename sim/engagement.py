@@ -172,14 +172,14 @@ def simulate(
             rel.range_m, ref.r_d_m, rel.range_m - ref.r_d_m, rel.range_rate_m_s - ref.r_d_dot_m_s,
             rel.look_angle_rad,
             rel.los_rate_rad_s, maneuver.value(t),
-            cmd.lateral_accel, cmd.nominal_accel, cmd.robust_accel, cmd.sliding_surface,
-            cmd.twisting_integral, cmd.saturated, cmd.singular, cmd.entry,
+            cmd.lateral_accel_m_s2, cmd.nominal_accel_m_s2, cmd.robust_accel_m_s2, cmd.sliding_surface_m_s,
+            cmd.twisting_integral_m_s2, cmd.saturated, cmd.singular, cmd.entry,
         ))
         if k == n_control:
             break
         for _ in range(per_control):
-            stages = None if lag is None else lag.stages(cmd.lateral_accel)
-            state = _rk4(state, step_index * h, h, cmd.lateral_accel, v_p, v_t, maneuver, stages)
+            stages = None if lag is None else lag.stages(cmd.lateral_accel_m_s2)
+            state = _rk4(state, step_index * h, h, cmd.lateral_accel_m_s2, v_p, v_t, maneuver, stages)
             step_index += 1
         if progress is not None and k % report_every == 0:
             progress(k / n_control)

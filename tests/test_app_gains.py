@@ -113,9 +113,9 @@ def planar_with_lag(profile: str, duration_s: float = 100.0):
         rel = relative_state(PlanarState(x, y, v, gamma),
                              PlanarState(ts.east_m, ts.north_m, ts.speed_m_s, ts.heading_rad))
         cmd = law.step(period, rel, cfg.reference.at(t))
-        out.append((t, cmd.range_error))
+        out.append((t, cmd.range_error_m))
         for _ in range(n):
-            a_applied += (gain * cmd.lateral_accel - a_applied) * h / tau
+            a_applied += (gain * cmd.lateral_accel_m_s2 - a_applied) * h / tau
             a_applied = max(-a_lim, min(a_lim, a_applied))
             x += v * math.cos(gamma) * h
             y += v * math.sin(gamma) * h

@@ -94,10 +94,10 @@ def test_vector_field_moving_target_extension_encloses_a_constant_velocity_targe
 def test_vector_field_command_is_the_steady_turn_on_the_circle():
     rel = relative_state_from_polar(R_D, 0.0, math.pi / 2, 0.0, V_P, 0.0)  # on the circle, clockwise
     cmd = LyapunovVectorFieldLaw().step(0.01, rel, ReferenceSample(R_D, 0.0, 0.0))
-    assert cmd.lateral_accel == pytest.approx(-V_P**2 / R_D, rel=1e-12)
-    sdre_only = (cmd.robust_accel, cmd.sliding_surface, cmd.twisting_integral, cmd.aux_state)
+    assert cmd.lateral_accel_m_s2 == pytest.approx(-V_P**2 / R_D, rel=1e-12)
+    sdre_only = (cmd.robust_accel_m_s2, cmd.sliding_surface_m_s, cmd.twisting_integral_m_s2, cmd.aux_state)
     assert sdre_only == (0.0, 0.0, 0.0, 0.0)
-    assert cmd.nominal_accel == cmd.lateral_accel and not cmd.saturated and not cmd.singular
+    assert cmd.nominal_accel_m_s2 == cmd.lateral_accel_m_s2 and not cmd.saturated and not cmd.singular
 
 
 def test_feedback_linearising_law_holds_the_circle_with_the_v2_over_r_turn():
@@ -128,10 +128,10 @@ def test_feedback_linearising_law_reports_clamp_and_saturation():
     rel = relative_state_from_polar(150.0, 0.0, 0.0, 0.0, V_P, 0.0)  # flying straight at the target
     cmd = law.step(0.01, rel, ReferenceSample(R_D, 0.0, 0.0))
     assert cmd.singular and cmd.saturated
-    assert cmd.lateral_accel == pytest.approx(-98.1)
+    assert cmd.lateral_accel_m_s2 == pytest.approx(-98.1)
     # rho = 75 m, rhodot = -40 m/s, thetadot = 0, sin(sigma) clamped from 0 to +0.02.
     kp, kd = 1.5**2, 2.0 * 0.9 * 1.5
-    assert cmd.nominal_accel == pytest.approx(-(kp * 75.0 + kd * -40.0) / 0.02, rel=1e-12)
+    assert cmd.nominal_accel_m_s2 == pytest.approx(-(kp * 75.0 + kd * -40.0) / 0.02, rel=1e-12)
 
 
 @pytest.mark.parametrize("kwargs", [{"heading_gain_rad_s": 0.0}, {"a_max_m_s2": -1.0},

@@ -119,7 +119,7 @@ def test_that_the_hysteresis_holds_under_noisy_look_angle():
             look = float(rng.normal(0.0, 0.05))  # |sin| mostly below 0.15, never near the exit at 0.3
             rel = relative_state_from_polar(50.0 - 0.02 * k, 0.7, 0.7 + look, 0.0, 8.0, 0.0)
             commands.append(law.step(0.05, rel, ref))
-        a = np.array([c.lateral_accel for c in commands])
+        a = np.array([c.lateral_accel_m_s2 for c in commands])
         sat = np.array([c.saturated for c in commands])
         t = 0.05 * np.arange(a.size)
         if params.entry_mode == "off":
@@ -140,7 +140,7 @@ def test_that_the_turn_sense_is_against_the_los_rotation():
         rel = relative_state_from_polar(40.0, 0.0, 0.0, target_heading, 8.0, 2.0)
         assert math.copysign(1.0, rel.los_rate_rad_s) == -sense
         cmds = [law.step(0.05, rel, ref) for _ in range(3)]
-        assert all(c.entry for c in cmds) and math.copysign(1.0, cmds[-1].lateral_accel) == sense
+        assert all(c.entry for c in cmds) and math.copysign(1.0, cmds[-1].lateral_accel_m_s2) == sense
 
 
 def test_that_a_course_not_measured_holds_the_phase_and_freezes_the_integrators():
@@ -150,9 +150,9 @@ def test_that_a_course_not_measured_holds_the_phase_and_freezes_the_integrators(
     slow = moving._replace(course_valid=False)
     cmds = [law.step(0.05, slow, ref) for _ in range(20)]
     # Outside the band the law commands, but it learns nothing from an assumed course.
-    assert all(c.entry for c in cmds) and all(c.sliding_surface == 0.0 and c.twisting_integral == 0.0
+    assert all(c.entry for c in cmds) and all(c.sliding_surface_m_s == 0.0 and c.twisting_integral_m_s2 == 0.0
                                               for c in cmds)
-    assert cmds[-1].lateral_accel == max(-4.0, min(4.0, cmds[-1].nominal_accel))
+    assert cmds[-1].lateral_accel_m_s2 == max(-4.0, min(4.0, cmds[-1].nominal_accel_m_s2))
     # Entered on a singular look angle, the phase does not end while the course is assumed, even
     # with sigma_P out of the band; with a measured course it ends, through the blend.
     ahead = relative_state_from_polar(60.0, 0.0, 0.0, 0.5, 8.0, 2.0)._replace(course_valid=False)
@@ -161,12 +161,12 @@ def test_that_a_course_not_measured_holds_the_phase_and_freezes_the_integrators(
     assert first.entry and ended.step(0.05, ahead, ref) == first
     still = held.step(0.05, slow, ref)
     # Still the phase's command: it moves at the phase's rate, not to the law's saturated one.
-    assert still.entry and abs(still.lateral_accel - first.lateral_accel) <= 1.5 * 4.0 * 0.05 / 0.5 + 1e-12
-    assert max(-4.0, min(4.0, still.nominal_accel)) == -4.0 != still.lateral_accel
+    assert still.entry and abs(still.lateral_accel_m_s2 - first.lateral_accel_m_s2) <= 1.5 * 4.0 * 0.05 / 0.5 + 1e-12
+    assert max(-4.0, min(4.0, still.nominal_accel_m_s2)) == -4.0 != still.lateral_accel_m_s2
     handed = ended.step(0.05, moving, ref)
-    law_cmd = max(-4.0, min(4.0, handed.nominal_accel + handed.robust_accel))
-    assert handed.entry and handed.lateral_accel == pytest.approx(
-        first.lateral_accel + 0.05 / 0.5 * (law_cmd - first.lateral_accel), rel=1e-12)
+    law_cmd = max(-4.0, min(4.0, handed.nominal_accel_m_s2 + handed.robust_accel_m_s2))
+    assert handed.entry and handed.lateral_accel_m_s2 == pytest.approx(
+        first.lateral_accel_m_s2 + 0.05 / 0.5 * (law_cmd - first.lateral_accel_m_s2), rel=1e-12)
 
 
 def _agree(cases, law_factory, tol=1e-9):

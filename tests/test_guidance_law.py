@@ -21,8 +21,8 @@ REF75 = Reference.constant(75.0).at(0.0)
 def test_that_the_first_step_anchors_the_manifold_at_zero():
     law = EnclosingLaw()
     cmd = law.step(0.001, relative_state_from_polar(90.0, 0.2, 1.5, 0.3, 40.0, 20.0), REF75)
-    assert cmd.sliding_surface == 0.0 and cmd.twisting_integral == 0.0 and cmd.robust_accel == 0.0
-    assert cmd.range_error == pytest.approx(15.0)
+    assert cmd.sliding_surface_m_s == 0.0 and cmd.twisting_integral_m_s2 == 0.0 and cmd.robust_accel_m_s2 == 0.0
+    assert cmd.range_error_m == pytest.approx(15.0)
 
 
 def test_that_the_nominal_input_is_the_sdre_feedback():
@@ -37,27 +37,27 @@ def test_that_the_nominal_input_is_the_sdre_feedback():
     rho, rhodot = rel.range_m - 75.0, rel.range_rate_m_s - 1.0
     expected = -(math.sin(rel.look_angle_rad) / params.r_weight) * (
         sol.p12 * rho + sol.p22 * rhodot + sol.p23 * params.eta0)
-    assert cmd.nominal_accel == pytest.approx(expected, rel=1e-12)
-    assert cmd.lateral_accel == cmd.nominal_accel
+    assert cmd.nominal_accel_m_s2 == pytest.approx(expected, rel=1e-12)
+    assert cmd.lateral_accel_m_s2 == cmd.nominal_accel_m_s2
 
 
 def test_that_the_command_saturates_with_its_sign():
     law = EnclosingLaw(LawParams(a_max_m_s2=5.0))
     cmd = law.step(0.001, relative_state_from_polar(150.0, 0.0, 1.2, 0.0, 40.0, 0.0), REF75)
-    assert cmd.saturated and abs(cmd.lateral_accel) == 5.0
-    assert math.copysign(1.0, cmd.lateral_accel) == math.copysign(1.0, cmd.nominal_accel)
+    assert cmd.saturated and abs(cmd.lateral_accel_m_s2) == 5.0
+    assert math.copysign(1.0, cmd.lateral_accel_m_s2) == math.copysign(1.0, cmd.nominal_accel_m_s2)
 
 
 def test_that_the_singularity_guard_keeps_the_command_finite_at_zero_look_angle():
     # The guard alone, as the paper writes the law: the clamped gains saturate the command.
     law = EnclosingLaw(LawParams(entry_mode="off"))
     cmd = law.step(0.001, relative_state_from_polar(100.0, 0.0, 0.0, 0.0, 40.0, 0.0), REF75)
-    assert cmd.singular and math.isfinite(cmd.lateral_accel) and not cmd.entry
-    assert abs(cmd.lateral_accel) == pytest.approx(98.1)
+    assert cmd.singular and math.isfinite(cmd.lateral_accel_m_s2) and not cmd.entry
+    assert abs(cmd.lateral_accel_m_s2) == pytest.approx(98.1)
     # With the entry phase (the default) the same state gives the bounded entry turn.
     cmd = EnclosingLaw().step(0.001, relative_state_from_polar(100.0, 0.0, 0.0, 0.0, 40.0, 0.0), REF75)
     # It turns out as hard as the law asks within half the limit, in the sense held for the phase.
-    assert cmd.singular and cmd.entry and abs(cmd.lateral_accel) == pytest.approx(0.5 * 98.1)
+    assert cmd.singular and cmd.entry and abs(cmd.lateral_accel_m_s2) == pytest.approx(0.5 * 98.1)
 
 
 @pytest.mark.parametrize("field", ["range_m", "los_rate_rad_s", "range_rate_m_s"])
@@ -102,7 +102,7 @@ def test_that_a_solver_failure_holds_the_last_gains_and_says_so():
     law._solve = failing
     second = law.step(0.001, rel, REF75)
     assert second.solver_fallback and not first.solver_fallback
-    assert second.nominal_accel == pytest.approx(first.nominal_accel, rel=1e-6)
+    assert second.nominal_accel_m_s2 == pytest.approx(first.nominal_accel_m_s2, rel=1e-6)
     fresh = EnclosingLaw()
     fresh._solve = failing
     with pytest.raises(GuidanceError, match="no Riccati solution at the first step"):

@@ -66,7 +66,7 @@ def time_backend(params, period, inputs):
         t0 = clock()
         cmd = step(period, rel, ref)
         times.append(clock() - t0)
-        accels.append(cmd.lateral_accel)
+        accels.append(cmd.lateral_accel_m_s2)
     return statistics.median(times) / 1000.0, accels
 
 

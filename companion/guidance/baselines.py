@@ -14,9 +14,9 @@ Two laws a user would compare the enclosing law of Sinha and Nanavati against:
 Both command the pursuer's lateral acceleration ``a_P`` under the same limit
 ``|a_P| <= a_max`` as the enclosing law, and return the enclosing law's
 :class:`~companion.guidance.law.Command`. Its SDRE-specific fields are filled
-as follows: ``nominal_accel`` holds the unsaturated command, ``robust_accel``,
-``sliding_surface``, ``twisting_integral`` and ``aux_state`` are 0,
-``solver_fallback`` is False, and ``range_error``, ``range_error_rate`` are
+as follows: ``nominal_accel_m_s2`` holds the unsaturated command, ``robust_accel_m_s2``,
+``sliding_surface_m_s``, ``twisting_integral_m_s2`` and ``aux_state`` are 0,
+``solver_fallback`` is False, and ``range_error_m``, ``range_error_rate_m_s`` are
 ``rho = r - r_d`` and ``rhodot = rdot - r_d'`` as for the enclosing law.
 
 The equations of each law are written once, as functions of plain arithmetic
@@ -232,8 +232,8 @@ def vector_field_accel(ops: Any, r: Any, cos_theta: Any, sin_theta: Any, cos_sig
 def _baseline_command(a_p: float, a_unsat: float, rho: float, rhodot: float, saturated: bool,
                       singular: bool) -> Command:
     return Command(
-        lateral_accel=a_p, nominal_accel=a_unsat, robust_accel=0.0, sliding_surface=0.0,
-        twisting_integral=0.0, range_error=rho, range_error_rate=rhodot, aux_state=0.0,
+        lateral_accel_m_s2=a_p, nominal_accel_m_s2=a_unsat, robust_accel_m_s2=0.0, sliding_surface_m_s=0.0,
+        twisting_integral_m_s2=0.0, range_error_m=rho, range_error_rate_m_s=rhodot, aux_state=0.0,
         saturated=saturated, singular=singular, solver_fallback=False,
     )
 

@@ -106,13 +106,13 @@ class BatchReference:
 class BatchCommand:
     """The outputs of one batch step that the simulator and the metrics need.
 
-    ``lateral_accel`` is the saturated ``a_P`` (m/s^2), ``saturated``,
+    ``lateral_accel_m_s2`` is the saturated ``a_P`` (m/s^2), ``saturated``,
     ``singular`` and ``entry`` the flags of
     :class:`~companion.guidance.law.Command` (``entry`` None for the
     baselines, which have no entry phase).
     """
 
-    lateral_accel: np.ndarray
+    lateral_accel_m_s2: np.ndarray
     saturated: np.ndarray
     singular: np.ndarray
     entry: np.ndarray | None = None

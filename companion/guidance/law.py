@@ -53,7 +53,7 @@ Implementation choices, each one a place where the paper is silent:
   need; and with ``thetadot^2`` in A the SDRE loop can be no softer than
   ``sqrt(a)`` on the circle, its stiffness away from it only ``sqrt(q1)``, so a
   vehicle whose lag asks for a loop slower than ``v_P / r_d`` gets almost none
-  far out. :attr:`Command.nominal_accel` includes the feed-forward.
+  far out. :attr:`Command.nominal_accel_m_s2` includes the feed-forward.
   For a shape that depends on the bearing (:mod:`companion.guidance.shapes`)
   the known and measured modes also take the shape's input gain
   ``B2 = sin(sigma_P + delta) / cos(delta)`` from the reference sample (gains,
@@ -236,13 +236,13 @@ class Command(NamedTuple):
     ====================  ==========  ===========================================
     attribute             unit        paper symbol
     ====================  ==========  ===========================================
-    lateral_accel         m/s^2       a_P, saturated, positive turns CCW
-    nominal_accel         m/s^2       a_P,n  [nominal_controller]
-    robust_accel          m/s^2       a_P,d  (thm:guidance)
-    sliding_surface       m/s         S  [switchingsurface]
-    twisting_integral     m/s^2       w
-    range_error           m           rho = r - r_d
-    range_error_rate      m/s         rhodot = rdot - r_d'
+    lateral_accel_m_s2         m/s^2       a_P, saturated, positive turns CCW
+    nominal_accel_m_s2         m/s^2       a_P,n  [nominal_controller]
+    robust_accel_m_s2          m/s^2       a_P,d  (thm:guidance)
+    sliding_surface_m_s       m/s         S  [switchingsurface]
+    twisting_integral_m_s2     m/s^2       w
+    range_error_m           m           rho = r - r_d
+    range_error_rate_m_s      m/s         rhodot = rdot - r_d'
     aux_state             -           eta
     saturated             bool        |a_Pn + a_Pd| exceeded a_max (in the entry
                                       phase: the entry command is at a_max)
@@ -257,13 +257,13 @@ class Command(NamedTuple):
     phase, and older positional constructions stay valid.
     """
 
-    lateral_accel: float
-    nominal_accel: float
-    robust_accel: float
-    sliding_surface: float
-    twisting_integral: float
-    range_error: float
-    range_error_rate: float
+    lateral_accel_m_s2: float
+    nominal_accel_m_s2: float
+    robust_accel_m_s2: float
+    sliding_surface_m_s: float
+    twisting_integral_m_s2: float
+    range_error_m: float
+    range_error_rate_m_s: float
     aux_state: float
     saturated: bool
     singular: bool
