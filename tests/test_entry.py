@@ -161,7 +161,8 @@ def test_that_a_course_not_measured_holds_the_phase_and_freezes_the_integrators(
     assert first.entry and ended.step(0.05, ahead, ref) == first
     still = held.step(0.05, slow, ref)
     # Still the phase's command: it moves at the phase's rate, not to the law's saturated one.
-    assert still.entry and abs(still.lateral_accel_m_s2 - first.lateral_accel_m_s2) <= 1.5 * 4.0 * 0.05 / 0.5 + 1e-12
+    assert still.entry
+    assert abs(still.lateral_accel_m_s2 - first.lateral_accel_m_s2) <= 1.5 * 4.0 * 0.05 / 0.5 + 1e-12
     assert max(-4.0, min(4.0, still.nominal_accel_m_s2)) == -4.0 != still.lateral_accel_m_s2
     handed = ended.step(0.05, moving, ref)
     law_cmd = max(-4.0, min(4.0, handed.nominal_accel_m_s2 + handed.robust_accel_m_s2))

@@ -21,7 +21,8 @@ REF75 = Reference.constant(75.0).at(0.0)
 def test_that_the_first_step_anchors_the_manifold_at_zero():
     law = EnclosingLaw()
     cmd = law.step(0.001, relative_state_from_polar(90.0, 0.2, 1.5, 0.3, 40.0, 20.0), REF75)
-    assert cmd.sliding_surface_m_s == 0.0 and cmd.twisting_integral_m_s2 == 0.0 and cmd.robust_accel_m_s2 == 0.0
+    assert cmd.sliding_surface_m_s == 0.0 and cmd.twisting_integral_m_s2 == 0.0
+    assert cmd.robust_accel_m_s2 == 0.0
     assert cmd.range_error_m == pytest.approx(15.0)
 
 

@@ -233,25 +233,25 @@ class Command(NamedTuple):
     A NamedTuple rather than a frozen dataclass because one is built at every
     control step and costs a third as much to construct.
 
-    ====================  ==========  ===========================================
-    attribute             unit        paper symbol
-    ====================  ==========  ===========================================
-    lateral_accel_m_s2         m/s^2       a_P, saturated, positive turns CCW
-    nominal_accel_m_s2         m/s^2       a_P,n  [nominal_controller]
-    robust_accel_m_s2          m/s^2       a_P,d  (thm:guidance)
-    sliding_surface_m_s       m/s         S  [switchingsurface]
-    twisting_integral_m_s2     m/s^2       w
+    ======================  ==========  ===========================================
+    attribute               unit        paper symbol
+    ======================  ==========  ===========================================
+    lateral_accel_m_s2      m/s^2       a_P, saturated, positive turns CCW
+    nominal_accel_m_s2      m/s^2       a_P,n  [nominal_controller]
+    robust_accel_m_s2       m/s^2       a_P,d  (thm:guidance)
+    sliding_surface_m_s     m/s         S  [switchingsurface]
+    twisting_integral_m_s2  m/s^2       w
     range_error_m           m           rho = r - r_d
-    range_error_rate_m_s      m/s         rhodot = rdot - r_d'
-    aux_state             -           eta
-    saturated             bool        |a_Pn + a_Pd| exceeded a_max (in the entry
-                                      phase: the entry command is at a_max)
-    singular              bool        |sin(sigma_P)| was clamped
-    solver_fallback       bool        Riccati solver failed; last gains held
-    entry                 bool        entry phase or its hand-over blend, or no
-                                      measured course: the command is not the
-                                      law's own and S, w are frozen
-    ====================  ==========  ===========================================
+    range_error_rate_m_s    m/s         rhodot = rdot - r_d'
+    aux_state               -           eta
+    saturated               bool        |a_Pn + a_Pd| exceeded a_max (in the entry
+                                        phase: the entry command is at a_max)
+    singular                bool        |sin(sigma_P)| was clamped
+    solver_fallback         bool        Riccati solver failed; last gains held
+    entry                   bool        entry phase or its hand-over blend, or no
+                                        measured course: the command is not the
+                                        law's own and S, w are frozen
+    ======================  ==========  ===========================================
 
     ``entry`` has a default (False) so that the baselines, which have no entry
     phase, and older positional constructions stay valid.
