@@ -20,7 +20,7 @@ from typing import Any
 
 from companion.guidance.estimation import ESTIMATOR_KINDS, EstimatorParams
 from companion.guidance.law import LawParams
-from companion.guidance.reference import Reference, ReferenceError, SinusoidTerm, SumOfSinusoids
+from companion.guidance.reference import InvalidReferenceError, Reference, SinusoidTerm, SumOfSinusoids
 
 __all__ = ["ConfigError", "Table", "read_toml", "parse_law", "parse_reference", "parse_terms",
            "parse_estimator",
@@ -212,7 +212,7 @@ def parse_reference(table: Table) -> Reference:
                           f"the terms); the accepted range is {R_D_MIN_M:g} m to {R_D_MAX_M:g} m")
     try:
         return Reference(signal)
-    except ReferenceError as exc:
+    except InvalidReferenceError as exc:
         raise ConfigError(f"{table.where}: {exc}") from None
 
 

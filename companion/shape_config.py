@@ -26,7 +26,7 @@ from __future__ import annotations
 import math
 
 from companion.config import R_D_MAX_M, R_D_MIN_M, ConfigError, Table, parse_terms
-from companion.guidance.reference import Reference, ReferenceError, SumOfSinusoids
+from companion.guidance.reference import InvalidReferenceError, Reference, SumOfSinusoids
 from companion.guidance.shapes import (
     FRAMES,
     ShapeReference,
@@ -85,7 +85,7 @@ def parse_shape(table: Table) -> Reference | ShapeReference:
         scale_terms = parse_terms(table, "sin", "cos", max_coeff=1.0)
         table.done()
         shape = ShapeReference(profile, frame, orientation, SumOfSinusoids(1.0, scale_terms))
-    except ReferenceError as exc:
+    except InvalidReferenceError as exc:
         raise ConfigError(f"{table.where}: {exc}") from None
     low, high = shape.range_bounds_m
     if low < R_D_MIN_M or high > R_D_MAX_M:

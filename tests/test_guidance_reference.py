@@ -9,7 +9,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from companion.guidance.reference import Reference, ReferenceError, SinusoidTerm, SumOfSinusoids
+from companion.guidance.reference import InvalidReferenceError, Reference, SinusoidTerm, SumOfSinusoids
 from sim.maneuvers import paper_maneuver, paper_maneuver_product_form
 
 PAPER_RD = SumOfSinusoids(75.0, (SinusoidTerm(1.0, 2.0, 15.0),))
@@ -31,7 +31,7 @@ def test_that_the_paper_reference_minimum_is_exact():
 
 
 def test_that_a_reference_reaching_zero_is_refused_with_its_minimum():
-    with pytest.raises(ReferenceError, match=r"must stay positive, but its minimum is -5 m"):
+    with pytest.raises(InvalidReferenceError, match=r"must stay positive, but its minimum is -5 m"):
         Reference(SumOfSinusoids(10.0, (SinusoidTerm(1.0, 0.0, 15.0),)))
 
 
@@ -43,7 +43,7 @@ def test_that_commensurate_frequencies_use_the_true_periodic_minimum():
     assert signal.infimum() == pytest.approx(true_min, abs=1e-9)
     assert true_min > 0
     Reference(signal)  # accepted
-    with pytest.raises(ReferenceError):
+    with pytest.raises(InvalidReferenceError):
         Reference(SumOfSinusoids(5.0, (SinusoidTerm(1.0, 6.0), SinusoidTerm(2.0, 6.0))))
 
 
@@ -53,7 +53,7 @@ def test_that_incommensurate_frequencies_use_the_bound_they_approach():
 
 
 def test_that_non_finite_coefficients_are_refused():
-    with pytest.raises(ReferenceError, match="finite"):
+    with pytest.raises(InvalidReferenceError, match="finite"):
         SumOfSinusoids(float("nan"))
 
 

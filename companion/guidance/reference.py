@@ -16,10 +16,10 @@ from dataclasses import dataclass
 from fractions import Fraction
 from typing import NamedTuple
 
-__all__ = ["SinusoidTerm", "SumOfSinusoids", "ReferenceSample", "Reference", "ReferenceError"]
+__all__ = ["SinusoidTerm", "SumOfSinusoids", "ReferenceSample", "Reference", "InvalidReferenceError"]
 
 
-class ReferenceError(ValueError):
+class InvalidReferenceError(ValueError):
     """An enclosing reference that the law cannot track (for example not positive)."""
 
 
@@ -48,7 +48,7 @@ class SumOfSinusoids:
             v for t in self.terms for v in (t.omega_rad_s, t.sin_coeff, t.cos_coeff)
         ]
         if not all(math.isfinite(v) for v in values):
-            raise ReferenceError(f"sinusoid coefficients must be finite, got {self!r}")
+            raise InvalidReferenceError(f"sinusoid coefficients must be finite, got {self!r}")
 
     def value(self, t: float) -> float:
         out = self.constant
@@ -149,7 +149,7 @@ class Reference:
 
     Raises
     ------
-    ReferenceError
+    InvalidReferenceError
         If ``inf_t r_d(t) <= 0``: the enclosing circle would collapse onto the
         target, which the paper's boundedness condition ``0 < r_d_min`` excludes.
     """
@@ -159,7 +159,7 @@ class Reference:
     def __post_init__(self) -> None:
         lowest = self.signal.infimum()
         if not lowest > 0.0:
-            raise ReferenceError(
+            raise InvalidReferenceError(
                 f"the desired range r_d(t) must stay positive, but its minimum is {lowest:.6g} m; "
                 "raise the constant or shrink the sinusoid amplitudes"
             )

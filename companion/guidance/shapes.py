@@ -32,7 +32,7 @@ from typing import Literal, Protocol
 import numpy as np
 
 from companion.guidance.kinematics import RelativeState
-from companion.guidance.reference import ReferenceError, ReferenceSample, SumOfSinusoids
+from companion.guidance.reference import InvalidReferenceError, ReferenceSample, SumOfSinusoids
 
 __all__ = ["ShapeError", "Profile", "SuperellipseProfile", "SplineProfile", "ShapeReference",
            "ellipse", "superellipse", "racetrack", "spline_through", "FRAMES"]
@@ -46,7 +46,7 @@ _CHECK_SAMPLES = 3600
 _MAX_SLOPE_RATIO = 10.0
 
 
-class ShapeError(ReferenceError):
+class ShapeError(InvalidReferenceError):
     """A shape the law cannot enclose: not star-shaped about the target, not C^2, or not positive."""
 
 
