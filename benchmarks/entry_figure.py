@@ -23,6 +23,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from companion.metrics import ENTRY_WINDOW_S, saturated_reversals  # noqa: E402
+from companion.observers import by_symbol  # noqa: E402
 from companion.plots import _pyplot  # noqa: E402
 
 
@@ -35,7 +36,7 @@ def read_series(folder: Path) -> dict[str, np.ndarray]:
     else:
         raise SystemExit(f"{folder}: no companion.csv or guidance.csv")
     with path.open(newline="") as fh:
-        rows = list(csv.DictReader(fh))
+        rows = [by_symbol(r) for r in csv.DictReader(fh)]  # older records have the bare names already
     if len(rows) < 2:
         raise SystemExit(f"{path}: fewer than two guidance steps")
     keys = ("t", "a_P", "sigma", "saturated", "range")

@@ -11,23 +11,39 @@ companion itself keeps no row.
 from __future__ import annotations
 
 import csv
-from typing import Protocol, TextIO
+from collections.abc import Mapping
+from typing import Any, Protocol, TextIO
 
-__all__ = ["CSV_COLUMNS", "CompanionObserver", "GuidanceCsv", "StepLog"]
+__all__ = ["COLUMNS", "CSV_COLUMNS", "by_symbol", "CompanionObserver", "GuidanceCsv", "StepLog"]
 
-CSV_COLUMNS = (
-    "t", "pursuer_x", "pursuer_y", "pursuer_heading", "pursuer_speed", "target_x", "target_y",
-    "target_heading", "target_speed", "range", "r_d", "rho", "rhodot", "sigma", "los_rate",
-    "a_P", "a_Pn", "a_Pd", "S", "w", "saturated", "singular", "course_cmd", "receipt_s", "sent_s",
+# The columns of a guidance row: (symbol, unit). The CSV header is the symbol with its unit appended
+# (rho_m, a_P_m_s2); the simulator's series (sim.engagement.SERIES) and the plots use the bare symbols
+# (by_symbol). Flags and counts have no unit.
+COLUMNS = (
+    ("t", "s"), ("pursuer_x", "m"), ("pursuer_y", "m"), ("pursuer_heading", "rad"), ("pursuer_speed", "m_s"),
+    ("target_x", "m"), ("target_y", "m"), ("target_heading", "rad"), ("target_speed", "m_s"),
+    ("range", "m"), ("r_d", "m"), ("rho", "m"), ("rhodot", "m_s"), ("sigma", "rad"), ("los_rate", "rad_s"),
+    ("a_P", "m_s2"), ("a_Pn", "m_s2"), ("a_Pd", "m_s2"), ("S", "m_s"), ("w", "m_s2"), ("saturated", ""),
+    ("singular", ""), ("course_cmd", "rad"), ("receipt", "s"), ("sent", "s"),
     # Appended (older readers index by name): the vehicle clock of the step, the rest of the relative
     # state, and the profile-independent setpoint that was encoded and sent.
-    "time_boot_ms", "los_angle", "range_rate", "sp_speed", "sp_climb_rate", "sp_heading_ned",
+    ("time_boot", "ms"), ("los_angle", "rad"), ("range_rate", "m_s"), ("sp_speed", "m_s"),
+    ("sp_climb_rate", "m_s"), ("sp_heading_ned", "rad"),
     # The target estimate the law ran on (target_x, ... above): its velocity, age (s since the last
     # accepted fix), position 1-sigma and the count of fixes its gate rejected; and the last fix received.
-    "target_vx", "target_vy", "target_age", "target_sigma", "target_rejected", "target_fix_x", "target_fix_y",
+    ("target_vx", "m_s"), ("target_vy", "m_s"), ("target_age", "s"), ("target_sigma", "m"),
+    ("target_rejected", ""), ("target_fix_x", "m"), ("target_fix_y", "m"),
     # 1 while the law's entry phase (or its hand-over blend) commands, or the course was not measured.
-    "entry",
+    ("entry", ""),
 )
+CSV_COLUMNS = tuple(f"{symbol}_{unit}" if unit else symbol for symbol, unit in COLUMNS)
+_SYMBOL_OF = {column: symbol for column, (symbol, _) in zip(CSV_COLUMNS, COLUMNS)}
+
+
+def by_symbol(series: Mapping[str, Any]) -> dict[str, Any]:
+    """The same series keyed by the bare symbols (``rho``, ``a_P``) that the plots and the simulator use."""
+    return {_SYMBOL_OF.get(name, name): values for name, values in series.items()}
+
 
 _RECEIPT_COLUMN, _SENT_COLUMN = CSV_COLUMNS.index("receipt_s"), CSV_COLUMNS.index("sent_s")
 

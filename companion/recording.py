@@ -36,7 +36,7 @@ __all__ = ["RecordClock", "host_seconds", "stamp_us", "Recorder", "RecordingSour
 CSV_FLUSH_S = 0.5  # the guidance CSV reaches the operating system at least this often (wall time)
 
 # NAMED_VALUE_FLOAT published live (name at most 10 characters, common.xml) -> CSV_COLUMNS name.
-NAMED_VALUES = (("rho", "rho"), ("a_P", "a_P"), ("S", "S"), ("range", "range"))
+NAMED_VALUES = (("rho", "rho_m"), ("a_P", "a_P_m_s2"), ("S", "S_m_s"), ("range", "range_m"))
 
 
 def host_seconds(timestamp_us: int) -> float:

@@ -462,7 +462,8 @@ class ReplayResult:
         if seg is None or seg[1] - seg[0] < 2:
             return {k: None for k in keys}
         s = self.series(seg)
-        return compute_metrics(s["t"], s["rho"], s["a_P"], s["sigma"], s["saturated"], s["range"]).as_dict()
+        return compute_metrics(s["t_s"], s["rho_m"], s["a_P_m_s2"], s["sigma_rad"], s["saturated"],
+                               s["range_m"]).as_dict()
 
     def summary(self) -> dict[str, Any]:
         st = self.stats

@@ -437,7 +437,7 @@ def run_probe(out_dir, *, faults: Faults = Faults(), hostile: tuple[dict, ...] =
     rows = []
     if (out / "guidance.csv").exists():
         with open(out / "guidance.csv", newline="") as fh:
-            rows = [{"t": float(r["t"]), "rho": float(r["rho"])} for r in csv.DictReader(fh)]
+            rows = [{"t": float(r["t_s"]), "rho": float(r["rho_m"])} for r in csv.DictReader(fh)]
     late = [r["rho"] ** 2 for r in rows if r["t"] >= 40.0]
     return {
         "report": json.loads(report.read_text()) if report.exists() else {},

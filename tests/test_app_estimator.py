@@ -52,11 +52,11 @@ def test_that_a_10_km_outlier_is_rejected_reported_and_invisible_to_the_law():
     rows = world.steps.rows
     near = [r for r in rows if 38.0 <= r[0] <= 42.0]
     # The outlier reached the companion (the last fix), not the estimate.
-    assert any(r[COL["target_fix_x"]] - r[COL["target_x"]] > 9_000.0 for r in near)
-    steps = np.abs(np.diff([r[COL["range"]] for r in near]))
+    assert any(r[COL["target_fix_x_m"]] - r[COL["target_x_m"]] > 9_000.0 for r in near)
+    steps = np.abs(np.diff([r[COL["range_m"]] for r in near]))
     assert steps.max() < 1.0  # 8 m/s around a 2 m/s target, 20 Hz: the range the law sees moves smoothly
     assert rows[-1][COL["target_rejected"]] == 1
-    late = [abs(r[COL["rho"]]) for r in rows if r[0] > 50.0]
+    late = [abs(r[COL["rho_m"]]) for r in rows if r[0] > 50.0]
     assert max(late) < 1.0
 
 
@@ -84,8 +84,9 @@ def test_that_the_rows_carry_the_estimate_and_the_off_switch_gives_the_last_fix(
     world.run(20.0)
     rows = world.steps.rows
     r = rows[-1]
-    assert 0.0 <= r[COL["target_age"]] <= 0.2 and 0.0 < r[COL["target_sigma"]] < 1.0
-    assert math.hypot(r[COL["target_vx"]], r[COL["target_vy"]]) == np.float64(r[COL["target_speed"]])
+    assert 0.0 <= r[COL["target_age_s"]] <= 0.2 and 0.0 < r[COL["target_sigma_m"]] < 1.0
+    speed = np.float64(r[COL["target_speed_m_s"]])
+    assert math.hypot(r[COL["target_vx_m_s"]], r[COL["target_vy_m_s"]]) == speed
 
     cfg = _config()
     none = EstimatorParams(kind="none")
@@ -93,7 +94,7 @@ def test_that_the_rows_carry_the_estimate_and_the_off_switch_gives_the_last_fix(
     world = World(off)
     world.run(20.0)
     r = world.steps.rows[-1]
-    assert math.isnan(r[COL["target_sigma"]]) and r[COL["target_rejected"]] == 0
+    assert math.isnan(r[COL["target_sigma_m"]]) and r[COL["target_rejected"]] == 0
     # Without the filter the target is the last fix moved along its reported velocity.
-    age = r[COL["target_age"]]
-    assert r[COL["target_x"]] == r[COL["target_fix_x"]] + r[COL["target_vx"]] * age
+    age = r[COL["target_age_s"]]
+    assert r[COL["target_x_m"]] == r[COL["target_fix_x_m"]] + r[COL["target_vx_m_s"]] * age

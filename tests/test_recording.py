@@ -94,7 +94,7 @@ def test_that_named_values_go_out_at_the_configured_rate_of_vehicle_time(tmp_pat
     row = [0.0] * len(CSV_COLUMNS)
     for k in range(201):  # 10 s at 20 Hz
         row[0], row[CSV_COLUMNS.index("time_boot_ms")] = k * 0.05, k * 50
-        row[CSV_COLUMNS.index("rho")] = 0.1 * k
+        row[CSV_COLUMNS.index("rho_m")] = 0.1 * k
         publisher.on_step(tuple(row))
     names = [m.name for m in sent]
     assert names[:4] == ["rho", "a_P", "S", "range"] and len(sent) == 4 * 21

@@ -142,6 +142,7 @@ def _plot(out: Path, profile: str, reference=None) -> list[Path]:
 
     import numpy as np
 
+    from companion.observers import by_symbol
     from companion.plots import plot_engagement
 
     path = out / "companion.csv"
@@ -151,6 +152,6 @@ def _plot(out: Path, profile: str, reference=None) -> list[Path]:
         rows = list(csv.DictReader(fh))
     if len(rows) < 2:
         return []
-    series = {k: np.array([float(r[k]) for r in rows]) for k in rows[0]}
+    series = by_symbol({k: np.array([float(r[k]) for r in rows]) for k in rows[0]})
     return plot_engagement(series, out, profile, title=f"{profile} demo (companion view)",
                            reference=reference)

@@ -151,12 +151,13 @@ def run(args) -> int:
         if seg is None or seg[1] - seg[0] < 2:
             summary["notes"].append("no engagement with two guidance steps or more: no figures")
         else:
+            from companion.observers import by_symbol
             from companion.plots import plot_engagement
 
             name = Path(args.log).stem
             title = f"{name} replay" + (" (open loop)" if result.open_loop else "")
-            paths = [str(p) for p in plot_engagement(result.series(seg), args.plot, name, title=title,
-                                                     reference=config.reference)]
+            paths = [str(p) for p in plot_engagement(by_symbol(result.series(seg)), args.plot, name,
+                                                     title=title, reference=config.reference)]
     summary["figures"] = paths
     if args.json:
         print(json.dumps(summary))

@@ -65,9 +65,10 @@ def engagement(request, tmp_path_factory):
     out = _out_dir(tmp_path_factory, f"e2e-{profile}")
     result = run_engagement(profile, out, speedup=SPEEDUP[profile])
     if result.csv_rows:
+        from companion.observers import by_symbol
         from companion.plots import plot_engagement
 
-        series = {k: np.array([r[k] for r in result.csv_rows]) for k in result.csv_rows[0]}
+        series = by_symbol({k: np.array([r[k] for r in result.csv_rows]) for k in result.csv_rows[0]})
         plot_engagement(series, out, profile, title=f"{profile} (fake autopilot, companion view)")
     return profile, result
 
@@ -144,15 +145,16 @@ def test_a_commanded_left_turn_is_flown_as_a_left_turn(engagement):
     t, course = _course_ned(result)
     # Samples at cruise speed only: a hovering copter accelerating onto its velocity setpoint turns with
     # the setpoint's direction, not with a_P.
-    rows = [r for r in result.csv_rows if abs(r["a_P"]) > 0.5 and r["pursuer_speed"] > 0.75 * SPEED[profile]]
+    rows = [r for r in result.csv_rows
+            if abs(r["a_P_m_s2"]) > 0.5 and r["pursuer_speed_m_s"] > 0.75 * SPEED[profile]]
     lag = 0.3 if profile == "arduplane" else 0.1
     agree = {1: [0, 0], -1: [0, 0]}
     for r in rows:
-        t0, t1 = r["t"] + lag, r["t"] + lag + 0.5
+        t0, t1 = r["t_s"] + lag, r["t_s"] + lag + 0.5
         if t1 > t[-1]:
             continue
         rate = (np.interp(t1, t, course) - np.interp(t0, t, course)) / (t1 - t0)
-        sign = 1 if r["a_P"] > 0 else -1
+        sign = 1 if r["a_P_m_s2"] > 0 else -1
         agree[sign][0] += 1
         agree[sign][1] += int(rate * sign < 0)
     left, right = agree[1], agree[-1]
@@ -236,7 +238,7 @@ def test_arducopter_with_the_target_from_a_separate_enclose_target_process(tmp_p
     from_target = [s for s in result.capture.from_vehicle
                    if s.message.get_type() == "GLOBAL_POSITION_INT" and s.message.get_srcSystem() == 2]
     assert len(from_target) > 500, "the target's messages were not forwarded to the companion's link"
-    seen = [abs(r["rho"]) for r in result.csv_rows if r["t"] >= 40.0]
+    seen = [abs(r["rho_m"]) for r in result.csv_rows if r["t_s"] >= 40.0]
     rms_seen = math.sqrt(sum(x * x for x in seen) / len(seen))
     report = result.report
     print(f"\narducopter, external target: truth settle {report['settle_time_s']} s, "
@@ -296,7 +298,7 @@ def test_stale_target_stops_setpoints_reports_and_recovers(tmp_path_factory):
     report_bound = last_before + limit + CONTROL_PERIOD_S + 0.05 + 1e-9
     assert stale and last_before + limit - 0.1 <= stale[0] <= report_bound
     assert any("resumes" in text for _, text in texts)
-    late = [abs(r["rho"]) for r in result.csv_rows if r["t"] >= 65.0]
+    late = [abs(r["rho_m"]) for r in result.csv_rows if r["t_s"] >= 65.0]
     assert late and max(late) < 1.0, f"not re-converged: max |rho| after 65 s = {max(late):.2f} m"
 
 
@@ -319,12 +321,12 @@ def test_arduplane_turn_rate_mode_banks_the_right_way_and_encloses(tmp_path_fact
         w, x, y, z = m.q
         yaw = math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
         assert abs(yaw) < 1e-6 and 0.0 <= m.thrust <= 1.0
-    rows = {int(round(r["t"] * 1000)): r for r in result.csv_rows}
+    rows = {int(round(r["t_s"] * 1000)): r for r in result.csv_rows}
     for m in sent:
         r = rows.get(m.time_boot_ms)
-        if r is not None and abs(r["a_P"]) > 0.3:
+        if r is not None and abs(r["a_P_m_s2"]) > 0.3:
             roll = math.atan2(2 * (m.q[0] * m.q[1] + m.q[2] * m.q[3]), 1 - 2 * (m.q[1] ** 2 + m.q[2] ** 2))
-            assert roll * r["a_P"] < 0  # left turn (a_P > 0) = negative NED roll
+            assert roll * r["a_P_m_s2"] < 0  # left turn (a_P > 0) = negative NED roll
     print(f"\narduplane turn_rate: report {result.report}")
     # A functional test of the encoding; the precision bounds are on the heading-mode run above. Loose,
     # because at 10x a 150 ms host stall on a loaded machine holds one bank command for 1.5 s.

@@ -68,7 +68,7 @@ def _slow_scenario(out: Path, faults: str) -> Path:
 
 
 def _seen_rms(rows, t0=20.0) -> float:
-    x = [r["rho"] for r in rows if r["t"] >= t0]
+    x = [r["rho_m"] for r in rows if r["t_s"] >= t0]
     return math.sqrt(sum(v * v for v in x) / len(x))
 
 
@@ -78,9 +78,9 @@ def _estimate_error_rms(rows, scenario: Path, t0=20.0) -> float:
     truth = TargetTrajectory(s.target, s.run.step_s)
     err = []
     for r in rows:
-        if r["t"] >= t0:
-            sample = truth.at(r["t"])  # the fake's simulated time is the vehicle's time_boot_ms
-            err.append(math.hypot(r["target_x"] - sample.east_m, r["target_y"] - sample.north_m))
+        if r["t_s"] >= t0:
+            sample = truth.at(r["t_s"])  # the fake's simulated time is the vehicle's time_boot_ms
+            err.append(math.hypot(r["target_x_m"] - sample.east_m, r["target_y_m"] - sample.north_m))
     return math.sqrt(sum(e * e for e in err) / len(err))
 
 
@@ -103,10 +103,10 @@ def test_a_late_noisy_2_hz_target_is_still_enclosed_with_the_estimator(tmp_path_
     assert est.companion_rc == 0, est.companion_log[-2000:]
     assert est.report["settle_time_s"] is not None and est.report["settle_time_s"] <= BOUND_SETTLE_S
     assert est.report["rho_rms_m"] <= BOUND_RMS_M
-    rows = [r for r in est.csv_rows if r["t"] >= 20.0]
+    rows = [r for r in est.csv_rows if r["t_s"] >= 20.0]
     # The filter says what it knows: fixes are at most 0.5 s + 0.3 s old, position 1-sigma below the noise.
-    assert max(r["target_age"] for r in rows) < 1.0
-    assert max(r["target_sigma"] for r in rows) < 1.0
+    assert max(r["target_age_s"] for r in rows) < 1.0
+    assert max(r["target_sigma_m"] for r in rows) < 1.0
     assert est.replay is not None and est.replay["setpoints_bit_exact"] == est.replay["setpoints_recorded"]
 
 
@@ -122,11 +122,11 @@ def test_a_10_km_outlier_is_rejected_and_the_range_the_law_sees_does_not_jump(tm
     distance_m = float(re.search(r"rejected: ([0-9.]+) m from the estimate", rejected[0]).group(1))
     assert 9_900.0 < distance_m < 10_100.0, rejected[0]
     rows = result.csv_rows
-    near = [r for r in rows if t_out - 2.0 <= r["t"] <= t_out + 2.0]
+    near = [r for r in rows if t_out - 2.0 <= r["t_s"] <= t_out + 2.0]
     assert near, "no guidance steps around the outlier"
-    assert any(r["target_fix_x"] - r["target_x"] > 9_000.0 for r in near), "the outlier did not arrive"
+    assert any(r["target_fix_x_m"] - r["target_x_m"] > 9_000.0 for r in near), "the outlier did not arrive"
     assert all(r["target_rejected"] <= 1 for r in rows) and rows[-1]["target_rejected"] == 1
-    steps = [abs(b["range"] - a["range"]) for a, b in zip(near, near[1:])]
+    steps = [abs(b["range_m"] - a["range_m"]) for a, b in zip(near, near[1:])]
     # 20 Hz steps of an 8 m/s vehicle around a 2 m/s target: the range moves by well under 1 m a step.
     assert max(steps) < 1.0, max(steps)
     # The target the law ran on stayed on the true target through the outlier (measured: 2-5 cm RMS over

@@ -157,7 +157,7 @@ def test_mavsdk_stream_ends_on_stale_data_and_guidance_resumes(tmp_path_factory)
     assert any(t > 46.0 for t in fresh), "guidance did not resume"
     assert any(t > 46.0 and m == OFFBOARD for t, m in modes), "OFFBOARD not taken back"
     assert any("MAVSDK offboard stopped" in line for line in result.companion_log.splitlines())
-    rows = [abs(r["rho"]) for r in result.csv_rows if r["t"] >= 65.0]
+    rows = [abs(r["rho_m"]) for r in result.csv_rows if r["t_s"] >= 65.0]
     assert rows and max(rows) < 1.0, f"not re-converged: max |rho| after 65 s = {max(rows):.2f} m"
 
 
