@@ -20,6 +20,7 @@ retries, so an autopilot running faster than real time needs nothing special.
 
 Origin. The local frame's origin is the ``[origin]`` of the configuration if
 given, otherwise the autopilot's HOME_POSITION if it arrived before the first
+fix, otherwise the vehicle's first fix. It never moves afterwards.
 
 Engagement and stale data: :mod:`companion.engagement` (the mode selection and its traps, what stale
 data stops). Setpoint shaping: :mod:`companion.setpoints`. Configuration:
@@ -28,7 +29,13 @@ data stops). Setpoint shaping: :mod:`companion.setpoints`. Configuration:
 The decision logic (:class:`~companion.engagement.Engagement`, :class:`~companion.engagement.StaleMonitor`,
 :class:`~companion.setpoints.CourseCommand`) takes time as an argument and touches no socket;
 :class:`Companion` wires them to a ``send`` callable and :func:`run_loop` to a
-:class:`~companion.mavlink.link.MessageSource`.
+:class:`~companion.mavlink.link.MessageSource`. Who flies (the engagement policy) and who watches (the
+observers, :mod:`companion.observers`) are constructor parameters of :class:`Companion`.
+
+Size. This module is one class, :class:`Companion` (about 560 lines), and the pump around it. Its
+handlers share the vehicle's state (clock, local frame, last fix, engagement, pacing, counters); every
+decision is already delegated to the pure modules above, and splitting the class further would only
+pass that shared state from module to module.
 """
 
 from __future__ import annotations
