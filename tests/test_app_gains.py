@@ -26,9 +26,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from companion.app import load_companion_config
 from companion.cli import build_parser
 from companion.commands.tune import inputs
+from companion.companion_config import load_companion_config
 from companion.guidance.kinematics import PlanarState, relative_state
 from companion.guidance.law import EnclosingLaw, LawParams
 from companion.guidance.riccati import solve_closed_form
@@ -113,9 +113,9 @@ def planar_with_lag(profile: str, duration_s: float = 100.0):
         rel = relative_state(PlanarState(x, y, v, gamma),
                              PlanarState(ts.east_m, ts.north_m, ts.speed_m_s, ts.heading_rad))
         cmd = law.step(period, rel, cfg.reference.at(t))
-        out.append((t, cmd.range_error))
+        out.append((t, cmd.range_error_m))
         for _ in range(n):
-            a_applied += (gain * cmd.lateral_accel - a_applied) * h / tau
+            a_applied += (gain * cmd.lateral_accel_m_s2 - a_applied) * h / tau
             a_applied = max(-a_lim, min(a_lim, a_applied))
             x += v * math.cos(gamma) * h
             y += v * math.sin(gamma) * h

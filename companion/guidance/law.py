@@ -53,7 +53,7 @@ Implementation choices, each one a place where the paper is silent:
   need; and with ``thetadot^2`` in A the SDRE loop can be no softer than
   ``sqrt(a)`` on the circle, its stiffness away from it only ``sqrt(q1)``, so a
   vehicle whose lag asks for a loop slower than ``v_P / r_d`` gets almost none
-  far out. :attr:`Command.nominal_accel` includes the feed-forward.
+  far out. :attr:`Command.nominal_accel_m_s2` includes the feed-forward.
   For a shape that depends on the bearing (:mod:`companion.guidance.shapes`)
   the known and measured modes also take the shape's input gain
   ``B2 = sin(sigma_P + delta) / cos(delta)`` from the reference sample (gains,
@@ -79,6 +79,7 @@ from companion.guidance.entry import (
     turn_accel,
     turn_sense,
 )
+from companion.guidance.errors import GuidanceError
 from companion.guidance.kinematics import RelativeState
 from companion.guidance.reference import ReferenceSample
 from companion.guidance.riccati import BACKENDS, RiccatiError
@@ -86,10 +87,6 @@ from companion.guidance.riccati import BACKENDS, RiccatiError
 __all__ = ["LawParams", "Command", "EnclosingLaw", "GuidanceError", "CURVATURE_MODES"]
 
 CURVATURE_MODES = ("known", "unknown", "measured")
-
-
-class GuidanceError(ValueError):
-    """Input the law cannot act on (non-finite state, bad step) or an unrecoverable solver failure."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -236,37 +233,37 @@ class Command(NamedTuple):
     A NamedTuple rather than a frozen dataclass because one is built at every
     control step and costs a third as much to construct.
 
-    ====================  ==========  ===========================================
-    attribute             unit        paper symbol
-    ====================  ==========  ===========================================
-    lateral_accel         m/s^2       a_P, saturated, positive turns CCW
-    nominal_accel         m/s^2       a_P,n  [nominal_controller]
-    robust_accel          m/s^2       a_P,d  (thm:guidance)
-    sliding_surface       m/s         S  [switchingsurface]
-    twisting_integral     m/s^2       w
-    range_error           m           rho = r - r_d
-    range_error_rate      m/s         rhodot = rdot - r_d'
-    aux_state             -           eta
-    saturated             bool        |a_Pn + a_Pd| exceeded a_max (in the entry
-                                      phase: the entry command is at a_max)
-    singular              bool        |sin(sigma_P)| was clamped
-    solver_fallback       bool        Riccati solver failed; last gains held
-    entry                 bool        entry phase or its hand-over blend, or no
-                                      measured course: the command is not the
-                                      law's own and S, w are frozen
-    ====================  ==========  ===========================================
+    ======================  ==========  ===========================================
+    attribute               unit        paper symbol
+    ======================  ==========  ===========================================
+    lateral_accel_m_s2      m/s^2       a_P, saturated, positive turns CCW
+    nominal_accel_m_s2      m/s^2       a_P,n  [nominal_controller]
+    robust_accel_m_s2       m/s^2       a_P,d  (thm:guidance)
+    sliding_surface_m_s     m/s         S  [switchingsurface]
+    twisting_integral_m_s2  m/s^2       w
+    range_error_m           m           rho = r - r_d
+    range_error_rate_m_s    m/s         rhodot = rdot - r_d'
+    aux_state               -           eta
+    saturated               bool        |a_Pn + a_Pd| exceeded a_max (in the entry
+                                        phase: the entry command is at a_max)
+    singular                bool        |sin(sigma_P)| was clamped
+    solver_fallback         bool        Riccati solver failed; last gains held
+    entry                   bool        entry phase or its hand-over blend, or no
+                                        measured course: the command is not the
+                                        law's own and S, w are frozen
+    ======================  ==========  ===========================================
 
     ``entry`` has a default (False) so that the baselines, which have no entry
     phase, and older positional constructions stay valid.
     """
 
-    lateral_accel: float
-    nominal_accel: float
-    robust_accel: float
-    sliding_surface: float
-    twisting_integral: float
-    range_error: float
-    range_error_rate: float
+    lateral_accel_m_s2: float
+    nominal_accel_m_s2: float
+    robust_accel_m_s2: float
+    sliding_surface_m_s: float
+    twisting_integral_m_s2: float
+    range_error_m: float
+    range_error_rate_m_s: float
     aux_state: float
     saturated: bool
     singular: bool
