@@ -92,7 +92,7 @@ def main() -> int:
     config = config.replace("position_rate_hz = 20.0", f"position_rate_hz = {args.rate:g}")
     (tmp / "bench.toml").write_text(config)
     companion = subprocess.Popen(
-        [sys.executable, "-m", "companion.cli", "run", "--config", str(tmp / "bench.toml"),
+        [sys.executable, "-m", "enclose", "run", "--config", str(tmp / "bench.toml"),
          "--connect", f"tcp:127.0.0.1:{port}", "--quiet", "--latency", str(latency_file),
          "--log-dir", str(tmp / "record")],
         cwd=ROOT, stdout=subprocess.DEVNULL, stderr=open(tmp / "companion.err", "w"), start_new_session=True)

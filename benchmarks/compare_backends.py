@@ -46,7 +46,7 @@ def one_run(backend: str, out: Path) -> dict:
     text = text.replace('link = "any"', 'link = "target"', 1)
     # [target] link = "target" needs a target link in the file; the command line gives the real one.
     config.write_text(text.replace("[link]\n", '[link]\ntarget_connect = "tcp:127.0.0.1:1"\n', 1))
-    enclose = [sys.executable, "-m", "companion.cli"]
+    enclose = [sys.executable, "-m", "enclose"]
     vehicle_port, target_port = free_port(), free_port()
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     files = [open(out / "fake.err", "w"), open(out / "companion.err", "w")]
@@ -77,7 +77,7 @@ def one_run(backend: str, out: Path) -> dict:
     finally:
         stop_processes(procs, files)
     report = json.loads((out / "report.json").read_text())
-    from companion.cli import main
+    from enclose.cli import main
 
     text = io.StringIO()
     with contextlib.redirect_stdout(text):

@@ -348,7 +348,7 @@ def run_probe(out_dir, *, faults: Faults = Faults(), hostile: tuple[dict, ...] =
     scenario = ROOT / "configs" / "scenarios" / "arducopter-maneuvering.toml"
     config = companion_config or str(ROOT / "configs" / "companion" / "fake-arducopter.toml")
     origin = load_scenario(scenario).origin
-    enclose = [sys.executable, "-m", "companion.cli"]
+    enclose = [sys.executable, "-m", "enclose"]
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     proxy = FaultyProxy(0, faults, speedup=speedup)
     # The companion's port is taken after the proxy's own (bound to port 0, which may be handed a port
@@ -460,7 +460,7 @@ def _replay(tlog) -> dict | None:
     import io
     import json
 
-    from companion.cli import main
+    from enclose.cli import main
 
     if not tlog.exists():
         return None

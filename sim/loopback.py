@@ -73,7 +73,7 @@ def record_engagement(record_dir: Path, duration_s: float, speedup: float, *,
     """
     record_dir.mkdir(parents=True, exist_ok=True)
     port = free_port()
-    enclose = [sys.executable, "-m", "companion.cli"]
+    enclose = [sys.executable, "-m", "enclose"]
     env = dict(os.environ, PYTHONUNBUFFERED="1")
 
     files = []

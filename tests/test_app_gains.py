@@ -27,11 +27,11 @@ import numpy as np
 import pytest
 
 from companion.app import load_companion_config
-from companion.cli import build_parser
-from companion.commands.tune import inputs
 from companion.guidance.kinematics import PlanarState, relative_state
 from companion.guidance.law import EnclosingLaw, LawParams
 from companion.guidance.riccati import solve_closed_form
+from enclose.cli import build_parser
+from enclose.commands.tune import inputs
 from sim.scenario import TargetTrajectory, load_scenario
 
 ROOT = Path(__file__).resolve().parents[1]

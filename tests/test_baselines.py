@@ -159,7 +159,7 @@ def test_registry_rejects_unknown_names_and_parameters():
 def test_enclose_sim_flies_a_baseline(capsys):
     import json
 
-    from companion.cli import main
+    from enclose.cli import main
 
     assert main(["sim", str(CASES / "case4.toml"), "--law", "fblin-pd", "--duration", "20", "--json"]) == 0
     metrics = json.loads(capsys.readouterr().out)

@@ -1,7 +1,7 @@
 """Every user mistake on the command line ends in one line naming it and exit status 2, never a traceback.
 
 The rows of the original error table run as real processes (what a user sees); the systematic sweep of
-every subcommand with a bad path or value runs in-process through :func:`companion.cli.main`.
+every subcommand with a bad path or value runs in-process through :func:`enclose.cli.main`.
 """
 
 from __future__ import annotations
@@ -13,7 +13,7 @@ from pathlib import Path
 
 import pytest
 
-from companion.cli import main
+from enclose.cli import main
 
 ROOT = Path(__file__).resolve().parents[1]
 COPTER = ROOT / "configs" / "companion" / "fake-arducopter.toml"
@@ -91,7 +91,7 @@ TABLE = [
 def test_each_mistake_of_the_table_is_one_line_and_exit_2(files, tmp_path, argv, names):
     fill = {k: str(v) for k, v in files.items()}
     argv = [a.format(**fill) for a in argv]
-    proc = subprocess.run([sys.executable, "-m", "companion.cli", *argv], cwd=tmp_path, capture_output=True,
+    proc = subprocess.run([sys.executable, "-m", "enclose", *argv], cwd=tmp_path, capture_output=True,
                           text=True, timeout=60)
     _one_line(proc.stderr, proc.returncode, *[n.format(**fill) for n in names])
     assert not (tmp_path / "runs").exists(), "a refused run left a record behind"

@@ -10,7 +10,7 @@ import sys
 
 import pytest
 
-from companion.commands import bench
+from enclose.commands import bench
 from sim.cases import load_case
 
 METRIC_KEYS = {
@@ -21,7 +21,7 @@ METRIC_KEYS = {
 
 
 def enclose(*args, timeout=120):
-    return subprocess.run([sys.executable, "-m", "companion.cli", *args], capture_output=True,
+    return subprocess.run([sys.executable, "-m", "enclose", *args], capture_output=True,
                           text=True, timeout=timeout)
 
 

@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from companion.cli import main
+from enclose.cli import main
 from sim.cases import make_sim_config
 from sim.distributed import connect, run_sweep_distributed, run_sweeps_distributed
 from sim.grid import load_grid, run_cells

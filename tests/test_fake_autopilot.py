@@ -36,7 +36,7 @@ SCENARIOS = {
     "arduplane": ROOT / "configs/scenarios/arduplane-maneuvering.toml",
     "px4": ROOT / "configs/scenarios/px4-maneuvering.toml",
 }
-ENCLOSE = [sys.executable, "-m", "companion.cli"]
+ENCLOSE = [sys.executable, "-m", "enclose"]
 
 GUIDED = {"arducopter": 4, "arduplane": 15, "px4": px4_custom_mode(6)}
 CRUISE = {"arducopter": 5, "arduplane": 12, "px4": px4_custom_mode(4, 3)}

@@ -8,8 +8,8 @@ from pathlib import Path
 
 import pytest
 
-from companion.cli import main
 from companion.config import ConfigError
+from enclose.cli import main
 from sim.grid import load_grid, run_cells
 from sim.sweep import load_sweep, run_sweep
 

@@ -8,10 +8,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from companion.cli import main
 from companion.identify import IdentifyError, fit_response, lateral_series, simulate_response
 from companion.logs import TlogWriter, scan_tlog
 from companion.mavlink.messages import mavlink2
+from enclose.cli import main
 
 ROOT = Path(__file__).resolve().parents[1]
 DATA = ROOT / "tests" / "data" / "sitl"

@@ -155,7 +155,7 @@ def test_enclose_run_prints_status_sends_heartbeats_and_exits_cleanly_on_sigterm
     server.listen(1)
     port = server.getsockname()[1]
     proc = subprocess.Popen(
-        [sys.executable, "-m", "companion.cli", "run", "--config", "configs/companion/fake-arducopter.toml",
+        [sys.executable, "-m", "enclose", "run", "--config", "configs/companion/fake-arducopter.toml",
          "--connect", f"tcp:127.0.0.1:{port}", "--log-dir", str(tmp_path / "record")],
         cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
         start_new_session=True)

@@ -12,7 +12,6 @@ from pathlib import Path
 import pytest
 
 from companion.app import load_companion_config
-from companion.cli import main
 from companion.config import ConfigError
 from companion.mavlink import units
 from companion.mavlink.mavsdk_backend import MavsdkLink, mavsdk_available, mavsdk_url
@@ -23,6 +22,7 @@ from companion.mavlink.profiles import (
     Px4Profile,
     Px4VelocityYawProfile,
 )
+from enclose.cli import main
 
 ROOT = Path(__file__).resolve().parents[1]
 PX4 = ROOT / "configs" / "companion" / "fake-px4.toml"

@@ -13,9 +13,9 @@ import pytest
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
-from companion.cli import main
 from companion.logs import TlogStats, read_tlog
 from companion.replay import REPRODUCED_REL_DIFF
+from enclose.cli import main
 
 GOLDEN = Path(__file__).resolve().parent / "data" / "golden"
 TLOG = GOLDEN / "companion.tlog"
@@ -315,7 +315,7 @@ def test_that_a_file_that_is_not_a_log_is_refused_before_any_config_is_needed(tm
 
     junk = tmp_path / "notes.tlog"
     junk.write_bytes(b"not a log\n" * 300)
-    out = subprocess.run([sys.executable, "-m", "companion.cli", "replay", str(junk)],
+    out = subprocess.run([sys.executable, "-m", "enclose", "replay", str(junk)],
                          capture_output=True, text=True, timeout=60)
     assert out.returncode == 2 and "not a telemetry log" in out.stderr
     assert out.stderr.strip().count("\n") == 0

@@ -8,7 +8,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from companion.cli import main
 from companion.config import ConfigError, Table, parse_reference
 from companion.guidance.kinematics import PlanarState, relative_state
 from companion.guidance.reference import Reference, SinusoidTerm, SumOfSinusoids
@@ -20,6 +19,7 @@ from companion.guidance.shapes import (
     spline_through,
     superellipse,
 )
+from enclose.cli import main
 
 ROOT = Path(__file__).resolve().parents[1]
 KIDNEY = [(110.0, 0.0), (70.0, 75.0), (-20.0, 95.0), (-60.0, 40.0), (-95.0, -35.0), (-10.0, -80.0),

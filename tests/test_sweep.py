@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 
-from companion.cli import main
+from enclose.cli import main
 from sim.sweep import SUMMARY_KEYS, draw_cases, load_sweep
 
 ROOT = Path(__file__).resolve().parents[1]

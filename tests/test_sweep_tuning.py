@@ -8,8 +8,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from companion.cli import main
 from companion.guidance.registry import make_law
+from enclose.cli import main
 from sim.batch import simulate_batch
 from sim.engagement import simulate
 from sim.sweep import draw_cases, load_sweep

@@ -27,7 +27,7 @@ from sim.target_emitter import AutopilotClock, parse_origin  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 SCENARIO = ROOT / "configs/scenarios/arducopter-maneuvering.toml"
-ENCLOSE = [sys.executable, "-m", "companion.cli"]
+ENCLOSE = [sys.executable, "-m", "enclose"]
 
 
 

@@ -341,7 +341,7 @@ def test_after_the_vehicle_clock_goes_back_guidance_and_named_values_recover(cop
 
 
 def test_enclose_run_refuses_a_key_file_others_can_read_in_one_line(tmp_path, capsys):
-    from companion.cli import main
+    from enclose.cli import main
     from sim.link_faults import config_with_link_keys
     from sim.loopback import ROOT
 

@@ -19,8 +19,6 @@ import pytest
 from scipy.linalg import expm
 
 from companion.app import load_companion_config
-from companion.cli import main
-from companion.commands.tune import parse_printed
 from companion.guidance.riccati import solve_closed_form
 from companion.guidance.tuning import (
     DesignGoals,
@@ -30,6 +28,8 @@ from companion.guidance.tuning import (
     range_loop_poles,
     sta_limit_cycle,
 )
+from enclose.cli import main
+from enclose.commands.tune import parse_printed
 
 ROOT = Path(__file__).resolve().parents[1]
 

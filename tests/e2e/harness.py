@@ -26,7 +26,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 from sim.loopback import free_port, wait_tcp_listening
 
 ROOT = Path(__file__).resolve().parents[2]
-ENCLOSE = [sys.executable, "-m", "companion.cli"]
+ENCLOSE = [sys.executable, "-m", "enclose"]
 SCENARIOS = ROOT / "configs" / "scenarios"
 COMPANION_CONFIGS = ROOT / "configs" / "companion"
 
@@ -289,7 +289,7 @@ def replay_record(folder: Path) -> dict | None:
     import contextlib
     import io
 
-    from companion.cli import main
+    from enclose.cli import main
 
     tlog = folder / "companion.tlog"
     if not tlog.exists():

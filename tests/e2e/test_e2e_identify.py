@@ -43,7 +43,7 @@ def _identify(profile: str, tmp_path: Path) -> tuple[dict, object]:
                       companion_config=ROOT / "tests" / "data" / "sitl" / profile / "config.toml",
                       truth_dir=tmp_path / "fake")
     log = tmp_path / "fake" / f"fake-{profile}.tlog"
-    out = subprocess.run([sys.executable, "-m", "companion.cli", "identify", str(log), "--json"],
+    out = subprocess.run([sys.executable, "-m", "enclose", "identify", str(log), "--json"],
                          capture_output=True, text=True, timeout=120, cwd=ROOT)
     assert out.returncode == 0, out.stderr
     return json.loads(out.stdout), load_scenario(scenario).vehicle_params

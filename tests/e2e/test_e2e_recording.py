@@ -18,8 +18,8 @@ from pathlib import Path
 import pytest
 from harness import COMPANION_CONFIGS, ENCLOSE, SCENARIOS, Processes, _wait_for_port
 
-from companion.cli import main
 from companion.logs import TlogStats, read_tlog
+from enclose.cli import main
 from sim.loopback import free_port
 
 pytestmark = pytest.mark.e2e

@@ -36,7 +36,7 @@ def register(sub) -> None:
 
 
 def _vehicle_sysid(args) -> int:
-    from companion.commands import UserError
+    from enclose.commands import UserError
 
     if args.vehicle_sysid is not None:
         if not 1 <= args.vehicle_sysid <= 255:
@@ -71,9 +71,9 @@ def format_fit(fit: dict, log: str) -> str:
 def run(args) -> int:
     import numpy as np
 
-    from companion.commands import UserError
     from companion.identify import IdentifyError, fit_response, lateral_series
     from companion.logs import LogFormatError, scan_tlog
+    from enclose.commands import UserError
 
     for name, value in (("--skip", args.skip), ("--max-delay", args.max_delay)):
         if not (math.isfinite(value) and value >= 0.0):

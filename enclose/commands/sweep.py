@@ -187,7 +187,7 @@ def _plots(out: Path, runs) -> list[Path]:
 
 
 def _check_args(args) -> None:
-    from companion.commands import UserError
+    from enclose.commands import UserError
 
     if args.n < 1:
         raise UserError(f"--n must be at least 1, got {args.n}")
@@ -209,7 +209,7 @@ def sweep_runner(args, label: str):
 
     One sweep runs as :func:`sim.sweep.run_sweep` runs it; several (a grid's cells) are flown together.
     """
-    from companion.commands import UserError
+    from enclose.commands import UserError
     from sim.grid import run_cells
     from sim.sweep import run_sweep
 
@@ -232,7 +232,7 @@ def sweep_runner(args, label: str):
 
 
 def run(args) -> int:
-    from companion.commands import output_folder
+    from enclose.commands import output_folder
     from sim.grid import load_grid
     from sim.sweep import load_sweep, summarise
 
@@ -243,7 +243,7 @@ def run(args) -> int:
     if args.out:
         output_folder(args.out, "--out")
     if grid is not None:
-        from companion.commands.sweep_grid import run_grid_command
+        from enclose.commands.sweep_grid import run_grid_command
 
         with sweep_runner(args, f"grid {grid.name}") as runner:
             return run_grid_command(args, grid, laws, runner)

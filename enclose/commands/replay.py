@@ -40,7 +40,7 @@ def register(sub) -> None:
 
 def _config(args):
     from companion.app import load_companion_config
-    from companion.commands import UserError
+    from enclose.commands import UserError
 
     log = Path(args.log)
     beside = log.parent / "config.toml"
@@ -78,8 +78,8 @@ def _config(args):
 
 
 def format_summary(summary: dict, config_path: Path) -> str:
-    from companion.commands.sim import format_metrics_table
     from companion.metrics import Metrics
+    from enclose.commands.sim import format_metrics_table
 
     s = summary
     lines = [f"replay of {s['log']} ({s['format']}) with {config_path}"]
@@ -113,10 +113,10 @@ def format_summary(summary: dict, config_path: Path) -> str:
 
 
 def run(args) -> int:
-    from companion.commands import UserError, output_file, output_folder
     from companion.logs import LogFormatError
     from companion.progress import ProgressBar
     from companion.replay import check_log, replay
+    from enclose.commands import UserError, output_file, output_folder
 
     try:
         check_log(args.log)

@@ -1,4 +1,4 @@
-"""Subcommands of ``enclose``; see :mod:`companion.cli`."""
+"""Subcommands of ``enclose``; see :mod:`enclose.cli`."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""The ``enclose`` command line. Each subcommand lives in :mod:`companion.commands`.
+"""The ``enclose`` command line. Each subcommand lives in :mod:`enclose.commands`.
 
 A subcommand module exposes ``register(subparsers)``, which adds its parser and
 sets ``func`` to a callable taking the parsed arguments and returning an exit
@@ -13,22 +13,22 @@ import importlib
 import sys
 
 from companion import __version__
-from companion.commands import UserError
 from companion.config import ConfigError
+from enclose.commands import UserError
 
 __all__ = ["main", "SUBCOMMANDS", "UserError"]
 
 SUBCOMMANDS = (
-    "companion.commands.sim",
-    "companion.commands.bench",
-    "companion.commands.fake_autopilot",
-    "companion.commands.target",
-    "companion.commands.run",
-    "companion.commands.demo",
-    "companion.commands.sweep",
-    "companion.commands.replay",
-    "companion.commands.identify",
-    "companion.commands.tune",
+    "enclose.commands.sim",
+    "enclose.commands.bench",
+    "enclose.commands.fake_autopilot",
+    "enclose.commands.target",
+    "enclose.commands.run",
+    "enclose.commands.demo",
+    "enclose.commands.sweep",
+    "enclose.commands.replay",
+    "enclose.commands.identify",
+    "enclose.commands.tune",
 )
 
 

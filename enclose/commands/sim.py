@@ -49,7 +49,7 @@ def metrics_with_wall_time(metrics: Metrics, wall_time_s: float) -> dict[str, fl
 
 
 def run(args) -> int:
-    from companion.commands import UserError, output_file, output_folder
+    from enclose.commands import UserError, output_file, output_folder
     from sim.engagement import simulate
 
     if args.plot:

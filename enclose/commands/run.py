@@ -54,9 +54,9 @@ def register(sub) -> None:
 
 def run(args) -> int:
     from companion.app import load_companion_config
-    from companion.commands import UserError, output_file, output_folder
     from companion.mavlink.link import LinkError, LinkSet, MavLink
     from companion.mavlink.trust import read_signing_key
+    from enclose.commands import UserError, output_file, output_folder
 
     config = load_companion_config(args.config)
     link_cfg = config.link
@@ -139,9 +139,9 @@ def run(args) -> int:
 
 def _run(args, config, links, stop) -> int:
     from companion.app import Companion, run_loop
-    from companion.commands import UserError, output_folder
     from companion.mavlink.messages import heartbeat_message
     from companion.recording import RecordClock, Recorder, RecordingSource, engagement_folder
+    from enclose.commands import UserError, output_folder
 
     link_cfg, engage = config.link, config.engage
     target = links.target

@@ -90,7 +90,7 @@ def register(sub) -> None:
 
 
 def run(args) -> int:
-    from companion.commands import UserError, output_file, output_folder
+    from enclose.commands import UserError, output_file, output_folder
     from sim.fake_autopilot import FakeAutopilot, install_signal_handlers, write_report
     from sim.pacing import DEFAULT_TIMEOUT_S
     from sim.scenario import load_scenario

@@ -59,7 +59,7 @@ def register(sub) -> None:
 
 def entry_options(items: list[str]) -> dict[str, Any]:
     """``--entry KEY=VALUE`` options as LawParams fields (numbers where they parse, else text)."""
-    from companion.commands import UserError
+    from enclose.commands import UserError
 
     names = {f.name for f in dataclasses.fields(LawParams) if f.name.startswith("entry_")}
     out: dict[str, Any] = {}
@@ -88,7 +88,7 @@ def _from_toml(path: str) -> dict[str, Any]:
 
 
 def _from_identified(path: str) -> dict[str, Any]:
-    from companion.commands import UserError
+    from enclose.commands import UserError
 
     try:
         data = json.loads(Path(path).read_text())
@@ -108,7 +108,7 @@ def _from_identified(path: str) -> dict[str, Any]:
 
 def inputs(args) -> tuple[VehicleSensing, DesignGoals]:
     """The description and goals from the TOML table, the identified file and the options, in that order."""
-    from companion.commands import UserError
+    from enclose.commands import UserError
 
     values: dict[str, Any] = {}
     if args.config:
@@ -188,7 +188,7 @@ def format_design(d: Design, vehicle: VehicleSensing, goals: DesignGoals, cmd: s
 def run(args) -> int:
     import sys
 
-    from companion.commands import UserError
+    from enclose.commands import UserError
 
     vehicle, goals = inputs(args)
     entry = entry_options(getattr(args, "entry", None) or [])

@@ -48,8 +48,8 @@ def register(sub) -> None:
 
 
 def run(args) -> int:
-    from companion.commands import UserError, output_folder
-    from companion.commands.sim import format_metrics_table
+    from enclose.commands import UserError, output_folder
+    from enclose.commands.sim import format_metrics_table
     from sim.scenario import load_scenario
 
     if not args.speedup > 0:
@@ -64,7 +64,7 @@ def run(args) -> int:
     out = output_folder(args.out or f"enclose-demo-{args.profile}", "--out")
     duration = args.duration or scenario.run.duration_s
     vehicle_port, target_port = free_port(), free_port()
-    enclose = [sys.executable, "-m", "companion.cli"]
+    enclose = [sys.executable, "-m", "enclose"]
     o = scenario.origin
     commands = {
         "fake-autopilot": enclose + [

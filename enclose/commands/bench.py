@@ -71,7 +71,7 @@ def time_backend(params, period, inputs):
 
 
 def run(args) -> int:
-    from companion.commands import UserError
+    from enclose.commands import UserError
 
     if args.steps < 10_000:
         raise UserError(f"--steps must be at least 10000, got {args.steps}")
