@@ -18,7 +18,7 @@ Usage: ``python benchmarks/bench_latency.py [--seconds 20] [--rate 50]``
 ``--backends pymavlink,mavsdk`` measures the two PX4 autopilot edges side by side in one run instead:
 the script plays a minimal PX4 (HEARTBEAT in OFFBOARD, autopilot 12, quadrotor) on one TCP port and the
 target on a second one, as the mavsdk backend needs (and the pymavlink one is given the same), and runs
-``enclose run --config configs/companion/fake-px4.toml --backend B`` against it, one backend after the
+``enclose run configs/companion/fake-px4.toml --backend B`` against it, one backend after the
 other. The round trip is then from writing a position to reading the first copy of its setpoint, found by
 its velocity in the companion's record (MAVSDK stamps its setpoints with its own clock, not the
 position's ``time_boot_ms``); with the mavsdk backend the
@@ -92,9 +92,9 @@ def main() -> int:
     config = config.replace("position_rate_hz = 20.0", f"position_rate_hz = {args.rate:g}")
     (tmp / "bench.toml").write_text(config)
     companion = subprocess.Popen(
-        [sys.executable, "-m", "enclose", "run", "--config", str(tmp / "bench.toml"),
+        [sys.executable, "-m", "enclose", "run", str(tmp / "bench.toml"),
          "--connect", f"tcp:127.0.0.1:{port}", "--quiet", "--latency", str(latency_file),
-         "--log-dir", str(tmp / "record")],
+         "--out", str(tmp / "record")],
         cwd=ROOT, stdout=subprocess.DEVNULL, stderr=open(tmp / "companion.err", "w"), start_new_session=True)
     try:
         server.settimeout(15.0)

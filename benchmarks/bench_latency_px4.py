@@ -62,10 +62,10 @@ def measure(backend: str, seconds: float, rate_hz: float) -> dict:
     config = config.replace("position_rate_hz = 20.0", f"position_rate_hz = {rate_hz:g}")
     (tmp / "bench.toml").write_text(config)
     companion = subprocess.Popen(
-        [sys.executable, "-m", "enclose", "run", "--config", str(tmp / "bench.toml"),
+        [sys.executable, "-m", "enclose", "run", str(tmp / "bench.toml"),
          "--backend", backend, "--connect", f"udpin:127.0.0.1:{vehicle_port}",
          "--target-connect", f"tcp:127.0.0.1:{target_port}", "--quiet", "--latency", str(latency_file),
-         "--log-dir", str(tmp / "record")],
+         "--out", str(tmp / "record")],
         cwd=ROOT, stdout=subprocess.DEVNULL, stderr=open(tmp / "companion.err", "w"), start_new_session=True)
     conns: list[socket.socket] = []
     try:

@@ -5,7 +5,7 @@ simulated time at 5x, in lockstep so that a busy host does not change the loop f
 the vehicle link on the first and the internal target read from the second (the mavsdk backend takes the
 target from its own link; the pymavlink one is given the same, with ``[target] link = "target"`` so that
 it ignores the copy the fake also sends on the vehicle link, which MAVSDK does not pass on), and
-``enclose run --config configs/companion/fake-px4.toml --backend B --engage`` against it. Printed per run:
+``enclose run configs/companion/fake-px4.toml --backend B --engage`` against it. Printed per run:
 the fake's report (settle time, RMS |rho| after 20 s, max |rho|) and whether ``enclose replay`` of the
 companion's record reproduces its setpoints; then the median and range per backend.
 
@@ -54,17 +54,17 @@ def one_run(backend: str, out: Path) -> dict:
     try:
         fake = subprocess.Popen(enclose + [
             "fake-autopilot", "--profile", "px4", "--listen", f"tcpin:127.0.0.1:{vehicle_port}",
-            "--listen", f"tcpin:127.0.0.1:{target_port}", "--scenario", str(SCENARIO),
-            "--speedup", f"{SPEEDUP:g}", "--lockstep", "--report", str(out / "report.json")],
+            "--listen", f"tcpin:127.0.0.1:{target_port}", str(SCENARIO),
+            "--speedup", f"{SPEEDUP:g}", "--lockstep", "--out", str(out), "--no-record"],
             cwd=ROOT, env=env, stdout=subprocess.DEVNULL, stderr=files[0], start_new_session=True)
         procs.append(fake)
         if not (wait_tcp_listening(vehicle_port, 10.0) and wait_tcp_listening(target_port, 10.0)):
             raise RuntimeError(f"the fake autopilot did not start; see {out / 'fake.err'}")
         companion = subprocess.Popen(enclose + [
-            "run", "--config", str(config), "--backend", backend,
+            "run", str(config), "--backend", backend,
             "--connect", f"tcp:127.0.0.1:{vehicle_port}", "--target-connect", f"tcp:127.0.0.1:{target_port}",
             "--engage", "--quiet",
-            "--log-dir", str(out / "record")],
+            "--out", str(out / "record")],
             cwd=ROOT, env=env, stdout=subprocess.DEVNULL, stderr=files[1], start_new_session=True)
         procs.append(companion)
         deadline = time.monotonic() + 300.0

@@ -1210,7 +1210,7 @@ class FakeAutopilot:
         if not speedup > 0 or not math.isfinite(speedup):
             raise ConfigError(f"--speedup must be a positive number, got {speedup}")
         if duration_s is not None and not duration_s > 0:
-            raise ConfigError(f"--duration must be positive, got {duration_s}")
+            raise ConfigError(f"--sim-seconds must be positive, got {duration_s}")
         if target not in ("internal", "external", "none"):
             raise ConfigError(f"--target must be internal, external or none; got {target!r}")
         if target_as not in ("global_position_int", "follow_target", "adsb"):
@@ -1288,7 +1288,7 @@ class FakeAutopilot:
             except OSError as exc:
                 self.close()
                 raise ConfigError(
-                    f"--log-dir {log_dir}: cannot write the recording: {exc.strerror or exc}"
+                    f"--out {log_dir}: cannot write the recording: {exc.strerror or exc}"
                 ) from None
 
     # ----- recording -----

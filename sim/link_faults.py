@@ -381,8 +381,8 @@ def run_probe(out_dir, *, faults: Faults = Faults(), hostile: tuple[dict, ...] =
     try:
         for attempt in range(3):
             companion = start("companion", enclose + [
-                "run", "--config", config, "--connect", f"udpin:127.0.0.1:{companion_port}", "--quiet",
-                "--log-dir", str(out / "record"), "--csv", str(out / "guidance.csv"),
+                "run", config, "--connect", f"udpin:127.0.0.1:{companion_port}", "--quiet",
+                "--out", str(out / "record"), "--csv", str(out / "guidance.csv"),
                 "--log", str(out / "events.log")])
             deadline = time.monotonic() + 20.0
             while time.monotonic() < deadline and not (out / "events.log").exists() \
@@ -393,11 +393,12 @@ def run_probe(out_dir, *, faults: Faults = Faults(), hostile: tuple[dict, ...] =
                 break
             procs.remove(companion)
             companion_port = pick_port()
-        fake_args = ["fake-autopilot", "--profile", "arducopter",
+        # The fake writes its report as report.json in --out.
+        fake_args = ["fake-autopilot", str(scenario), "--profile", "arducopter",
                      "--listen", f"udpout:127.0.0.1:{proxy.port}",
-                     "--scenario", str(scenario), "--speedup", f"{speedup:g}", "--report", str(report)]
+                     "--speedup", f"{speedup:g}", "--out", str(out), "--no-record"]
         if duration_s is not None:
-            fake_args += ["--duration", f"{duration_s:g}"]
+            fake_args += ["--sim-seconds", f"{duration_s:g}"]
         if fake_key is not None:
             fake_args += ["--signing-key", fake_key]
         if lockstep:

@@ -90,10 +90,10 @@ def record_engagement(record_dir: Path, duration_s: float, speedup: float, *,
         companion_config = companion_config or ROOT / "configs" / "companion" / f"fake-{profile}.toml"
         extra = []
         if truth_dir is not None:
-            extra = ["--log-dir", str(truth_dir), "--report", str(Path(truth_dir) / "report.json")]
+            extra = ["--out", str(truth_dir)]
         fake = subprocess.Popen(enclose + [
-            "fake-autopilot", "--profile", profile, "--listen", f"tcpin:127.0.0.1:{port}",
-            "--scenario", str(scenario), "--speedup", f"{speedup:g}", "--duration", f"{duration_s:g}",
+            "fake-autopilot", str(scenario), "--profile", profile, "--listen", f"tcpin:127.0.0.1:{port}",
+            "--speedup", f"{speedup:g}", "--sim-seconds", f"{duration_s:g}",
             *extra, *(["--lockstep"] if lockstep else [])],
             cwd=ROOT, env=env, stdout=subprocess.DEVNULL, stderr=stderr("fake"), start_new_session=True)
         procs.append(fake)
@@ -101,8 +101,8 @@ def record_engagement(record_dir: Path, duration_s: float, speedup: float, *,
             where = f"; see {log_dir / 'fake.err'}" if log_dir is not None else ""
             raise RuntimeError(f"the fake autopilot did not start{where}")
         companion = subprocess.Popen(enclose + [
-            "run", "--config", str(companion_config),
-            "--connect", f"tcp:127.0.0.1:{port}", "--engage", "--quiet", "--log-dir", str(record_dir)],
+            "run", str(companion_config),
+            "--connect", f"tcp:127.0.0.1:{port}", "--engage", "--quiet", "--out", str(record_dir)],
             cwd=ROOT, env=env, stdout=subprocess.DEVNULL, stderr=stderr("companion"), start_new_session=True)
         procs.append(companion)
         fake.wait(duration_s / speedup + 60.0)

@@ -94,7 +94,7 @@ class EmitterParams:
         if not (self.speedup > 0 and math.isfinite(self.speedup)):
             raise ConfigError(f"--speedup must be positive, got {self.speedup}")
         if self.duration_s is not None and not self.duration_s > 0:
-            raise ConfigError(f"--duration must be positive, got {self.duration_s}")
+            raise ConfigError(f"--sim-seconds must be positive, got {self.duration_s}")
         if not math.isfinite(self.clock_offset_s):
             raise ConfigError(f"--clock-offset must be a number of seconds, got {self.clock_offset_s}")
 

@@ -13,7 +13,7 @@ def test_the_demo_prints_metrics_and_writes_figures_and_logs(tmp_path):
     out = tmp_path / "demo"
     proc = subprocess.run(
         [sys.executable, "-m", "enclose", "demo", "--profile", "arducopter", "--speedup", "20",
-         "--duration", "30", "--out", str(out)], cwd=ROOT, capture_output=True, text=True, timeout=90)
+         "--sim-seconds", "30", "--out", str(out)], cwd=ROOT, capture_output=True, text=True, timeout=90)
     assert proc.returncode == 0, proc.stderr
     assert "settle_time_s" in proc.stdout and "rho_rms_m" in proc.stdout
     for name in ("report.json", "companion.csv", "companion.log", "arducopter_trajectory.png",

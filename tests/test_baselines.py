@@ -161,7 +161,7 @@ def test_enclose_sim_flies_a_baseline(capsys):
 
     from enclose.cli import main
 
-    assert main(["sim", str(CASES / "case4.toml"), "--law", "fblin-pd", "--duration", "20", "--json"]) == 0
+    assert main(["sim", str(CASES / "case4.toml"), "--law", "fblin-pd", "--sim-seconds", "20", "--json"]) == 0
     metrics = json.loads(capsys.readouterr().out)
     assert metrics["final_aP_mps2"] == pytest.approx(-V_P**2 / R_D, rel=1e-6)
     assert main(["sim", str(CASES / "case4.toml"), "--law", "bang-bang"]) == 2

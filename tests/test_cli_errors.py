@@ -71,19 +71,19 @@ def _one_line(stderr: str, code: int, *names: str) -> str:
 # ----------------------------------------------------------------------------------------------------
 
 TABLE = [
-    (["run", "--config", "{latin1}"], ["{latin1}", "UTF-8"]),
-    (["run", "--config", "{folder}"], ["{folder}", "folder"]),
-    (["run", "--config", str(COPTER), "--no-record", "--connect", "udpout:no-such-host.invalid:24000"],
+    (["run", "{latin1}"], ["{latin1}", "UTF-8"]),
+    (["run", "{folder}"], ["{folder}", "folder"]),
+    (["run", str(COPTER), "--no-record", "--connect", "udpout:no-such-host.invalid:24000"],
      ["no-such-host.invalid", "resolve"]),
-    (["run", "--config", str(COPTER), "--no-record", "--connect", "/dev/null"], ["/dev/null", "serial"]),
-    (["run", "--config", str(COPTER), "--no-record", "--connect", "udpin:127.0.0.1:9", "--latency",
+    (["run", str(COPTER), "--no-record", "--connect", "/dev/null"], ["/dev/null", "serial"]),
+    (["run", str(COPTER), "--no-record", "--connect", "udpin:127.0.0.1:9", "--latency",
       "{folder}"], ["--latency", "folder"]),
-    (["replay", str(GOLDEN), "--plot", "{plain}"], ["--plot", "not a folder"]),
-    (["run", "--config", "{missing}"], ["{missing}", "no such"]),
-    (["run", "--config", "{bad_toml}"], ["{bad_toml}", "TOML"]),
-    (["run", "--config", "{rd_tiny}"], ["constant_m", ">= 1", "<= 100000 m"]),
-    (["run", "--config", "{rd_huge}"], ["constant_m", ">= 1", "<= 100000 m"]),
-    (["run", "--config", "{escape}"], ["folder", "../../../x"]),
+    (["replay", str(GOLDEN), "--out", "{plain}"], ["--out", "not a folder"]),
+    (["run", "{missing}"], ["{missing}", "no such"]),
+    (["run", "{bad_toml}"], ["{bad_toml}", "TOML"]),
+    (["run", "{rd_tiny}"], ["constant_m", ">= 1", "<= 100000 m"]),
+    (["run", "{rd_huge}"], ["constant_m", ">= 1", "<= 100000 m"]),
+    (["run", "{escape}"], ["folder", "../../../x"]),
 ]
 
 
@@ -103,78 +103,75 @@ def test_each_mistake_of_the_table_is_one_line_and_exit_2(files, tmp_path, argv,
 
 CASES = [
     # run
-    (["run", "--config", "{rate0}"], ["position_rate_hz", "> 0", "<= 100 Hz"]),
-    (["run", "--config", "{rate_high}"], ["position_rate_hz", "<= 100 Hz"]),
-    (["run", "--config", "{speed}"], ["speed_m_s", "<= 200 m/s"]),
-    (["run", "--config", "{rd_term}"], ["r_d falls to", "1 m to 100000 m"]),
-    (["run", "--config", "{absolute}"], ["folder", "/tmp/x"]),
-    (["run", "--config", str(COPTER), "--log-dir", "{plain}"], ["--log-dir", "not a folder"]),
-    (["run", "--config", str(COPTER), "--no-record", "--csv", "{folder}"], ["--csv", "folder"]),
-    (["run", "--config", str(COPTER), "--no-record", "--log", "{plain}/events.log"],
-     ["--log", "not a folder"]),
-    (["run", "--config", str(COPTER), "--duration", "-1"], ["--duration"]),
-    (["run", "--config", str(COPTER), "--duration", "nan"], ["--duration"]),
-    (["run", "--config", str(COPTER), "--connect", "bogus"], ["bogus"]),
-    (["run", "--config", str(COPTER), "--connect", "tcp:127.0.0.1:99999"], ["port 99999"]),
-    (["run", "--config", str(COPTER), "--no-record", "--connect", "tcp:no-such-host.invalid:5760"],
+    (["run", "{rate0}"], ["position_rate_hz", "> 0", "<= 100 Hz"]),
+    (["run", "{rate_high}"], ["position_rate_hz", "<= 100 Hz"]),
+    (["run", "{speed}"], ["speed_m_s", "<= 200 m/s"]),
+    (["run", "{rd_term}"], ["r_d falls to", "1 m to 100000 m"]),
+    (["run", "{absolute}"], ["folder", "/tmp/x"]),
+    (["run", str(COPTER), "--out", "{plain}"], ["--out", "not a folder"]),
+    (["run", str(COPTER), "--no-record", "--csv", "{folder}"], ["--csv", "folder"]),
+    (["run", str(COPTER), "--no-record", "--log", "{plain}/events.log"], ["--log", "not a folder"]),
+    (["run", str(COPTER), "--wall-seconds", "-1"], ["--wall-seconds"]),
+    (["run", str(COPTER), "--wall-seconds", "nan"], ["--wall-seconds"]),
+    (["run", str(COPTER), "--connect", "bogus"], ["bogus"]),
+    (["run", str(COPTER), "--connect", "tcp:127.0.0.1:99999"], ["port 99999"]),
+    (["run", str(COPTER), "--no-record", "--connect", "tcp:no-such-host.invalid:5760"],
      ["no-such-host.invalid"]),
-    (["run", "--config", str(COPTER), "--no-record", "--connect", "{folder}/tty"], ["{folder}/tty"]),
-    (["run"], ["--config"]),
-    (["run", "--config", str(COPTER), "--duration", "soon"], ["--duration", "soon"]),
+    (["run", str(COPTER), "--no-record", "--connect", "{folder}/tty"], ["{folder}/tty"]),
+    (["run"], ["CONFIG"]),
+    (["run", str(COPTER), "--wall-seconds", "soon"], ["--wall-seconds", "soon"]),
     # replay
     (["replay", "{missing}"], ["{missing}", "no such"]),
     (["replay", "{folder}"], ["{folder}", "folder"]),
     (["replay", "{plain}"], ["{plain}", "not a telemetry log"]),
-    (["replay", str(GOLDEN), "--config", "{missing}"], ["--config", "no such"]),
-    (["replay", str(GOLDEN), "--config", "{folder}"], ["{folder}", "folder"]),
-    (["replay", str(GOLDEN), "--config", "{latin1}"], ["UTF-8"]),
-    (["replay", str(GOLDEN), "--config", "{rd_huge}"], ["constant_m"]),
+    (["replay", str(GOLDEN), "{missing}"], ["{missing}", "no such"]),
+    (["replay", str(GOLDEN), "{folder}"], ["{folder}", "folder"]),
+    (["replay", str(GOLDEN), "{latin1}"], ["UTF-8"]),
+    (["replay", str(GOLDEN), "{rd_huge}"], ["constant_m"]),
     (["replay", str(GOLDEN), "--csv", "{folder}"], ["--csv", "folder"]),
-    (["replay", str(GOLDEN), "--plot", "{plain}/figures"], ["--plot", "not a folder"]),
+    (["replay", str(GOLDEN), "--out", "{plain}/figures"], ["--out", "not a folder"]),
     (["replay", str(GOLDEN), "--vehicle-sysid", "0"], ["--vehicle-sysid", "1..255"]),
     (["replay", str(GOLDEN), "--engaged", "sometimes"], ["--engaged", "sometimes"]),
     # sim
     (["sim", "{missing}"], ["{missing}", "no such"]),
     (["sim", "{folder}"], ["{folder}", "folder"]),
     (["sim", "{latin1}"], ["UTF-8"]),
-    (["sim", str(CASE), "--plot", "{plain}"], ["--plot", "not a folder"]),
+    (["sim", str(CASE), "--out", "{plain}"], ["--out", "not a folder"]),
     (["sim", str(CASE), "--csv", "{folder}"], ["--csv", "folder"]),
     (["sim", str(CASE), "--dt", "0"], ["--dt"]),
-    (["sim", str(CASE), "--duration", "-5"], ["--duration"]),
+    (["sim", str(CASE), "--sim-seconds", "-5"], ["--sim-seconds"]),
     (["sim", str(CASE), "--law", "nope"], ["--law", "nope"]),
     # bench
     (["bench", "--steps", "5"], ["--steps"]),
-    (["bench", "--case", "{missing}"], ["{missing}"]),
+    (["bench", "{missing}"], ["{missing}"]),
     # fake-autopilot
-    (["fake-autopilot", "--profile", "arducopter", "--listen", "tcpin:127.0.0.1:9", "--scenario",
-      "{missing}"], ["{missing}"]),
-    (["fake-autopilot", "--profile", "arducopter", "--listen", "bogus", "--scenario", str(SCENARIO)],
-     ["--listen", "bogus"]),
-    (["fake-autopilot", "--profile", "arducopter", "--listen", "tcpin:127.0.0.1:9", "--scenario",
-      str(SCENARIO), "--speedup", "0"], ["--speedup"]),
-    (["fake-autopilot", "--profile", "arducopter", "--listen", "tcpin:127.0.0.1:9", "--scenario",
-      str(SCENARIO), "--report", "{folder}"], ["--report", "folder"]),
-    (["fake-autopilot", "--profile", "arducopter", "--listen", "tcpin:127.0.0.1:9", "--scenario",
-      str(SCENARIO), "--log-dir", "{plain}"], ["--log-dir", "not a folder"]),
-    (["fake-autopilot", "--profile", "arduplane", "--listen", "tcpin:127.0.0.1:9", "--scenario",
-      str(SCENARIO)], ["copter", "arduplane"]),
-    (["fake-autopilot", "--profile", "betaflight", "--listen", "tcpin:127.0.0.1:9", "--scenario",
-      str(SCENARIO)], ["--profile", "betaflight"]),
-    # target
-    (["target", "--scenario", "{missing}", "--connect", "udpout:127.0.0.1:9", "--origin=0,0,0"],
+    (["fake-autopilot", "{missing}", "--profile", "arducopter", "--listen", "tcpin:127.0.0.1:9"],
      ["{missing}"]),
-    (["target", "--scenario", str(SCENARIO), "--connect", "bogus", "--origin=0,0,0"], ["--connect", "bogus"]),
-    (["target", "--scenario", str(SCENARIO), "--connect", "udpout:no-such-host.invalid:9", "--origin=0,0,0"],
+    (["fake-autopilot", str(SCENARIO), "--profile", "arducopter", "--listen", "bogus"],
+     ["--listen", "bogus"]),
+    (["fake-autopilot", str(SCENARIO), "--profile", "arducopter", "--listen", "tcpin:127.0.0.1:9",
+      "--speedup", "0"], ["--speedup"]),
+    (["fake-autopilot", str(SCENARIO), "--profile", "arducopter", "--listen", "tcpin:127.0.0.1:9",
+      "--no-record"], ["--no-record", "--out"]),
+    (["fake-autopilot", str(SCENARIO), "--profile", "arducopter", "--listen", "tcpin:127.0.0.1:9",
+      "--out", "{plain}"], ["--out", "not a folder"]),
+    (["fake-autopilot", str(SCENARIO), "--profile", "arduplane", "--listen", "tcpin:127.0.0.1:9"],
+     ["copter", "arduplane"]),
+    (["fake-autopilot", str(SCENARIO), "--profile", "betaflight", "--listen", "tcpin:127.0.0.1:9"],
+     ["--profile", "betaflight"]),
+    # target
+    (["target", "{missing}", "--connect", "udpout:127.0.0.1:9", "--origin=0,0,0"], ["{missing}"]),
+    (["target", str(SCENARIO), "--connect", "bogus", "--origin=0,0,0"], ["--connect", "bogus"]),
+    (["target", str(SCENARIO), "--connect", "udpout:no-such-host.invalid:9", "--origin=0,0,0"],
      ["--connect", "no-such-host.invalid"]),
-    (["target", "--scenario", str(SCENARIO), "--connect", "udpout:127.0.0.1:9", "--origin=abc"],
-     ["--origin"]),
-    (["target", "--scenario", str(SCENARIO), "--connect", "udpout:127.0.0.1:9", "--origin=0,0,0", "--sysid",
+    (["target", str(SCENARIO), "--connect", "udpout:127.0.0.1:9", "--origin=abc"], ["--origin"]),
+    (["target", str(SCENARIO), "--connect", "udpout:127.0.0.1:9", "--origin=0,0,0", "--sysid",
       "300"], ["--sysid"]),
-    (["target", "--scenario", str(SCENARIO), "--connect", "udpout:127.0.0.1:9", "--origin=0,0,0", "--rate",
+    (["target", str(SCENARIO), "--connect", "udpout:127.0.0.1:9", "--origin=0,0,0", "--rate",
       "0"], ["--rate"]),
     # demo, sweep
     (["demo", "--speedup", "0"], ["--speedup"]),
-    (["demo", "--duration", "-3"], ["--duration"]),
+    (["demo", "--sim-seconds", "-3"], ["--sim-seconds"]),
     (["demo", "--out", "{plain}"], ["--out", "not a folder"]),
     (["sweep", "{missing}"], ["{missing}"]),
     (["sweep", "{folder}"], ["{folder}", "folder"]),
@@ -182,6 +179,35 @@ CASES = [
     (["sweep", "--out", "{plain}", "--n", "1"], ["--out", "not a folder"]),
     # no command at all
     (["fly"], ["fly"]),
+]
+
+# The spellings the one convention replaced (config positional, outputs in --out DIR, simulated and wall
+# seconds named apart): each is refused in one line that names what replaced it, before anything runs.
+REMOVED = [
+    (["run", "--config", str(COPTER)], ["--config", "removed", "enclose run CONFIG"]),
+    (["run", str(COPTER), "--log-dir", "{folder}"], ["--log-dir", "removed", "--out DIR"]),
+    (["run", str(COPTER), "--duration", "5"], ["--duration", "removed", "--wall-seconds S"]),
+    (["sim", str(CASE), "--plot", "{folder}"], ["--plot", "removed", "--out DIR"]),
+    (["sim", str(CASE), "--duration", "5"], ["--duration", "removed", "--sim-seconds S"]),
+    (["replay", str(GOLDEN), "--config", str(COPTER)], ["--config", "removed", "enclose replay LOG CONFIG"]),
+    (["replay", str(GOLDEN), "--plot", "{folder}"], ["--plot", "removed", "--out DIR"]),
+    (["identify", str(GOLDEN), "--config", str(COPTER)], ["--config", "removed", "LOG CONFIG"]),
+    (["tune", "--config", str(COPTER)], ["--config", "removed", "enclose tune CONFIG"]),
+    (["bench", "--case", str(CASE)], ["--case", "removed", "enclose bench CASE"]),
+    (["fake-autopilot", "--profile", "arducopter", "--listen", "tcpin:127.0.0.1:9", "--scenario",
+      str(SCENARIO)], ["--scenario", "removed", "enclose fake-autopilot SCENARIO"]),
+    (["fake-autopilot", str(SCENARIO), "--profile", "arducopter", "--listen", "tcpin:127.0.0.1:9",
+      "--report", "{folder}/r.json"], ["--report", "removed", "report.json in --out DIR"]),
+    (["fake-autopilot", str(SCENARIO), "--profile", "arducopter", "--listen", "tcpin:127.0.0.1:9",
+      "--log-dir", "{folder}"], ["--log-dir", "removed", "--out DIR"]),
+    (["fake-autopilot", str(SCENARIO), "--profile", "arducopter", "--listen", "tcpin:127.0.0.1:9",
+      "--duration", "5"], ["--duration", "removed", "--sim-seconds S"]),
+    (["target", "--scenario", str(SCENARIO), "--connect", "udpout:127.0.0.1:9", "--origin=0,0,0"],
+     ["--scenario", "removed", "enclose target SCENARIO"]),
+    (["target", str(SCENARIO), "--connect", "udpout:127.0.0.1:9", "--origin=0,0,0", "--duration=5"],
+     ["--duration", "removed", "--sim-seconds S"]),
+    (["demo", "--duration", "5"], ["--duration", "removed", "--sim-seconds S"]),
+    (["demo", "--config", str(COPTER)], ["--config", "removed", "enclose demo SCENARIO CONFIG"]),
 ]
 
 
@@ -207,3 +233,16 @@ def test_every_subcommand_refuses_a_bad_path_or_value_in_one_line(files, tmp_pat
     line = _one_line(captured.err, code, *[n.format(**fill) for n in names])
     assert line.startswith("enclose"), line
     assert not (tmp_path / "runs").exists()
+
+
+@pytest.mark.parametrize("argv, names", REMOVED, ids=[" ".join(a)[:70] for a, _ in REMOVED])
+def test_a_removed_spelling_is_refused_naming_its_replacement(files, tmp_path, monkeypatch, capsys,
+                                                              argv, names):
+    monkeypatch.chdir(tmp_path)
+    fill = {k: str(v) for k, v in files.items()}
+    before = sorted(p.name for p in tmp_path.rglob("*"))
+    with pytest.raises(SystemExit) as exc:
+        main([a.format(**fill) for a in argv])
+    line = _one_line(capsys.readouterr().err, exc.value.code, *names)
+    assert line.startswith(f"enclose {argv[0]}: error: "), line
+    assert sorted(p.name for p in tmp_path.rglob("*")) == before, "a refused command wrote something"

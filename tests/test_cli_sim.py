@@ -26,7 +26,7 @@ def enclose(*args, timeout=120):
 
 
 def test_that_sim_json_prints_exactly_the_documented_keys(case_path):
-    out = enclose("sim", str(case_path(4)), "--json", "--duration", "25")
+    out = enclose("sim", str(case_path(4)), "--json", "--sim-seconds", "25")
     assert out.returncode == 0, out.stderr
     metrics = json.loads(out.stdout)
     assert set(metrics) == METRIC_KEYS
@@ -36,8 +36,8 @@ def test_that_sim_json_prints_exactly_the_documented_keys(case_path):
 
 def test_that_sim_writes_the_series_and_three_figures(case_path, tmp_path):
     csv_path, plot_dir = tmp_path / "case3.csv", tmp_path / "figs"
-    out = enclose("sim", str(case_path(3)), "--duration", "2", "--dt", "0.002",
-                  "--csv", str(csv_path), "--plot", str(plot_dir))
+    out = enclose("sim", str(case_path(3)), "--sim-seconds", "2", "--dt", "0.002",
+                  "--csv", str(csv_path), "--out", str(plot_dir))
     assert out.returncode == 0, out.stderr
     assert "settle_time_s" in out.stdout and "dt 0.002 s" in out.stdout
     with csv_path.open() as fh:

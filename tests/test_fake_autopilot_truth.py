@@ -1,4 +1,4 @@
-"""Ground truth of the fake autopilot: the external target as published, and the recording (--log-dir).
+"""Ground truth of the fake autopilot: the external target as published, and the recording (--out).
 
 Networked tests use loopback ports found at run time, bound their time and stop every process or
 thread they start in ``finally``.
@@ -239,15 +239,15 @@ def test_external_truth_follows_an_emitter_with_an_offset_clock(tmp_path):
     client_port, target_port = free_port(), free_port()
     report = tmp_path / "report.json"
     fake = start(
-        ["fake-autopilot", "--profile", "arducopter", "--listen", f"tcpin:127.0.0.1:{client_port}",
-         "--listen", f"tcpin:127.0.0.1:{target_port}", "--scenario", str(COPTER), "--target", "external",
-         "--speedup", "10", "--duration", "40", "--no-wait", "--log-dir", str(tmp_path), "--report",
-         str(report), "-v"]
+        ["fake-autopilot", str(COPTER), "--profile", "arducopter",
+         "--listen", f"tcpin:127.0.0.1:{client_port}", "--listen", f"tcpin:127.0.0.1:{target_port}",
+         "--target", "external",
+         "--speedup", "10", "--sim-seconds", "40", "--no-wait", "--out", str(tmp_path), "-v"]
     )
     emitter = None
     try:
         emitter = start(
-            ["target", "--scenario", str(COPTER), "--connect", f"tcp:127.0.0.1:{target_port}", ORIGIN_ARG,
+            ["target", str(COPTER), "--connect", f"tcp:127.0.0.1:{target_port}", ORIGIN_ARG,
              "--speedup", "10", "--clock-offset", "-3"]
         )
         _, err = fake.communicate(timeout=30)
@@ -278,18 +278,18 @@ def test_external_truth_follows_an_emitter_with_an_offset_clock(tmp_path):
 
 
 # ------------------------------------------------------------------------------------------------
-# Recording: --log-dir
+# Recording: --out
 # ------------------------------------------------------------------------------------------------
 
 
 def test_log_dir_records_the_tlog_and_the_truth(tmp_path):
     port = free_port()
-    report = tmp_path / "report.json"
     logs = tmp_path / "logs"
+    report = logs / "report.json"
     wall0 = time.time()
     proc = start(
-        ["fake-autopilot", "--profile", "arducopter", "--listen", f"tcpin:127.0.0.1:{port}", "--scenario",
-         str(COPTER), "--speedup", "25", "--duration", "25", "--report", str(report), "--log-dir", str(logs)]
+        ["fake-autopilot", str(COPTER), "--profile", "arducopter", "--listen", f"tcpin:127.0.0.1:{port}",
+         "--speedup", "25", "--sim-seconds", "25", "--out", str(logs)]
     )
     try:
         c = Client(f"tcp:127.0.0.1:{port}", deadline_s=10.0)
@@ -303,7 +303,7 @@ def test_log_dir_records_the_tlog_and_the_truth(tmp_path):
         stop_group(proc, signal.SIGKILL)
     wall1 = time.time()
     tlog = logs / "fake-arducopter.tlog"
-    assert sorted(p.name for p in logs.iterdir()) == ["fake-arducopter.tlog", "truth.csv"]
+    assert sorted(p.name for p in logs.iterdir()) == ["fake-arducopter.tlog", "report.json", "truth.csv"]
 
     # the tlog: read_tlog and pymavlink's reader see the same messages
     stats = TlogStats()
@@ -351,8 +351,8 @@ def test_log_dir_survives_sigkill_and_closes_on_sigterm(tmp_path):
         logs = tmp_path / sig.name
         port = free_port()
         proc = start(
-            ["fake-autopilot", "--profile", "px4", "--listen", f"tcpin:127.0.0.1:{port}", "--scenario",
-             str(SCENARIOS["px4"]), "--speedup", "10", "--no-wait", "--log-dir", str(logs)]
+            ["fake-autopilot", str(SCENARIOS["px4"]), "--profile", "px4",
+             "--listen", f"tcpin:127.0.0.1:{port}", "--speedup", "10", "--no-wait", "--out", str(logs)]
         )
         try:
             c = Client(f"tcp:127.0.0.1:{port}", deadline_s=10.0)
@@ -382,23 +382,23 @@ def test_log_dir_that_cannot_be_written_is_a_one_line_error(tmp_path):
     proc = subprocess.run(
         ENCLOSE
         + ["fake-autopilot", "--profile", "arducopter", "--listen", f"tcpin:127.0.0.1:{free_port()}",
-           "--scenario", str(COPTER), "--log-dir", str(blocker / "logs")],
+           str(COPTER), "--out", str(blocker / "logs")],
         cwd=ROOT,
         capture_output=True,
         text=True,
         timeout=20,
     )
     assert proc.returncode == 2
-    assert "--log-dir" in proc.stderr and "Traceback" not in proc.stderr
+    assert "--out" in proc.stderr and "Traceback" not in proc.stderr
     assert len(proc.stderr.strip().splitlines()) == 1
-    with pytest.raises(ConfigError, match="--log-dir"):
+    with pytest.raises(ConfigError, match="--out"):
         FakeAutopilot(
             "arducopter", load_scenario(COPTER), [f"tcpin:127.0.0.1:{free_port()}"], log_dir=blocker
         )
 
 
 def test_recording_does_not_change_the_ground_truth(tmp_path):
-    """The same run with and without --log-dir: identical metrics, and truth.csv holds them."""
+    """The same run with and without a recording: identical metrics, and truth.csv holds them."""
 
     def run(log_dir) -> dict:
         ap = FakeAutopilot("arduplane", load_scenario(SCENARIOS["arduplane"]),

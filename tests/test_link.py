@@ -155,8 +155,8 @@ def test_enclose_run_prints_status_sends_heartbeats_and_exits_cleanly_on_sigterm
     server.listen(1)
     port = server.getsockname()[1]
     proc = subprocess.Popen(
-        [sys.executable, "-m", "enclose", "run", "--config", "configs/companion/fake-arducopter.toml",
-         "--connect", f"tcp:127.0.0.1:{port}", "--log-dir", str(tmp_path / "record")],
+        [sys.executable, "-m", "enclose", "run", "configs/companion/fake-arducopter.toml",
+         "--connect", f"tcp:127.0.0.1:{port}", "--out", str(tmp_path / "record")],
         cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
         start_new_session=True)
     try:

@@ -66,7 +66,7 @@ def test_what_the_mavsdk_backend_cannot_do_is_a_config_error(tmp_path, base, old
 
 
 def test_run_with_the_mavsdk_backend_needs_the_target_link(capsys):
-    rc = main(["run", "--config", str(PX4), "--backend", "mavsdk", "--duration", "1", "--no-record"])
+    rc = main(["run", str(PX4), "--backend", "mavsdk", "--wall-seconds", "1", "--no-record"])
     err = capsys.readouterr().err.strip().splitlines()
     assert rc == 2 and len(err) == 1 and "--target-connect" in err[0], err
 

@@ -110,16 +110,16 @@ def test_that_another_config_is_an_open_loop_what_if(capsys, tmp_path):
     variant.write_text(text.replace("alpha1 = 0.7 ", "alpha1 = 1.4 ").replace(
         'curvature = "unknown"', 'curvature = "known"'))
     assert variant.read_text() != text
-    out = _replay(capsys, TLOG, "--config", variant)
+    out = _replay(capsys, TLOG, variant)
     assert out["open_loop"] is True
     assert out["max_setpoint_rel_diff"] > 1e-3
     assert out["guidance_steps"] == out["setpoints_recorded"]  # the same instants, other commands
-    main(["replay", str(TLOG), "--config", str(variant)])
+    main(["replay", str(TLOG), str(variant)])
     assert "OPEN LOOP" in capsys.readouterr().out
 
 
 def test_that_plots_and_the_table_come_out(capsys, tmp_path):
-    rc = main(["replay", str(TLOG), "--plot", str(tmp_path / "fig")])
+    rc = main(["replay", str(TLOG), "--out", str(tmp_path / "fig")])
     text = capsys.readouterr().out
     assert rc == 0
     for line in ("messages read", "bad frames skipped", "engagements found", "duration", "energy_m2ps3"):
@@ -142,7 +142,7 @@ def test_that_a_log_without_our_setpoints_is_replayed_open_loop_at_every_update(
             next_beat = t + 1_000_000
         foreign.append((t, f))
     path = _write(tmp_path / "mavproxy.tlog", foreign)
-    out = _replay(capsys, path, "--config", CONFIG)
+    out = _replay(capsys, path, CONFIG)
     assert out["engaged_from"] == "always" and out["open_loop"] is True
     assert out["setpoints_recorded"] == 0 and out["max_setpoint_rel_diff"] is None
     assert out["guidance_steps"] > 400 and out["target_found"] is True
@@ -228,7 +228,7 @@ def test_that_a_file_that_is_not_a_log_gets_one_line_and_exit_2(capsys, tmp_path
 def test_that_a_px4_ulog_is_refused_in_one_line(capsys, tmp_path):
     path = tmp_path / "flight.ulg"
     path.write_bytes(b"ULog\x01\x12\x35\x01" + bytes(100))
-    rc = main(["replay", str(path), "--config", str(CONFIG)])
+    rc = main(["replay", str(path), str(CONFIG)])
     err = capsys.readouterr().err
     assert rc == 2 and len(err.strip().splitlines()) == 1 and "ULog" in err
 
@@ -237,7 +237,7 @@ def test_that_a_missing_config_is_one_line(capsys, tmp_path):
     path = tmp_path / "a.tlog"
     shutil.copy(TLOG, path)
     rc = main(["replay", str(path)])
-    assert rc == 2 and "--config" in capsys.readouterr().err
+    assert rc == 2 and "enclose replay LOG CONFIG" in capsys.readouterr().err
 
 
 # ----------------------------------------------------------------------------------------------------
@@ -296,7 +296,7 @@ def _adsb_config(tmp_path: Path) -> Path:
 
 def test_that_a_dataflash_log_with_adsb_target_is_replayed(capsys, tmp_path):
     path = _dataflash(tmp_path / "00000042.BIN", with_target=True)
-    out = _replay(capsys, path, "--config", _adsb_config(tmp_path))
+    out = _replay(capsys, path, _adsb_config(tmp_path))
     assert out["format"] == "dataflash" and out["target_found"] is True
     assert out["guidance_steps"] > 500 and out["open_loop"] is True
     assert 30.0 < out["min_range_m"] < 40.0  # the copter circles the target at 35 m
@@ -304,7 +304,7 @@ def test_that_a_dataflash_log_with_adsb_target_is_replayed(capsys, tmp_path):
 
 def test_that_a_dataflash_log_without_target_says_so(capsys, tmp_path):
     path = _dataflash(tmp_path / "00000043.BIN", with_target=False)
-    out = _replay(capsys, path, "--config", _adsb_config(tmp_path))
+    out = _replay(capsys, path, _adsb_config(tmp_path))
     assert out["target_found"] is False and out["guidance_steps"] == 0
     assert any("no ADSB records" in n for n in out["notes"])
 

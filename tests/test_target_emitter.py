@@ -110,7 +110,6 @@ def test_emitter_runs_its_own_clock_without_an_autopilot():
         ENCLOSE
         + [
             "target",
-            "--scenario",
             str(SCENARIO),
             "--connect",
             f"udpout:127.0.0.1:{port}",
@@ -173,7 +172,6 @@ def test_emitter_follows_the_fake_autopilot_clock_and_is_forwarded():
         ENCLOSE
         + [
             "target",
-            "--scenario",
             str(SCENARIO),
             "--connect",
             f"udpout:127.0.0.1:{udp_port}",
@@ -227,7 +225,7 @@ def test_emitter_over_tcp_waits_for_the_autopilot_and_reconnects():
 
     port = free_port()
     proc = subprocess.Popen(
-        ENCLOSE + ["target", "--scenario", str(SCENARIO), "--connect", f"tcp:127.0.0.1:{port}",
+        ENCLOSE + ["target", str(SCENARIO), "--connect", f"tcp:127.0.0.1:{port}",
                    "--origin=-35.363261,149.165230,584", "--speedup", "20", "-v"],
         cwd=ROOT, start_new_session=True, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
     )

@@ -348,7 +348,7 @@ def test_enclose_run_refuses_a_key_file_others_can_read_in_one_line(tmp_path, ca
     _write(tmp_path / "open.key", KEY, 0o644)
     config = config_with_link_keys(ROOT / "configs" / "companion" / "fake-arducopter.toml",
                                    tmp_path / "c.toml", signing_key_file="open.key")
-    rc = main(["run", "--config", config, "--connect", "udpin:127.0.0.1:9", "--no-record", "--duration", "1"])
+    rc = main(["run", config, "--connect", "udpin:127.0.0.1:9", "--no-record", "--wall-seconds", "1"])
     err = capsys.readouterr().err.strip().splitlines()
     assert rc == 2 and len(err) == 1
     assert "signing_key_file" in err[0] and str(tmp_path / "open.key") in err[0] and "chmod 600" in err[0]

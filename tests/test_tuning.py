@@ -211,7 +211,7 @@ def test_the_identified_response_and_a_toml_table_feed_the_design(tmp_path, caps
     cfg = tmp_path / "v.toml"
     cfg.write_text("[tune]\nspeed_m_s = 8.0\na_max_m_s2 = 4.0\nr_d_m = 35.0\nlag_s = 0.1\n"
                    "phase_margin_deg = 50.0\n")
-    assert main(["tune", "--config", str(cfg), "--identified", str(ident)]) == 0
+    assert main(["tune", str(cfg), "--identified", str(ident)]) == 0
     out = capsys.readouterr().out
     law = parse_printed(out)
     assert "lag 0.42 s, delay 0.08 s" in out and "gain 0.8," in out

@@ -1,13 +1,47 @@
-"""Subcommands of ``enclose``; see :mod:`enclose.cli`."""
+"""Subcommands of ``enclose``; see :mod:`enclose.cli`.
+
+One convention for every subcommand's options:
+
+* a configuration file (case, scenario, companion configuration, sweep, ``[tune]`` table) is a
+  positional argument, after the log for the commands that read one (``replay LOG [CONFIG]``);
+* everything a command writes goes into the folder ``--out DIR``, under fixed names (the fake
+  autopilot's ground-truth report is ``DIR/report.json``); ``--csv FILE`` (and ``run``'s ``--log``,
+  ``--latency``) name one extra file where the user wants it;
+* a duration says which clock it counts: ``--sim-seconds S`` of simulated time (``sim``,
+  ``fake-autopilot``, ``target``, ``demo``), ``--wall-seconds S`` of wall-clock time (``run``).
+
+The spellings these replaced are refused with a one-line error that names the new one
+(:func:`removed_options`).
+"""
 
 from __future__ import annotations
 
+import argparse
 import os
 from pathlib import Path
 
 
 class UserError(Exception):
     """A mistake in what the user asked for; the command line prints it as one line, exit code 2."""
+
+
+class _Removed(argparse.Action):
+    """An option that no longer exists: using it is a usage error saying what replaced it."""
+
+    def __init__(self, option_strings, dest, replacement: str = "", **kwargs):
+        # nargs="?": the option is caught with or without its old value, before any other check.
+        super().__init__(option_strings, dest=argparse.SUPPRESS, nargs="?", default=argparse.SUPPRESS,
+                         help=argparse.SUPPRESS)
+        self.replacement = replacement
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        parser.error(f"{option_string} was removed: {self.replacement}")
+
+
+def removed_options(parser: argparse.ArgumentParser, replacements: dict[str, str]) -> None:
+    """Refuse each old option of ``replacements`` with its one-line hint (hidden from ``--help``)."""
+    for option, replacement in replacements.items():
+        parser.add_argument(option, action=_Removed, replacement=replacement)
 
 
 def output_file(path: str | os.PathLike, option: str) -> Path:

@@ -20,6 +20,7 @@ import time
 from pathlib import Path
 
 from companion.guidance.law import EnclosingLaw
+from enclose.commands import removed_options
 from sim.cases import load_case
 
 DEFAULT_CASE = Path(__file__).resolve().parents[2] / "configs" / "cases" / "case3.toml"
@@ -28,9 +29,11 @@ DEFAULT_CASE = Path(__file__).resolve().parents[2] / "configs" / "cases" / "case
 def register(sub) -> None:
     p = sub.add_parser("bench", help="time one law step: closed-form vs scipy Riccati backend",
                        description=__doc__.split("\n\n", 1)[1])
-    p.add_argument("--steps", type=int, default=10_000, help="law steps per backend (>= 10000)")
-    p.add_argument("--case", default=str(DEFAULT_CASE), help="case file whose trajectory is used")
+    p.add_argument("--steps", type=int, metavar="N", default=10_000, help="law steps per backend (>= 10000)")
+    p.add_argument("case", metavar="CASE", nargs="?", default=str(DEFAULT_CASE),
+                   help="case file whose trajectory is used (default: configs/cases/case3.toml)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
+    removed_options(p, {"--case": "give the case file as the first argument: enclose bench CASE"})
     p.set_defaults(func=run)
 
 

@@ -19,6 +19,8 @@ import sys
 import time
 from pathlib import Path
 
+from enclose.commands import removed_options
+from enclose.commands.fake_autopilot import REPORT_NAME
 from sim.loopback import free_port, wait_tcp_listening
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -29,24 +31,22 @@ def register(sub) -> None:
     p = sub.add_parser("demo", help="fake autopilot + target + companion on loopback, metrics and figures",
                        description=__doc__.split("\n\n", 1)[1])
     p.add_argument("--profile", choices=PROFILES, default="arducopter")
-    p.add_argument("--speedup", type=float, default=10.0,
+    p.add_argument("--speedup", type=float, default=10.0, metavar="N",
                    help="simulated seconds per wall second (default 10)")
     p.add_argument("--out", metavar="DIR", help="output folder (default: enclose-demo-<profile>)")
-    p.add_argument("--duration", type=float, metavar="S", help="simulated seconds (default: the scenario's)")
-    p.add_argument("--scenario", metavar="TOML",
+    p.add_argument("--sim-seconds", type=float, metavar="S",
+                   help="simulated seconds (default: the scenario's)")
+    p.add_argument("scenario", metavar="SCENARIO", nargs="?",
                    help="fake-autopilot scenario (default: configs/scenarios/<profile>-maneuvering.toml)")
-    p.add_argument("--config", metavar="TOML",
+    p.add_argument("config", metavar="CONFIG", nargs="?",
                    help="companion configuration (default: configs/companion/fake-<profile>.toml); its "
                         "[reference] should equal the scenario's")
+    removed_options(p, {
+        "--scenario": "give the scenario as the first argument: enclose demo [SCENARIO [CONFIG]]",
+        "--config": "give the companion configuration after the scenario: enclose demo SCENARIO CONFIG",
+        "--duration": "simulated time is --sim-seconds S",
+    })
     p.set_defaults(func=run)
-
-
-
-
-
-
-
-
 def run(args) -> int:
     from enclose.commands import UserError, output_folder
     from enclose.commands.sim import format_metrics_table
@@ -54,29 +54,29 @@ def run(args) -> int:
 
     if not args.speedup > 0:
         raise UserError(f"--speedup must be positive, got {args.speedup}")
-    if args.duration is not None and not args.duration > 0:
-        raise UserError(f"--duration must be positive, got {args.duration}")
+    if args.sim_seconds is not None and not args.sim_seconds > 0:
+        raise UserError(f"--sim-seconds must be positive, got {args.sim_seconds}")
     scenario_path = Path(args.scenario).resolve() if getattr(args, "scenario", None) else \
         ROOT / "configs" / "scenarios" / f"{args.profile}-maneuvering.toml"
     config_path = Path(args.config).resolve() if getattr(args, "config", None) else \
         ROOT / "configs" / "companion" / f"fake-{args.profile}.toml"
     scenario = load_scenario(scenario_path)
     out = output_folder(args.out or f"enclose-demo-{args.profile}", "--out")
-    duration = args.duration or scenario.run.duration_s
+    duration = args.sim_seconds or scenario.run.duration_s
     vehicle_port, target_port = free_port(), free_port()
     enclose = [sys.executable, "-m", "enclose"]
     o = scenario.origin
     commands = {
         "fake-autopilot": enclose + [
-            "fake-autopilot", "--profile", args.profile, "--scenario", str(scenario_path),
+            "fake-autopilot", str(scenario_path), "--profile", args.profile,
             "--listen", f"tcpin:127.0.0.1:{vehicle_port}", "--listen", f"tcpin:127.0.0.1:{target_port}",
-            "--target", "external", "--speedup", f"{args.speedup:g}", "--duration", f"{duration:g}",
-            "--report", str(out / "report.json")],
+            "--target", "external", "--speedup", f"{args.speedup:g}", "--sim-seconds", f"{duration:g}",
+            "--out", str(out), "--no-record"],
         "companion": enclose + [
-            "run", "--config", str(config_path), "--connect", f"tcp:127.0.0.1:{vehicle_port}", "--engage",
-            "--csv", str(out / "companion.csv"), "--log", str(out / "companion.log"), "--log-dir", str(out)],
+            "run", str(config_path), "--connect", f"tcp:127.0.0.1:{vehicle_port}", "--engage",
+            "--csv", str(out / "companion.csv"), "--log", str(out / "companion.log"), "--out", str(out)],
         "target": enclose + [
-            "target", "--scenario", str(scenario_path), "--connect", f"tcp:127.0.0.1:{target_port}",
+            "target", str(scenario_path), "--connect", f"tcp:127.0.0.1:{target_port}",
             f"--origin={o.lat_deg},{o.lon_deg},{o.alt_m}", "--speedup", f"{args.speedup:g}"],
     }
     procs: dict[str, subprocess.Popen] = {}
@@ -121,7 +121,7 @@ def run(args) -> int:
         for f in files:
             f.close()
     wall = time.monotonic() - start
-    report_path = out / "report.json"
+    report_path = out / REPORT_NAME
     if not report_path.exists():
         raise UserError(f"no ground-truth report was written; see {out}/fake-autopilot.err")
     report = json.loads(report_path.read_text())
@@ -130,7 +130,7 @@ def run(args) -> int:
     figures = _plot(out, args.profile, scenario.reference)
     for path in figures:
         print(f"wrote {path}")
-    for name in ("report.json", "companion.tlog", "companion.csv", "companion.log", "fake-autopilot.err",
+    for name in (REPORT_NAME, "companion.tlog", "companion.csv", "companion.log", "fake-autopilot.err",
                  "target.err"):
         if (out / name).exists():
             print(f"wrote {out / name}")

@@ -5,6 +5,10 @@ from __future__ import annotations
 import json
 import sys
 
+from enclose.commands import removed_options
+
+REPORT_NAME = "report.json"
+
 
 def register(sub) -> None:
     p = sub.add_parser(
@@ -23,24 +27,22 @@ def register(sub) -> None:
         metavar="URL",
         help="tcpin:127.0.0.1:PORT or udpin:127.0.0.1:PORT; repeat for more links",
     )
-    p.add_argument(
-        "--scenario", required=True, metavar="CONFIG", help="scenario file (configs/scenarios/*.toml)"
-    )
+    p.add_argument("scenario", metavar="SCENARIO", help="scenario file (configs/scenarios/*.toml)")
     p.add_argument(
         "--speedup", type=float, default=1.0, metavar="N", help="simulated seconds per wall second"
     )
     p.add_argument(
-        "--duration", type=float, metavar="S", help="simulated seconds to run (default: the scenario's)"
+        "--sim-seconds", type=float, metavar="S", help="simulated seconds to run (default: the scenario's)"
     )
     p.add_argument(
-        "--report", metavar="FILE", help="write the ground-truth metrics as JSON when the run ends"
-    )
-    p.add_argument(
-        "--log-dir",
+        "--out",
         metavar="DIR",
-        help="record the run in DIR: fake-PROFILE.tlog (every MAVLink frame sent and received on every "
-        "link) and truth.csv (the true states of both vehicles at the ground-truth rate)",
+        help=f"write in DIR the ground-truth metrics as JSON when the run ends ({REPORT_NAME}) and the "
+        "recording: fake-PROFILE.tlog (every MAVLink frame sent and received on every link) and "
+        "truth.csv (the true states of both vehicles at the ground-truth rate)",
     )
+    p.add_argument("--no-record", action="store_true",
+                   help=f"with --out: only {REPORT_NAME}, no fake-PROFILE.tlog or truth.csv")
     p.add_argument(
         "--target",
         choices=("internal", "external", "none"),
@@ -86,11 +88,17 @@ def register(sub) -> None:
         metavar="S",
         help="with -v: one status line per S simulated seconds (default 5)",
     )
+    removed_options(p, {
+        "--scenario": "give the scenario as the first argument: enclose fake-autopilot SCENARIO",
+        "--duration": "simulated time is --sim-seconds S",
+        "--report": f"the report is {REPORT_NAME} in --out DIR",
+        "--log-dir": "the recording goes to --out DIR",
+    })
     p.set_defaults(func=run)
 
 
 def run(args) -> int:
-    from enclose.commands import UserError, output_file, output_folder
+    from enclose.commands import UserError, output_folder
     from sim.fake_autopilot import FakeAutopilot, install_signal_handlers, write_report
     from sim.pacing import DEFAULT_TIMEOUT_S
     from sim.scenario import load_scenario
@@ -99,10 +107,9 @@ def run(args) -> int:
         raise UserError(f"--status-every must be positive, got {args.status_every}")
     if args.lockstep_timeout is not None and not args.lockstep:
         raise UserError("--lockstep-timeout needs --lockstep")
-    if args.report:
-        output_file(args.report, "--report")
-    if args.log_dir:
-        output_folder(args.log_dir, "--log-dir")
+    if args.no_record and not args.out:
+        raise UserError("--no-record needs --out")
+    out = output_folder(args.out, "--out") if args.out else None
     scenario = load_scenario(args.scenario)
     key = None
     if args.signing_key:
@@ -114,13 +121,13 @@ def run(args) -> int:
         scenario,
         args.listen,
         speedup=args.speedup,
-        duration_s=args.duration,
+        duration_s=args.sim_seconds,
         target=args.target,
         target_as=args.target_as,
         verbose=args.verbose,
         status_every_s=args.status_every,
         wait_for_client=not args.no_wait,
-        log_dir=args.log_dir,
+        log_dir=out if out is not None and not args.no_record else None,
         signing_key=key,
         lockstep_timeout_s=(args.lockstep_timeout or DEFAULT_TIMEOUT_S) if args.lockstep else None,
     )
@@ -135,8 +142,8 @@ def run(args) -> int:
         metrics = ap.run()
     finally:
         ap.close()
-    if args.report:
-        write_report(args.report, metrics)
+    if out is not None:
+        write_report(out / REPORT_NAME, metrics)
     if metrics is None:
         print(
             "enclose fake-autopilot: run ended before two ground-truth samples; no metrics", file=sys.stderr

@@ -1,4 +1,4 @@
-"""``enclose identify LOG``: the vehicle's effective lateral response, fitted from a telemetry log.
+"""``enclose identify LOG [CONFIG]``: the vehicle's effective lateral response, fitted from a telemetry log.
 
 Fits gain, first-order lag and transport delay of the lateral acceleration the vehicle achieved
 (ground speed x measured course rate) against the one the companion commanded (its setpoints, its
@@ -15,12 +15,14 @@ import math
 import sys
 from pathlib import Path
 
+from enclose.commands import removed_options
+
 
 def register(sub) -> None:
     p = sub.add_parser("identify", help="fit the vehicle's lateral gain, lag and delay from a log",
                        description=__doc__.split("\n\n", 1)[1])
     p.add_argument("log", metavar="LOG", help="telemetry log (.tlog)")
-    p.add_argument("--config", metavar="FILE",
+    p.add_argument("config", metavar="CONFIG", nargs="?",
                    help="companion configuration: its [link] vehicle_system_id names the vehicle")
     p.add_argument("--vehicle-sysid", type=int, metavar="N", help="the vehicle's system id (default 1)")
     p.add_argument("--order", type=int, choices=(1, 2), default=1,
@@ -32,6 +34,7 @@ def register(sub) -> None:
     p.add_argument("--truth", action="store_true",
                    help="achieved response from HIL_STATE_QUATERNION (PX4 SIH ground truth) when present")
     p.add_argument("--json", action="store_true", help="print one JSON object")
+    removed_options(p, {"--config": "give the configuration after the log: enclose identify LOG CONFIG"})
     p.set_defaults(func=run)
 
 
@@ -46,7 +49,7 @@ def _vehicle_sysid(args) -> int:
         from companion.app import load_companion_config
 
         if not Path(args.config).is_file():
-            raise UserError(f"--config {args.config}: no such file")
+            raise UserError(f"{args.config}: no such file")
         return load_companion_config(args.config).link.vehicle_system_id
     return 1
 

@@ -1,8 +1,8 @@
-"""``enclose replay LOG``: run the companion again on a recorded engagement.
+"""``enclose replay LOG [CONFIG]``: run the companion again on a recorded engagement.
 
 Feeds the log's messages to the same companion as the live loop, with the receipt times the log
 recorded, and reports what it commanded: with the configuration of the run (``config.toml`` beside a
-log written by ``enclose run``, or ``--config``) the recorded setpoints are reproduced and the largest
+log written by ``enclose run``, or CONFIG) the recorded setpoints are reproduced and the largest
 difference is reported; with another configuration it is what the law would have commanded along the
 recorded path: open loop, since the vehicle did not fly those commands. Reads MAVLink telemetry logs
 (.tlog of enclose run, MAVProxy, QGroundControl) and ArduPilot DataFlash logs (.bin); see
@@ -16,12 +16,14 @@ import json
 import sys
 from pathlib import Path
 
+from enclose.commands import removed_options
+
 
 def register(sub) -> None:
     p = sub.add_parser("replay", help="replay a recorded engagement through the companion",
                        description=__doc__.split("\n\n", 1)[1])
     p.add_argument("log", metavar="LOG", help="telemetry log (.tlog) or DataFlash log (.bin)")
-    p.add_argument("--config", metavar="FILE",
+    p.add_argument("config", metavar="CONFIG", nargs="?",
                    help="companion configuration (default: config.toml beside the log, as enclose run "
                         "records it)")
     p.add_argument("--vehicle-sysid", type=int, metavar="N",
@@ -31,10 +33,12 @@ def register(sub) -> None:
     p.add_argument("--engaged", choices=("auto", "log", "always"), default="auto",
                    help="log: follow the recorded modes as the companion did; always: run the law at every "
                         "vehicle update; auto (default): log if the log holds the companion's setpoints")
-    p.add_argument("--plot", metavar="DIR",
-                   help="write the paper-style figures of the longest engagement here")
+    p.add_argument("--out", metavar="DIR",
+                   help="write the paper-style figures of the longest engagement in DIR")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--csv", metavar="FILE", help="write the recomputed guidance series (one row per step)")
+    removed_options(p, {"--config": "give the configuration after the log: enclose replay LOG CONFIG",
+                        "--plot": "figures go to --out DIR"})
     p.set_defaults(func=run)
 
 
@@ -49,9 +53,10 @@ def _config(args):
     elif beside.is_file():
         path = beside
     else:
-        raise UserError(f"no config.toml beside {log}: give the companion configuration with --config FILE")
+        raise UserError(f"no config.toml beside {log}: give the companion configuration after the log "
+                        "(enclose replay LOG CONFIG)")
     if not path.exists():
-        raise UserError(f"--config {path}: no such file")
+        raise UserError(f"{path}: no such file")
     config = load_companion_config(path)
     # The run's command-line choices (--engage, --arm) are part of what the companion did.
     run_file = log.parent / "run.json"
@@ -123,8 +128,8 @@ def run(args) -> int:
     except LogFormatError as exc:
         raise UserError(str(exc)) from None
     config, config_path = _config(args)
-    if args.plot:
-        output_folder(args.plot, "--plot")
+    if args.out:
+        output_folder(args.out, "--out")
     if args.csv:
         output_file(args.csv, "--csv")
     csv_file = None
@@ -146,7 +151,7 @@ def run(args) -> int:
     summary = result.summary()
     summary["config"] = str(config_path)
     paths = []
-    if args.plot:
+    if args.out:
         seg = result.main_segment()
         if seg is None or seg[1] - seg[0] < 2:
             summary["notes"].append("no engagement with two guidance steps or more: no figures")
@@ -155,7 +160,7 @@ def run(args) -> int:
 
             name = Path(args.log).stem
             title = f"{name} replay" + (" (open loop)" if result.open_loop else "")
-            paths = [str(p) for p in plot_engagement(result.series(seg), args.plot, name, title=title,
+            paths = [str(p) for p in plot_engagement(result.series(seg), args.out, name, title=title,
                                                      reference=config.reference)]
     summary["figures"] = paths
     if args.json:

@@ -1,10 +1,10 @@
-"""``enclose run --config FILE``: the companion, beside a real or fake autopilot.
+"""``enclose run CONFIG``: the companion, beside a real or fake autopilot.
 
 Connects to the autopilot (``--connect`` or ``[link] connect``), optionally to a
 second link carrying the target (``--target-connect``), and runs the
 enclosing law on every vehicle position update. One status line per second
 on standard output; events on standard error. Every run is recorded in its
-own folder (``[log] dir``/start time, or ``--log-dir``): ``companion.tlog``
+own folder (``[log] dir``/start time, or ``--out``): ``companion.tlog``
 (every MAVLink frame received and sent), ``guidance.csv`` (the guidance
 internals, one row per step) and ``events.log``; ``--csv`` and ``--log``
 put the last two elsewhere, ``--no-record`` writes only those asked for.
@@ -24,11 +24,13 @@ import sys
 import time
 from pathlib import Path
 
+from enclose.commands import removed_options
+
 
 def register(sub) -> None:
     p = sub.add_parser("run", help="run the companion beside an autopilot",
                        description=__doc__.split("\n\n", 1)[1])
-    p.add_argument("--config", required=True,
+    p.add_argument("config", metavar="CONFIG",
                    help="companion configuration, e.g. configs/companion/sitl-arducopter.toml")
     p.add_argument("--connect", metavar="URL", help="autopilot link (overrides [link] connect)")
     p.add_argument("--target-connect", metavar="URL", help="second link carrying the target")
@@ -37,7 +39,7 @@ def register(sub) -> None:
                         "plugin, the optional extra; the target then needs its own link)")
     p.add_argument("--engage", action="store_true", help="request the guided/offboard mode (engage = true)")
     p.add_argument("--arm", action="store_true", help="arm the vehicle if it is disarmed (never otherwise)")
-    p.add_argument("--log-dir", metavar="DIR",
+    p.add_argument("--out", metavar="DIR",
                    help="record this run in DIR (default: [log] dir / start time, e.g. "
                         "runs/2026-12-13T05-12-03)")
     p.add_argument("--no-record", action="store_true",
@@ -47,8 +49,13 @@ def register(sub) -> None:
     p.add_argument("--log", metavar="FILE",
                    help="write the event log here (default: events.log in the record folder)")
     p.add_argument("--latency", metavar="FILE", help="write receipt->sent latencies (JSON) at exit")
-    p.add_argument("--duration", type=float, metavar="S", help="stop after S seconds of wall time")
+    p.add_argument("--wall-seconds", type=float, metavar="S", help="stop after S seconds of wall time")
     p.add_argument("--quiet", action="store_true", help="no status line")
+    removed_options(p, {
+        "--config": "give the configuration as the first argument: enclose run CONFIG",
+        "--log-dir": "the record folder is --out DIR",
+        "--duration": "wall-clock time is --wall-seconds S",
+    })
     p.set_defaults(func=run)
 
 
@@ -77,14 +84,14 @@ def run(args) -> int:
     engage = dataclasses.replace(config.engage, engage=config.engage.engage or args.engage,
                                  arm=config.engage.arm or args.arm)
     config = dataclasses.replace(config, link=link_cfg, engage=engage)
-    if args.duration is not None and not (args.duration > 0 and math.isfinite(args.duration)):
-        raise UserError(f"--duration must be a positive number of seconds, got {args.duration}")
+    if args.wall_seconds is not None and not (args.wall_seconds > 0 and math.isfinite(args.wall_seconds)):
+        raise UserError(f"--wall-seconds must be a positive number of seconds, got {args.wall_seconds}")
     # Every output is checked before the links open, so a mistake never ends a run at its exit.
     for option in ("latency", "csv", "log"):
         if getattr(args, option):
             output_file(getattr(args, option), f"--{option}")
-    if args.log_dir and not args.no_record:
-        output_folder(args.log_dir, "--log-dir", create=False)
+    if args.out and not args.no_record:
+        output_folder(args.out, "--out", create=False)
     # Keys are read before anything is opened: a missing or open-to-all key file is a one-line error.
     vehicle_key = (read_signing_key(link_cfg.signing_key_file, "[link] signing_key_file")
                    if link_cfg.signing_key_file else None)
@@ -150,8 +157,8 @@ def _run(args, config, links, stop) -> int:
     record = lc.record and not args.no_record
     folder = None
     if record:
-        folder = Path(args.log_dir) if args.log_dir else engagement_folder(lc.dir, lc.folder, clock())
-        output_folder(folder, "--log-dir" if args.log_dir else "[log] dir")
+        folder = Path(args.out) if args.out else engagement_folder(lc.dir, lc.folder, clock())
+        output_folder(folder, "--out" if args.out else "[log] dir")
     tlog_path = folder / lc.tlog if folder is not None else None
     csv_path = args.csv or (folder / lc.csv if folder is not None else None)
     events_path = args.log or (folder / lc.events if folder is not None else None)
@@ -212,7 +219,7 @@ def _run(args, config, links, stop) -> int:
             f"autopilot {link_cfg.connect}" + (f", target {link_cfg.target_connect}" if target else "")
             + (", engage" if engage.engage else ", waiting for the pilot") + (", arm" if engage.arm else "")
             + "".join(f", {link.name} link signed" for link in links.links if link.signed))
-        deadline = time.monotonic() + args.duration if args.duration else None
+        deadline = time.monotonic() + args.wall_seconds if args.wall_seconds else None
         # The loop allocates many short-lived message objects; move what exists now out of the collector's
         # way and collect the young generation less often, so a collection does not land between a
         # position message and its setpoint every few periods.

@@ -8,6 +8,7 @@ import time
 
 from companion.metrics import Metrics
 from companion.progress import ProgressBar
+from enclose.commands import removed_options
 from sim.cases import load_case, make_sim_config
 
 METRIC_UNITS = {
@@ -20,16 +21,18 @@ METRIC_UNITS = {
 def register(sub) -> None:
     p = sub.add_parser("sim", help="simulate one planar engagement from a case file",
                        description="Simulate one planar engagement and print its metrics.")
-    p.add_argument("config", help="case file, e.g. configs/cases/case1.toml")
-    p.add_argument("--duration", type=float, metavar="S", help="simulated seconds (overrides the file)")
+    p.add_argument("config", metavar="CONFIG", help="case file, e.g. configs/cases/case1.toml")
+    p.add_argument("--sim-seconds", type=float, metavar="S", help="simulated seconds (overrides the file)")
     p.add_argument("--dt", type=float, metavar="S",
                    help="RK4 step; also the control period when the file does not set one")
-    p.add_argument("--plot", metavar="DIR", help="write the paper-style PNG figures here")
+    p.add_argument("--out", metavar="DIR", help="write the paper-style PNG figures in DIR")
     p.add_argument("--json", action="store_true", help="print one JSON object of metrics")
     p.add_argument("--csv", metavar="FILE", help="write the time series as CSV")
     p.add_argument("--law", default="sdre-ismc", metavar="NAME",
                    help="guidance law: sdre-ismc (default), lyapunov-vf or fblin-pd; the baselines fly "
                         "under the case's a_max_m_s2")
+    removed_options(p, {"--duration": "simulated time is --sim-seconds S",
+                        "--plot": "figures go to --out DIR"})
     p.set_defaults(func=run)
 
 
@@ -52,20 +55,20 @@ def run(args) -> int:
     from enclose.commands import UserError, output_file, output_folder
     from sim.engagement import simulate
 
-    if args.plot:
-        output_folder(args.plot, "--plot")
+    if args.out:
+        output_folder(args.out, "--out")
     if args.csv:
         output_file(args.csv, "--csv")
 
     case = load_case(args.config)
-    if args.dt is not None or args.duration is not None:
+    if args.dt is not None or args.sim_seconds is not None:
         dt = args.dt if args.dt is not None else case.sim.dt_s
         if not dt > 0:
             raise UserError(f"--dt must be positive, got {dt}")
         period = dt if case.sim.control_period_s == case.sim.dt_s else case.sim.control_period_s
-        duration = args.duration if args.duration is not None else case.sim.duration_s
+        duration = args.sim_seconds if args.sim_seconds is not None else case.sim.duration_s
         if not duration > 0:
-            raise UserError(f"--duration must be positive, got {duration}")
+            raise UserError(f"--sim-seconds must be positive, got {duration}")
         case = dataclasses.replace(case, sim=make_sim_config(dt, period, duration, "command line"))
     from companion.guidance.registry import LAW_NAMES, make_law
 
@@ -79,10 +82,10 @@ def run(args) -> int:
     if args.csv:
         result.to_csv(args.csv)
     paths = []
-    if args.plot:
+    if args.out:
         from companion.plots import plot_engagement
 
-        paths = plot_engagement(result.series, args.plot, case.name, title=case.name,
+        paths = plot_engagement(result.series, args.out, case.name, title=case.name,
                                 reference=case.reference)
     if args.json:
         print(json.dumps(metrics))

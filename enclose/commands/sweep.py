@@ -37,10 +37,10 @@ DEFAULT_SWEEP = Path(__file__).resolve().parents[2] / "configs" / "sweeps" / "de
 def register(sub) -> None:
     p = sub.add_parser("sweep", help="Monte Carlo sweep: compare guidance laws on random engagements",
                        description=__doc__.split("\n\n", 1)[1])
-    p.add_argument("config", nargs="?", default=str(DEFAULT_SWEEP),
+    p.add_argument("config", metavar="CONFIG", nargs="?", default=str(DEFAULT_SWEEP),
                    help="sweep file (default: configs/sweeps/default.toml)")
     p.add_argument("--n", type=int, default=200, help="number of random engagements (default 200)")
-    p.add_argument("--seed", type=int, default=0, help="seed of all random draws (default 0)")
+    p.add_argument("--seed", type=int, default=0, metavar="N", help="seed of all random draws (default 0)")
     p.add_argument("--law", action="extend", nargs="+", choices=LAW_NAMES, metavar="NAME",
                    help=f"law(s) to fly: {', '.join(LAW_NAMES)} (default: all three)")
     p.add_argument("--out", metavar="DIR", help="write runs.csv, summary.csv and PNG figures here")

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from enclose.commands import removed_options
+
 
 def register(sub) -> None:
     p = sub.add_parser(
@@ -10,7 +12,7 @@ def register(sub) -> None:
         description="Publish the scenario's target as another MAVLink system, following the "
         "autopilot's simulated clock (time_boot_ms of system 1) when one is heard.",
     )
-    p.add_argument("--scenario", required=True, metavar="CONFIG")
+    p.add_argument("scenario", metavar="SCENARIO", help="scenario file (configs/scenarios/*.toml)")
     p.add_argument(
         "--connect", required=True, metavar="URL", help="tcp:HOST:PORT, udpout:HOST:PORT or udpin:HOST:PORT"
     )
@@ -42,7 +44,9 @@ def register(sub) -> None:
         metavar="N",
         help="clock speed when no autopilot is heard (default 1)",
     )
-    p.add_argument("--duration", type=float, metavar="S", help="stop after S simulated seconds")
+    # dest "duration": the name sim.target_emitter.main_from_args reads (simulated seconds there too).
+    p.add_argument("--sim-seconds", dest="duration", type=float, metavar="S",
+                   help="stop after S simulated seconds")
     p.add_argument(
         "--clock-offset",
         type=float,
@@ -55,6 +59,10 @@ def register(sub) -> None:
                    help="MAVLink 2 signing key file (32 bytes, owner-readable only): sign what is sent, "
                    "drop what arrives unsigned or signed with another key")
     p.add_argument("-v", "--verbose", action="store_true")
+    removed_options(p, {
+        "--scenario": "give the scenario as the first argument: enclose target SCENARIO",
+        "--duration": "simulated time is --sim-seconds S",
+    })
     p.set_defaults(func=run)
 
 

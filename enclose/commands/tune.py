@@ -2,7 +2,7 @@
 
 The vehicle and sensing are given as options named after
 :class:`~companion.guidance.tuning.VehicleSensing` (``--speed-m-s 8 --a-max-m-s2 4 --r-d-m 35
---lag-s 0.15 ...``), as a ``[tune]`` table of a TOML file (``--config FILE``: the same keys, and the
+--lag-s 0.15 ...``), as a ``[tune]`` table of a TOML file (``CONFIG``: the same keys, and the
 keys of :class:`~companion.guidance.tuning.DesignGoals`), and the response identified from a log
 (``--identified FILE.json``: ``lag_s``, ``delay_s``, ``gain`` as ``enclose identify LOG --json``
 prints them). Options override the identified file, which overrides the TOML table.
@@ -24,6 +24,7 @@ from typing import Any
 from companion.config import ConfigError, read_toml
 from companion.guidance.law import CURVATURE_MODES, LawParams
 from companion.guidance.tuning import Design, DesignError, DesignGoals, VehicleSensing, design
+from enclose.commands import removed_options
 
 __all__ = ["register", "run", "format_design", "command_line"]
 
@@ -37,7 +38,8 @@ def _flag(name: str) -> str:
 def register(sub) -> None:
     p = sub.add_parser("tune", help="design the [law] gains for a vehicle, its lag, delay and noise",
                        description=__doc__.split("\n\n", 1)[1])
-    p.add_argument("--config", metavar="FILE", help="TOML file with a [tune] table of the keys below")
+    p.add_argument("config", metavar="CONFIG", nargs="?",
+                   help="TOML file with a [tune] table of the keys below")
     p.add_argument("--identified", metavar="FILE", help="JSON with lag_s, delay_s, gain (enclose identify)")
     vehicle = p.add_argument_group("vehicle and sensing")
     for f in dataclasses.fields(VehicleSensing):
@@ -54,6 +56,7 @@ def register(sub) -> None:
     p.add_argument("--entry", action="append", default=[], metavar="KEY=VALUE",
                    help="an entry-phase key of [law] (entry_turn=approach, entry_accel_fraction=1, ...): "
                         "the entry is chosen, not designed, so it is set as given (repeatable)")
+    removed_options(p, {"--config": "give the [tune] file as the first argument: enclose tune CONFIG"})
     p.set_defaults(func=run)
 
 
@@ -121,7 +124,7 @@ def inputs(args) -> tuple[VehicleSensing, DesignGoals]:
             values[f.name] = given
     missing = [_flag(n) for n in _REQUIRED if n not in values]
     if missing:
-        raise UserError(f"need {', '.join(missing)} (or the same keys in the --config [tune] table)")
+        raise UserError(f"need {', '.join(missing)} (or the same keys in the [tune] table of CONFIG)")
     vehicle_keys = {f.name for f in dataclasses.fields(VehicleSensing)}
     try:
         vehicle = VehicleSensing(**{k: v for k, v in values.items() if k in vehicle_keys})

@@ -231,9 +231,9 @@ def run_engagement(profile: str, out_dir: Path, *, speedup: float = 10.0, scenar
     procs = Processes(out_dir)
     proxy = RecordingProxy(vehicle_port)
     try:
-        fake_args = ENCLOSE + ["fake-autopilot", "--profile", profile,
-                               "--listen", f"tcpin:127.0.0.1:{vehicle_port}", "--scenario", str(scenario),
-                               "--speedup", str(speedup), "--report", str(report)]
+        fake_args = ENCLOSE + ["fake-autopilot", str(scenario), "--profile", profile,
+                               "--listen", f"tcpin:127.0.0.1:{vehicle_port}",
+                               "--speedup", str(speedup), "--out", str(out_dir), "--no-record"]
         if external_target:
             fake_args += ["--listen", f"tcpin:127.0.0.1:{target_port}", "--target", "external"]
         elif own_target_link:
@@ -245,16 +245,16 @@ def run_engagement(profile: str, out_dir: Path, *, speedup: float = 10.0, scenar
         fake = procs.start("fake", fake_args)
         _wait_for_port(vehicle_port, 10.0)
         procs.start("companion", ENCLOSE + [
-            "run", "--config", str(companion_config), "--connect", f"tcp:127.0.0.1:{proxy.port}",
+            "run", str(companion_config), "--connect", f"tcp:127.0.0.1:{proxy.port}",
             "--csv", str(out_dir / "companion.csv"), "--log", str(out_dir / "companion.log"),
-            "--log-dir", str(out_dir / "record"), *extra_run_args])
+            "--out", str(out_dir / "record"), *extra_run_args])
         if external_target:
             from sim.scenario import load_scenario
 
             o = load_scenario(scenario).origin
             _wait_for_port(target_port, 10.0)
             procs.start("target", ENCLOSE + [
-                "target", "--scenario", str(scenario), "--connect", f"tcp:127.0.0.1:{target_port}",
+                "target", str(scenario), "--connect", f"tcp:127.0.0.1:{target_port}",
                 f"--origin={o.lat_deg},{o.lon_deg},{o.alt_m}", "--speedup", str(speedup)])
         try:
             fake.wait(wall_timeout_s)

@@ -1,7 +1,7 @@
 """``enclose identify`` on recordings of the fake autopilot: it recovers the vehicle models' lag and delay.
 
 Each profile flies its recorded-engagement scenario (configs/scenarios/sitl-PROFILE-recorded.toml) with
-the recording's companion config, the fake recording the run (``--log-dir``: every frame it sent and
+the recording's companion config, the fake recording the run (``--out``: every frame it sent and
 received, stamped at sending and receipt). ``enclose identify --json`` on that log is compared with
 what the model is:
 

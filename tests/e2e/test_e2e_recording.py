@@ -38,14 +38,14 @@ def _own_setpoints(path: Path) -> int:
 def _start(tmp_path: Path, procs: Processes) -> Path:
     port = free_port()
     procs.start("fake", ENCLOSE + [
-        "fake-autopilot", "--profile", "arducopter", "--listen", f"tcpin:127.0.0.1:{port}",
-        "--scenario", str(SCENARIOS / "arducopter-maneuvering.toml"), "--speedup", "5", "--duration", "120"])
+        "fake-autopilot", str(SCENARIOS / "arducopter-maneuvering.toml"), "--profile", "arducopter",
+        "--listen", f"tcpin:127.0.0.1:{port}", "--speedup", "5", "--sim-seconds", "120"])
     _wait_for_port(port, 10.0)
     record = tmp_path / "record"
     procs.start("companion", ENCLOSE + [
-        "run", "--config", str(COMPANION_CONFIGS / "fake-arducopter.toml"),
+        "run", str(COMPANION_CONFIGS / "fake-arducopter.toml"),
         "--connect", f"tcp:127.0.0.1:{port}",
-        "--engage", "--quiet", "--log-dir", str(record)])
+        "--engage", "--quiet", "--out", str(record)])
     # Mid-engagement: wait for 150 guidance setpoints of ours in the log (7.5 s of vehicle time at 20 Hz).
     deadline = time.monotonic() + 40.0
     while _own_setpoints(record / "companion.tlog") < 150:

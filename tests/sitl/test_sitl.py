@@ -83,17 +83,17 @@ def test_the_companion_engages_and_commands_the_sitl(tmp_path):
     procs = []
     try:
         companion = subprocess.Popen(
-            [sys.executable, "-m", "enclose", "run", "--config", str(config), "--connect", URL,
+            [sys.executable, "-m", "enclose", "run", str(config), "--connect", URL,
              "--engage",
              "--csv", str(tmp_path / "companion.csv"), "--log", str(tmp_path / "companion.log"),
-             "--duration", str(seconds)], cwd=ROOT, start_new_session=True,
+             "--wall-seconds", str(seconds)], cwd=ROOT, start_new_session=True,
             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
         procs.append(companion)
         if target_url:
             scenario = ROOT / "configs" / "scenarios" / f"{PROFILE}-maneuvering.toml"
             origin = os.environ.get("ENCLOSE_SITL_ORIGIN", "-35.363261,149.165230,584")
             procs.append(subprocess.Popen(
-                [sys.executable, "-m", "enclose", "target", "--scenario", str(scenario), "--connect",
+                [sys.executable, "-m", "enclose", "target", str(scenario), "--connect",
                  target_url, f"--origin={origin}", "--sysid", str(cfg.target.system_id)], cwd=ROOT,
                 start_new_session=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
         companion.wait(seconds + 30.0)
