@@ -39,13 +39,36 @@ class _Parser(argparse.ArgumentParser):
         self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
 
 
+class _CommandParser(_Parser):
+    """A subcommand's parser: its positionals may stand anywhere among its options.
+
+    A config is positional, and two commands take two (``replay LOG [CONFIG]``, ``demo [SCENARIO
+    [CONFIG]]``); plain argparse fills an optional positional with nothing at the first option, so
+    ``replay LOG --json CONFIG`` would be refused. Intermixed parsing reads every positional wherever
+    it stands.
+    """
+
+    _intermixing = False
+
+    def parse_known_args(self, args=None, namespace=None):
+        # parse_known_intermixed_args runs parse_known_args itself (Python 3.11, 3.12): that inner call
+        # is the plain one.
+        if self._intermixing:
+            return super().parse_known_args(args, namespace)
+        self._intermixing = True
+        try:
+            return self.parse_known_intermixed_args(args, namespace)
+        finally:
+            self._intermixing = False
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(
         prog="enclose",
         description="Robust near-optimal target enclosing guidance (Sinha and Nanavati).",
     )
     parser.add_argument("--version", action="version", version=f"enclose {__version__}")
-    sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True, parser_class=_CommandParser)
     for name in SUBCOMMANDS:
         importlib.import_module(name).register(sub)
     return parser

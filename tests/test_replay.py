@@ -114,7 +114,9 @@ def test_that_another_config_is_an_open_loop_what_if(capsys, tmp_path):
     assert out["open_loop"] is True
     assert out["max_setpoint_rel_diff"] > 1e-3
     assert out["guidance_steps"] == out["setpoints_recorded"]  # the same instants, other commands
-    main(["replay", str(TLOG), str(variant)])
+    # The config may also follow an option: it is still the one replayed (the one beside the log would
+    # reproduce the run, not print OPEN LOOP).
+    assert main(["replay", str(TLOG), "--engaged", "auto", str(variant)]) == 0
     assert "OPEN LOOP" in capsys.readouterr().out
 
 

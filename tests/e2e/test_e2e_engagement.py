@@ -2,7 +2,7 @@
 
 Each profile flies its maneuvering-target scenario at 10x (PX4 at 5x, see SPEEDUP). Asserted:
 
-* convergence on the ground truth (the fake's --report, computed from the true states): settle time
+* convergence on the ground truth (the fake's report.json, computed from the true states): settle time
   (|rho| < 1 m from then on) and RMS |rho| over t >= 20 s within the bounds below;
 * a setpoint stream a real firmware accepts (frames, masks, COMMAND_INT params; the fake's echoes/ACKs);
 * the sign test: whenever the companion commands a left (a_P > 0) or right turn, the vehicle's course
