@@ -84,11 +84,12 @@ class EmitterParams:
 
     def __post_init__(self) -> None:
         if not 1 <= self.sysid <= 255:
-            raise ConfigError(f"--sysid must be in 1..255, got {self.sysid}")
+            raise ConfigError(f"--target-sysid must be in 1..255, got {self.sysid}")
         if self.sysid == AUTOPILOT_SYSID:
-            raise ConfigError("--sysid 1 is the autopilot's; the target needs a system id of its own")
+            raise ConfigError("--target-sysid 1 is the autopilot's; the target needs a system id of its own")
         if self.form not in ("global_position_int", "follow_target", "adsb"):
-            raise ConfigError(f"--as must be global_position_int, follow_target or adsb, got {self.form!r}")
+            raise ConfigError(
+                f"--target-as must be global_position_int, follow_target or adsb, got {self.form!r}")
         if not (self.rate_hz > 0 and math.isfinite(self.rate_hz)) or self.rate_hz > 100:
             raise ConfigError(f"--rate must be in (0, 100] Hz, got {self.rate_hz}")
         if not (self.speedup > 0 and math.isfinite(self.speedup)):

@@ -165,8 +165,8 @@ CASES = [
     (["target", str(SCENARIO), "--connect", "udpout:no-such-host.invalid:9", "--origin=0,0,0"],
      ["--connect", "no-such-host.invalid"]),
     (["target", str(SCENARIO), "--connect", "udpout:127.0.0.1:9", "--origin=abc"], ["--origin"]),
-    (["target", str(SCENARIO), "--connect", "udpout:127.0.0.1:9", "--origin=0,0,0", "--sysid",
-      "300"], ["--sysid"]),
+    (["target", str(SCENARIO), "--connect", "udpout:127.0.0.1:9", "--origin=0,0,0",
+      "--target-sysid", "300"], ["--target-sysid"]),
     (["target", str(SCENARIO), "--connect", "udpout:127.0.0.1:9", "--origin=0,0,0", "--rate",
       "0"], ["--rate"]),
     # demo, sweep
@@ -206,6 +206,8 @@ REMOVED = [
      ["--scenario", "removed", "enclose target SCENARIO"]),
     (["target", str(SCENARIO), "--connect", "udpout:127.0.0.1:9", "--origin=0,0,0", "--duration=5"],
      ["--duration", "removed", "--sim-seconds S"]),
+    (["target", str(SCENARIO), "--connect", "udpout:127.0.0.1:9", "--origin=0,0,0", "--sysid", "2"],
+     ["--sysid", "removed", "--target-sysid N"]),
     (["demo", "--duration", "5"], ["--duration", "removed", "--sim-seconds S"]),
     (["demo", "--config", str(COPTER)], ["--config", "removed", "enclose demo SCENARIO CONFIG"]),
 ]

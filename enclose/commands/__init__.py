@@ -8,7 +8,9 @@ One convention for every subcommand's options:
   autopilot's ground-truth report is ``DIR/report.json``); ``--csv FILE`` (and ``run``'s ``--log``,
   ``--latency``) name one extra file where the user wants it;
 * a duration says which clock it counts: ``--sim-seconds S`` of simulated time (``sim``,
-  ``fake-autopilot``, ``target``, ``demo``), ``--wall-seconds S`` of wall-clock time (``run``).
+  ``fake-autopilot``, ``target``, ``demo``), ``--wall-seconds S`` of wall-clock time (``run``);
+* the target's system id and message form are ``--target-sysid N`` and ``--target-as FORM`` wherever
+  a command sets them (``target``, ``fake-autopilot``, ``replay``).
 
 The spellings these replaced are refused with a one-line error that names the new one
 (:func:`removed_options`).

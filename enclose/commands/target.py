@@ -23,9 +23,11 @@ def register(sub) -> None:
         help="origin of the scenario's local frame (the autopilot's home); "
         "write --origin=LAT,LON,ALT when LAT is negative",
     )
-    p.add_argument("--sysid", type=int, default=2, metavar="N", help="system id of the target (default 2)")
+    # dests "sysid", "form": the names sim.target_emitter.main_from_args reads.
+    p.add_argument("--target-sysid", dest="sysid", type=int, default=2, metavar="N",
+                   help="system id of the target (default 2)")
     p.add_argument(
-        "--as",
+        "--target-as",
         dest="form",
         choices=("global_position_int", "follow_target", "adsb"),
         default="global_position_int",
@@ -62,6 +64,8 @@ def register(sub) -> None:
     removed_options(p, {
         "--scenario": "give the scenario as the first argument: enclose target SCENARIO",
         "--duration": "simulated time is --sim-seconds S",
+        "--sysid": "the target's system id is --target-sysid N",
+        "--as": "the message form is --target-as FORM",
     })
     p.set_defaults(func=run)
 

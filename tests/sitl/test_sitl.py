@@ -94,7 +94,7 @@ def test_the_companion_engages_and_commands_the_sitl(tmp_path):
             origin = os.environ.get("ENCLOSE_SITL_ORIGIN", "-35.363261,149.165230,584")
             procs.append(subprocess.Popen(
                 [sys.executable, "-m", "enclose", "target", str(scenario), "--connect",
-                 target_url, f"--origin={origin}", "--sysid", str(cfg.target.system_id)], cwd=ROOT,
+                 target_url, f"--origin={origin}", "--target-sysid", str(cfg.target.system_id)], cwd=ROOT,
                 start_new_session=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
         companion.wait(seconds + 30.0)
         assert companion.returncode == 0
