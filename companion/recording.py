@@ -1,7 +1,7 @@
 """The engagement record written by ``enclose run``: telemetry log, guidance CSV, event log.
 
 One folder per engagement (``[log] dir`` / the start time formatted by ``[log] folder``, or
-``--log-dir``) holds:
+``--out``) holds:
 
 * ``companion.tlog``: every MAVLink frame the companion received and sent, each as an 8-byte
   big-endian Unix timestamp in microseconds followed by the raw frame (:class:`~companion.logs.TlogWriter`,

@@ -132,7 +132,7 @@ MSG_EKF_STATUS_REPORT = 193
 MSG_HOME_POSITION = 242
 MSG_EXTENDED_SYS_STATE = 245
 
-# truth.csv (--log-dir): one row per ground-truth sample (run.truth_rate_hz of simulated time), the samples
+# truth.csv (--out): one row per ground-truth sample (run.truth_rate_hz of simulated time), the samples
 # the report is computed from. Positions in the local frame about the origin (east, north, up), altitude
 # above the origin, courses NED in [0, 2 pi), lateral acceleration positive to the left, rho = range - r_d,
 # sigma the look angle from the pursuer's course, mode the firmware's mode name, saturated 0 or 1.
@@ -285,7 +285,7 @@ class Link:
         self.on_connect: Callable[[Link], None] | None = None
         self.seen: set[tuple[int, int]] = set()
         self.received = 0
-        # Recording (--log-dir): every frame sent or received on this link, stamped with wall-clock Unix
+        # Recording (--out): every frame sent or received on this link, stamped with wall-clock Unix
         # time as telemetry logs are; shared by all links of the fake.
         self.tlog: TlogWriter | None = None
 
