@@ -13,9 +13,9 @@ import pytest
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
-from companion.cli import main
 from companion.replay import REPRODUCED_REL_DIFF
 from companion.tlog import TlogStats, read_tlog
+from enclose.cli import main
 
 GOLDEN = Path(__file__).resolve().parent / "data" / "golden"
 TLOG = GOLDEN / "companion.tlog"
@@ -110,16 +110,18 @@ def test_that_another_config_is_an_open_loop_what_if(capsys, tmp_path):
     variant.write_text(text.replace("alpha1 = 0.7 ", "alpha1 = 1.4 ").replace(
         'curvature = "unknown"', 'curvature = "known"'))
     assert variant.read_text() != text
-    out = _replay(capsys, TLOG, "--config", variant)
+    out = _replay(capsys, TLOG, variant)
     assert out["open_loop"] is True
     assert out["max_setpoint_rel_diff"] > 1e-3
     assert out["guidance_steps"] == out["setpoints_recorded"]  # the same instants, other commands
-    main(["replay", str(TLOG), "--config", str(variant)])
+    # The config may also follow an option: it is still the one replayed (the one beside the log would
+    # reproduce the run, not print OPEN LOOP).
+    assert main(["replay", str(TLOG), "--engaged", "auto", str(variant)]) == 0
     assert "OPEN LOOP" in capsys.readouterr().out
 
 
 def test_that_plots_and_the_table_come_out(capsys, tmp_path):
-    rc = main(["replay", str(TLOG), "--plot", str(tmp_path / "fig")])
+    rc = main(["replay", str(TLOG), "--out", str(tmp_path / "fig")])
     text = capsys.readouterr().out
     assert rc == 0
     for line in ("messages read", "bad frames skipped", "engagements found", "duration", "energy_m2ps3"):
@@ -142,7 +144,7 @@ def test_that_a_log_without_our_setpoints_is_replayed_open_loop_at_every_update(
             next_beat = t + 1_000_000
         foreign.append((t, f))
     path = _write(tmp_path / "mavproxy.tlog", foreign)
-    out = _replay(capsys, path, "--config", CONFIG)
+    out = _replay(capsys, path, CONFIG)
     assert out["engaged_from"] == "always" and out["open_loop"] is True
     assert out["setpoints_recorded"] == 0 and out["max_setpoint_rel_diff"] is None
     assert out["guidance_steps"] > 400 and out["target_found"] is True
@@ -228,7 +230,7 @@ def test_that_a_file_that_is_not_a_log_gets_one_line_and_exit_2(capsys, tmp_path
 def test_that_a_px4_ulog_is_refused_in_one_line(capsys, tmp_path):
     path = tmp_path / "flight.ulg"
     path.write_bytes(b"ULog\x01\x12\x35\x01" + bytes(100))
-    rc = main(["replay", str(path), "--config", str(CONFIG)])
+    rc = main(["replay", str(path), str(CONFIG)])
     err = capsys.readouterr().err
     assert rc == 2 and len(err.strip().splitlines()) == 1 and "ULog" in err
 
@@ -237,7 +239,7 @@ def test_that_a_missing_config_is_one_line(capsys, tmp_path):
     path = tmp_path / "a.tlog"
     shutil.copy(TLOG, path)
     rc = main(["replay", str(path)])
-    assert rc == 2 and "--config" in capsys.readouterr().err
+    assert rc == 2 and "enclose replay LOG CONFIG" in capsys.readouterr().err
 
 
 # ----------------------------------------------------------------------------------------------------
@@ -296,7 +298,7 @@ def _adsb_config(tmp_path: Path) -> Path:
 
 def test_that_a_dataflash_log_with_adsb_target_is_replayed(capsys, tmp_path):
     path = _dataflash(tmp_path / "00000042.BIN", with_target=True)
-    out = _replay(capsys, path, "--config", _adsb_config(tmp_path))
+    out = _replay(capsys, path, _adsb_config(tmp_path))
     assert out["format"] == "dataflash" and out["target_found"] is True
     assert out["guidance_steps"] > 500 and out["open_loop"] is True
     assert 30.0 < out["min_range_m"] < 40.0  # the copter circles the target at 35 m
@@ -304,7 +306,7 @@ def test_that_a_dataflash_log_with_adsb_target_is_replayed(capsys, tmp_path):
 
 def test_that_a_dataflash_log_without_target_says_so(capsys, tmp_path):
     path = _dataflash(tmp_path / "00000043.BIN", with_target=False)
-    out = _replay(capsys, path, "--config", _adsb_config(tmp_path))
+    out = _replay(capsys, path, _adsb_config(tmp_path))
     assert out["target_found"] is False and out["guidance_steps"] == 0
     assert any("no ADSB records" in n for n in out["notes"])
 
@@ -315,7 +317,7 @@ def test_that_a_file_that_is_not_a_log_is_refused_before_any_config_is_needed(tm
 
     junk = tmp_path / "notes.tlog"
     junk.write_bytes(b"not a log\n" * 300)
-    out = subprocess.run([sys.executable, "-m", "companion.cli", "replay", str(junk)],
+    out = subprocess.run([sys.executable, "-m", "enclose", "replay", str(junk)],
                          capture_output=True, text=True, timeout=60)
     assert out.returncode == 2 and "not a telemetry log" in out.stderr
     assert out.stderr.strip().count("\n") == 0

@@ -28,7 +28,7 @@ from sim.target_emitter import AutopilotClock, ClientLink, EmitterParams, Target
 
 ROOT = Path(__file__).resolve().parents[1]
 SCENARIO = ROOT / "configs/scenarios/arducopter-maneuvering.toml"
-ENCLOSE = [sys.executable, "-m", "companion.cli"]
+ENCLOSE = [sys.executable, "-m", "enclose"]
 
 
 
@@ -174,7 +174,6 @@ def test_emitter_follows_the_fake_autopilot_clock_and_is_forwarded():
         ENCLOSE
         + [
             "target",
-            "--scenario",
             str(SCENARIO),
             "--connect",
             f"udpout:127.0.0.1:{udp_port}",
