@@ -3,8 +3,8 @@
 A log is one more :class:`~companion.mavlink.link.MessageSource`: :class:`LogSource` turns its records
 into :class:`~companion.mavlink.messages.Received` items whose receipt time is the record's timestamp
 (:func:`companion.recording.host_seconds`), batched as a live read batches them (records with one
-timestamp arrive in one poll), and :func:`companion.app.run_loop` hands them to a
-:class:`~companion.app.Companion` whose host clock is the timestamp of the batch being handled. The
+timestamp arrive in one poll), and :func:`companion.loop.run_loop` hands them to a
+:class:`~companion.loop.Companion` whose host clock is the timestamp of the batch being handled. The
 vehicle and target states are therefore rebuilt at each vehicle update exactly as live, and the
 host-time housekeeping (heartbeat pacing, the silent-link check) runs on the record timestamps: the
 replay is a pure function of the file and the configuration.
@@ -36,11 +36,14 @@ from typing import Any, TextIO
 
 import numpy as np
 
-from companion.app import CSV_COLUMNS, NOTHING, Companion, CompanionConfig, Decision, run_loop
-from companion.logs import LogFormatError, TlogStats, probe_tlog, scan_tlog
+from companion.companion_config import CompanionConfig
+from companion.engagement import NOTHING, Decision
+from companion.loop import Companion, run_loop
 from companion.mavlink.messages import Received, mavlink2
 from companion.metrics import compute_metrics
+from companion.observers import CSV_COLUMNS, GuidanceCsv, StepLog
 from companion.recording import host_seconds
+from companion.tlog import LogFormatError, TlogStats, probe_tlog, scan_tlog
 
 __all__ = ["ReplayResult", "replay", "LogSource", "SETPOINT_TYPES", "REPLAY_TYPES", "REL_DIFF_FLOOR",
            "REPRODUCED_REL_DIFF", "detect_format", "AlwaysEngaged"]
@@ -49,7 +52,7 @@ __all__ = ["ReplayResult", "replay", "LogSource", "SETPOINT_TYPES", "REPLAY_TYPE
 SETPOINT_TYPES = frozenset({"SET_POSITION_TARGET_LOCAL_NED", "SET_POSITION_TARGET_GLOBAL_INT",
                             "SET_ATTITUDE_TARGET", "COMMAND_INT"})
 
-# Message types the companion reads (app.Companion.handle, targets.decode_target) and every type carrying
+# Message types the companion reads (loop.Companion.handle, targets.decode_target) and every type carrying
 # time_boot_ms (each one from the vehicle moves the vehicle clock). Other frames are CRC-checked only.
 REPLAY_TYPES = frozenset(
     {"GLOBAL_POSITION_INT", "HEARTBEAT", "COMMAND_ACK", "HOME_POSITION", "FOLLOW_TARGET", "ADSB_VEHICLE"}
@@ -178,16 +181,13 @@ class LogSource:
 
 
 class AlwaysEngaged:
-    """Engagement stand-in for logs flown without the companion: the law runs at every fresh update.
+    """Engagement policy for logs flown without the companion: the law runs at every fresh update.
 
-    Same interface as :class:`companion.app.Engagement`; it never requests a mode.
+    A :class:`companion.engagement.EngagementPolicy`; it never requests a mode.
     """
 
     def __init__(self) -> None:
         self.state = "engaged"
-        self.in_guided = True
-        self.mode_known = True
-        self._started = False
 
     @property
     def commanding(self) -> bool:
@@ -201,6 +201,9 @@ class AlwaysEngaged:
 
     def relinquish(self, t_s: float) -> Decision:
         return NOTHING
+
+    def on_time_reset(self, t_s: float) -> None:
+        pass
 
     def on_fresh_again(self) -> None:
         pass
@@ -459,7 +462,8 @@ class ReplayResult:
         if seg is None or seg[1] - seg[0] < 2:
             return {k: None for k in keys}
         s = self.series(seg)
-        return compute_metrics(s["t"], s["rho"], s["a_P"], s["sigma"], s["saturated"], s["range"]).as_dict()
+        return compute_metrics(s["t_s"], s["rho_m"], s["a_P_m_s2"], s["sigma_rad"], s["saturated"],
+                               s["range_m"]).as_dict()
 
     def summary(self) -> dict[str, Any]:
         st = self.stats
@@ -520,7 +524,7 @@ def replay(path: str | os.PathLike, config: CompanionConfig, *, engaged: str = "
     for logs flown without the companion); ``"auto"`` is ``"log"`` when the log holds setpoints of the
     companion (its own system and component), else ``"always"``.
 
-    Raises :class:`~companion.logs.LogFormatError` for a file that is not a supported log.
+    Raises :class:`~companion.tlog.LogFormatError` for a file that is not a supported log.
     """
     path = Path(path)
     fmt = check_log(path)
@@ -552,33 +556,19 @@ def replay(path: str | os.PathLike, config: CompanionConfig, *, engaged: str = "
                        progress=(lambda: progress(stats.bytes_read / size)) if progress and fmt == "tlog"
                        else None)
     capture = SetpointCapture()
-    companion = Companion(config, capture, send_all=lambda m: None, csv_file=csv_file,
-                          host_clock=lambda: source.now_s)
-    companion.keep_rows = True
-    if mode == "always":
-        companion.engagement = AlwaysEngaged()
-
-    # Engagements: the runs of guidance steps between resets of the law (every (re)engagement and every
-    # recovery from stale data resets it, see companion.app), keeping those with at least one step.
-    rows = companion.rows
-    resets: list[int] = []
-    reset_guidance = companion._reset_guidance
-
-    def on_reset(engaging: bool = False) -> None:
-        resets.append(len(rows))
-        reset_guidance(engaging)
-
-    companion._reset_guidance = on_reset
+    # The engagements are the runs of guidance steps between resets of the law (StepLog.segments).
+    steps = StepLog()
+    observers = [steps] if csv_file is None else [GuidanceCsv(csv_file), steps]
+    companion = Companion(config, capture, send_all=lambda m: None, host_clock=lambda: source.now_s,
+                          engagement=AlwaysEngaged() if mode == "always" else None, observers=observers)
     with _collector_paused():
         run_loop(companion, source, should_stop=lambda: source.exhausted, host_clock=lambda: source.now_s,
                  poll_s=0.0)
-        del companion._reset_guidance  # no cycle through the closure: the companion is freed with the result
         if progress is not None:
             progress(1.0)
         recorded = [m for _, m in source.sent if m.msgname in SETPOINT_TYPES]
         comparison = compare_setpoints(recorded, capture.messages)
-    bounds = sorted(set([0] + resets + [len(rows)]))
-    segments = [(a, b) for a, b in zip(bounds, bounds[1:]) if b > a]
+    rows, segments = steps.rows, steps.segments()
     target_found = companion.tracker.accepted > 0
     if not target_found:
         notes.append(f"no target in this log for [target] kind = {config.target.kind!r}"
@@ -590,4 +580,4 @@ def replay(path: str | os.PathLike, config: CompanionConfig, *, engaged: str = "
         notes.append(f"no GLOBAL_POSITION_INT from the vehicle (system {vehicle_ids[0]}, component "
                      f"{vehicle_ids[1]}) in this log")
     return ReplayResult(path, fmt, stats, config.name, mode, rows, segments, comparison, target_found, notes,
-                        companion.events)
+                        steps.events)

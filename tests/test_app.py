@@ -2,23 +2,22 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from pathlib import Path
 
 import pytest
 
-from companion.app import (
-    Companion,
-    CourseCommand,
-    Engagement,
-    StaleMonitor,
-    load_companion_config,
-    parse_companion_config,
-)
+from companion.companion_config import load_companion_config, parse_companion_config
 from companion.config import ConfigError, Table
+from companion.engagement import Engagement, StaleMonitor
+from companion.guidance.errors import GuidanceError
+from companion.loop import Companion
 from companion.mavlink import units
 from companion.mavlink.geodesy import GeodeticPoint, LocalFrame
 from companion.mavlink.messages import Received, as_received_from, mavlink2
+from companion.observers import StepLog
+from companion.setpoints import CourseCommand
 
 ROOT = Path(__file__).resolve().parents[1]
 CONFIGS = ROOT / "configs" / "companion"
@@ -234,7 +233,8 @@ def test_that_a_stale_limit_below_two_updates_is_rejected():
 class World:
     """Ideal ArduCopter-like vehicle (GUIDED = 4, LOITER = 5) and a target, exchanging real messages."""
 
-    def __init__(self, config, *, start_mode: int = 5, target_speed: float = 2.0, base_mode: int = 217):
+    def __init__(self, config, *, start_mode: int = 5, target_speed: float = 2.0, base_mode: int = 217,
+                 engagement=None, observers=()):
         self.frame = LocalFrame(ORIGIN)
         self.t = 0.0
         self.mode = start_mode
@@ -244,8 +244,9 @@ class World:
         self.sent: list[tuple[float, object]] = []
         self.target_on = True
         self.base_mode = base_mode
-        self.companion = Companion(config, self.receive, host_clock=lambda: self.t)
-        self.companion.keep_rows = True
+        self.steps = StepLog()
+        self.companion = Companion(config, self.receive, host_clock=lambda: self.t, engagement=engagement,
+                                   observers=[self.steps, *observers])
 
     def receive(self, msg) -> None:
         self.sent.append((self.t, msg))
@@ -319,10 +320,67 @@ def test_that_the_in_process_loop_engages_and_converges_on_the_circle(copter_con
     world = World(copter_config)
     world.run(80.0)
     assert world.mode == 4
-    rows = world.companion.rows
+    rows = world.steps.rows
     assert rows, "no guidance step ran"
     late = [abs(r[11]) for r in rows if r[0] > 60.0]
     assert max(late) < 1.0, f"|rho| after 60 s up to {max(late):.2f} m"
+
+
+def test_that_the_observers_are_told_every_step_reset_and_event(copter_config):
+    world = World(copter_config)
+    world.run(20.0)
+    steps = world.steps
+    assert len(steps.rows) == world.companion.setpoints_sent == len(world.setpoints()) > 200
+    # GUIDED on (our request): one reset before the first step, none while it flies on.
+    assert steps.resets[-1] == 0 and steps.segments() == [(0, len(steps.rows))]
+    assert any("guidance engaged" in text for _, text in steps.events)
+    assert all(a[0] < b[0] for a, b in zip(steps.rows, steps.rows[1:]))
+
+
+def test_that_an_engagement_policy_given_to_the_companion_decides_who_flies(copter_config):
+    from companion.replay import AlwaysEngaged
+
+    world = World(copter_config, engagement=AlwaysEngaged())  # the vehicle stays in LOITER
+    world.run(10.0)
+    assert world.mode == 5 and world.companion.engagement.state == "engaged"
+    assert not [m for _, m in world.sent
+                if m.get_type() == "COMMAND_LONG" and m.command == mavlink2.MAV_CMD_DO_SET_MODE]
+    assert len(world.setpoints()) > 100  # flown in LOITER: the policy, not the HEARTBEAT, said so
+
+
+class _FailingReference:
+    """The configured reference, failing with ``error`` for vehicle times in [t_from, t_to)."""
+
+    frame = "fixed"
+
+    def __init__(self, reference, error, t_from: float, t_to: float = math.inf) -> None:
+        self.reference, self.error, self.t_from, self.t_to = reference, error, t_from, t_to
+
+    def sample(self, t_s, rel=None, target_heading_rad=0.0, target_turn_rate_rad_s=0.0):
+        if self.t_from <= t_s < self.t_to:
+            raise self.error
+        return self.reference.sample(t_s, rel, target_heading_rad, target_turn_rate_rad_s)
+
+
+def test_that_a_defined_guidance_failure_skips_the_step_and_the_law_starts_afresh(copter_config):
+    failing = _FailingReference(copter_config.reference, GuidanceError("no reference here"), 10.0, 10.5)
+    world = World(dataclasses.replace(copter_config, reference=failing))
+    world.run(15.0)
+    times = [r[0] for r in world.steps.rows]
+    assert not [t for t in times if 10.0 <= t < 10.5]
+    assert [t for t in times if t < 10.0] and [t for t in times if t >= 10.5]
+    skipped = [t for t, text in world.steps.events if text.startswith("guidance step skipped: no reference")]
+    assert len(skipped) == 10  # 0.5 s at 20 Hz
+
+
+def test_that_a_defect_raising_value_error_is_not_taken_for_a_skipped_step(copter_config):
+    failing = _FailingReference(copter_config.reference, ValueError("math domain error"), 10.0)
+    world = World(dataclasses.replace(copter_config, reference=failing))
+    with pytest.raises(ValueError, match="math domain error") as caught:
+        world.run(15.0)
+    assert not isinstance(caught.value, GuidanceError)
+    assert 9.9 <= world.t <= 10.1
+    assert not any("guidance step skipped" in text for _, text in world.steps.events)
 
 
 def test_that_no_setpoint_is_sent_before_guided_and_none_after_the_pilot_leaves(copter_config):

@@ -11,8 +11,7 @@ from pathlib import Path
 
 import pytest
 
-from companion.app import load_companion_config
-from companion.cli import main
+from companion.companion_config import load_companion_config
 from companion.config import ConfigError
 from companion.mavlink import units
 from companion.mavlink.mavsdk_backend import MavsdkLink, mavsdk_available, mavsdk_url
@@ -23,6 +22,7 @@ from companion.mavlink.profiles import (
     Px4Profile,
     Px4VelocityYawProfile,
 )
+from enclose.cli import main
 
 ROOT = Path(__file__).resolve().parents[1]
 PX4 = ROOT / "configs" / "companion" / "fake-px4.toml"
@@ -66,7 +66,7 @@ def test_what_the_mavsdk_backend_cannot_do_is_a_config_error(tmp_path, base, old
 
 
 def test_run_with_the_mavsdk_backend_needs_the_target_link(capsys):
-    rc = main(["run", "--config", str(PX4), "--backend", "mavsdk", "--duration", "1", "--no-record"])
+    rc = main(["run", str(PX4), "--backend", "mavsdk", "--wall-seconds", "1", "--no-record"])
     err = capsys.readouterr().err.strip().splitlines()
     assert rc == 2 and len(err) == 1 and "--target-connect" in err[0], err
 

@@ -31,6 +31,11 @@ is dropped, as a full radio or serial buffer drops it, and a partly sent one is 
 so the peer never sees a cut frame. A TCP client connects without blocking and tries again at
 most once per ``retry_s`` when the peer goes away (an autopilot restart).
 
+Shared by the companion and the fake autopilot, a transport carries bytes and nothing else: it
+packs, parses, signs, checks and scales nothing, so an error in a frame or in the meaning of a field
+cannot be made on both sides by it and cancel out in an end-to-end test. What it could get wrong
+(a lost, cut or misrouted frame) shows on either side as a missing or unparsable frame.
+
 How the fake autopilot's server loop uses a transport: each endpoint of ``--listen`` is
 ``open_transport(parse_connection(url), peer_policy=PeerPolicy.LAST_SENDER,
 max_backlog_bytes=1 << 20, on_connect=...)``, at most one peer each (``udpin`` answers the last
@@ -43,6 +48,10 @@ where the shell starts its telemetry streams and resets its parser; its selector
 whether the frame was taken, which is what its telemetry log records), calls
 :meth:`Transport.flush` once per loop turn and uses :attr:`Transport.connected` to know whether a
 peer is there.
+
+Length: some 550 lines, as the one home of every way bytes reach a MAVLink peer here (connection
+strings, the four transports and their options), so that each option the companion, the fake
+autopilot and the target emitter need is defined once.
 """
 
 from __future__ import annotations

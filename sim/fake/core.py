@@ -93,7 +93,7 @@ class AutopilotCore:
         log: Callable[[str], None] | None = None,
     ) -> None:
         if duration_s is not None and not duration_s > 0:
-            raise ConfigError(f"--duration must be positive, got {duration_s}")
+            raise ConfigError(f"--sim-seconds must be positive, got {duration_s}")
         if target not in TARGET_MODES:
             raise ConfigError(f"--target must be internal, external or none; got {target!r}")
         if target_as not in TARGET_FORMS:

@@ -14,9 +14,9 @@ import time
 from collections.abc import Callable
 
 from companion.config import ConfigError
-from companion.logs import TlogWriter
 from companion.mavlink.transport import ConnectionSpec, PeerPolicy, open_transport
 from companion.mavlink.trust import SignedParser, enable_signing, signing_timestamp
+from companion.tlog import TlogWriter
 from sim.fake.wire import TARGET_COMPID, TARGET_SYSID, VEHICLE_COMPID, VEHICLE_SYSID, mavlink
 
 __all__ = ["Link", "parse_listen_url"]
@@ -72,7 +72,7 @@ class Link:
             enable_signing(self.vehicle, signing_key, index)
             enable_signing(self.target, signing_key, index)
         self.received = 0
-        # Recording (--log-dir): every frame sent or received on this link, stamped with wall-clock Unix
+        # Recording (--out): every frame sent or received on this link, stamped with wall-clock Unix
         # time as telemetry logs are; shared by all links of the fake.
         self.tlog: TlogWriter | None = None
 

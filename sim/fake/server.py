@@ -26,8 +26,8 @@ from pathlib import Path
 from typing import TextIO
 
 from companion.config import ConfigError
-from companion.logs import TlogWriter
 from companion.mavlink.transport import LinkError
+from companion.tlog import TlogWriter
 from sim.fake.core import AutopilotCore, deliver
 from sim.fake.firmware import profile_for
 from sim.fake.links import Link
@@ -136,7 +136,7 @@ class FakeAutopilot:
             except OSError as exc:
                 self.close()
                 raise ConfigError(
-                    f"--log-dir {log_dir}: cannot write the recording: {exc.strerror or exc}"
+                    f"--out {log_dir}: cannot write the recording: {exc.strerror or exc}"
                 ) from None
 
     def __enter__(self) -> FakeAutopilot:

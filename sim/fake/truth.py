@@ -18,7 +18,7 @@ from sim.scenario import TargetSample
 
 __all__ = ["TRUTH_COLUMNS", "TRUTH_FLUSH_WALL_S", "GroundTruth", "rho_m"]
 
-# truth.csv (--log-dir): one row per ground-truth sample (run.truth_rate_hz of simulated time), the samples
+# truth.csv (--out): one row per ground-truth sample (run.truth_rate_hz of simulated time), the samples
 # the report is computed from. Positions in the local frame about the origin (east, north, up), altitude
 # above the origin, courses NED in [0, 2 pi), lateral acceleration positive to the left, rho = range - r_d,
 # sigma the look angle from the pursuer's course, mode the firmware's mode name, saturated 0 or 1.

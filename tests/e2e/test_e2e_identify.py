@@ -1,7 +1,7 @@
 """``enclose identify`` on recordings of the fake autopilot: it recovers the vehicle models' lag and delay.
 
 Each profile flies its recorded-engagement scenario (configs/scenarios/sitl-PROFILE-recorded.toml) with
-the recording's companion config, the fake recording the run (``--log-dir``: every frame it sent and
+the recording's companion config, the fake recording the run (``--out``: every frame it sent and
 received, stamped at sending and receipt). ``enclose identify --json`` on that log is compared with
 what the model is:
 
@@ -43,7 +43,7 @@ def _identify(profile: str, tmp_path: Path) -> tuple[dict, object]:
                       companion_config=ROOT / "tests" / "data" / "sitl" / profile / "config.toml",
                       truth_dir=tmp_path / "fake")
     log = tmp_path / "fake" / f"fake-{profile}.tlog"
-    out = subprocess.run([sys.executable, "-m", "companion.cli", "identify", str(log), "--json"],
+    out = subprocess.run([sys.executable, "-m", "enclose", "identify", str(log), "--json"],
                          capture_output=True, text=True, timeout=120, cwd=ROOT)
     assert out.returncode == 0, out.stderr
     return json.loads(out.stdout), load_scenario(scenario).vehicle_params

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from enclose.commands import removed_options
+
 
 def register(sub) -> None:
     p = sub.add_parser(
@@ -10,7 +12,7 @@ def register(sub) -> None:
         description="Publish the scenario's target as another MAVLink system, following the "
         "autopilot's simulated clock (time_boot_ms of system 1) when one is heard.",
     )
-    p.add_argument("--scenario", required=True, metavar="CONFIG")
+    p.add_argument("scenario", metavar="SCENARIO", help="scenario file (configs/scenarios/*.toml)")
     p.add_argument(
         "--connect", required=True, metavar="URL", help="tcp:HOST:PORT, udpout:HOST:PORT or udpin:HOST:PORT"
     )
@@ -21,9 +23,11 @@ def register(sub) -> None:
         help="origin of the scenario's local frame (the autopilot's home); "
         "write --origin=LAT,LON,ALT when LAT is negative",
     )
-    p.add_argument("--sysid", type=int, default=2, metavar="N", help="system id of the target (default 2)")
+    # dests "sysid", "form": the names sim.target_emitter.main_from_args reads.
+    p.add_argument("--target-sysid", dest="sysid", type=int, default=2, metavar="N",
+                   help="system id of the target (default 2)")
     p.add_argument(
-        "--as",
+        "--target-as",
         dest="form",
         choices=("global_position_int", "follow_target", "adsb"),
         default="global_position_int",
@@ -42,7 +46,9 @@ def register(sub) -> None:
         metavar="N",
         help="clock speed when no autopilot is heard (default 1)",
     )
-    p.add_argument("--duration", type=float, metavar="S", help="stop after S simulated seconds")
+    # dest "duration": the name sim.target_emitter.main_from_args reads (simulated seconds there too).
+    p.add_argument("--sim-seconds", dest="duration", type=float, metavar="S",
+                   help="stop after S simulated seconds")
     p.add_argument(
         "--clock-offset",
         type=float,
@@ -55,6 +61,12 @@ def register(sub) -> None:
                    help="MAVLink 2 signing key file (32 bytes, owner-readable only): sign what is sent, "
                    "drop what arrives unsigned or signed with another key")
     p.add_argument("-v", "--verbose", action="store_true")
+    removed_options(p, {
+        "--scenario": "give the scenario as the first argument: enclose target SCENARIO",
+        "--duration": "simulated time is --sim-seconds S",
+        "--sysid": "the target's system id is --target-sysid N",
+        "--as": "the message form is --target-as FORM",
+    })
     p.set_defaults(func=run)
 
 

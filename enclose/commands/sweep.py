@@ -37,10 +37,10 @@ DEFAULT_SWEEP = Path(__file__).resolve().parents[2] / "configs" / "sweeps" / "de
 def register(sub) -> None:
     p = sub.add_parser("sweep", help="Monte Carlo sweep: compare guidance laws on random engagements",
                        description=__doc__.split("\n\n", 1)[1])
-    p.add_argument("config", nargs="?", default=str(DEFAULT_SWEEP),
+    p.add_argument("config", metavar="CONFIG", nargs="?", default=str(DEFAULT_SWEEP),
                    help="sweep file (default: configs/sweeps/default.toml)")
     p.add_argument("--n", type=int, default=200, help="number of random engagements (default 200)")
-    p.add_argument("--seed", type=int, default=0, help="seed of all random draws (default 0)")
+    p.add_argument("--seed", type=int, default=0, metavar="N", help="seed of all random draws (default 0)")
     p.add_argument("--law", action="extend", nargs="+", choices=LAW_NAMES, metavar="NAME",
                    help=f"law(s) to fly: {', '.join(LAW_NAMES)} (default: all three)")
     p.add_argument("--out", metavar="DIR", help="write runs.csv, summary.csv and PNG figures here")
@@ -187,7 +187,7 @@ def _plots(out: Path, runs) -> list[Path]:
 
 
 def _check_args(args) -> None:
-    from companion.commands import UserError
+    from enclose.commands import UserError
 
     if args.n < 1:
         raise UserError(f"--n must be at least 1, got {args.n}")
@@ -209,7 +209,7 @@ def sweep_runner(args, label: str):
 
     One sweep runs as :func:`sim.sweep.run_sweep` runs it; several (a grid's cells) are flown together.
     """
-    from companion.commands import UserError
+    from enclose.commands import UserError
     from sim.grid import run_cells
     from sim.sweep import run_sweep
 
@@ -232,7 +232,7 @@ def sweep_runner(args, label: str):
 
 
 def run(args) -> int:
-    from companion.commands import output_folder
+    from enclose.commands import output_folder
     from sim.grid import load_grid
     from sim.sweep import load_sweep, summarise
 
@@ -243,7 +243,7 @@ def run(args) -> int:
     if args.out:
         output_folder(args.out, "--out")
     if grid is not None:
-        from companion.commands.sweep_grid import run_grid_command
+        from enclose.commands.sweep_grid import run_grid_command
 
         with sweep_runner(args, f"grid {grid.name}") as runner:
             return run_grid_command(args, grid, laws, runner)

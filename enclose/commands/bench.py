@@ -20,6 +20,7 @@ import time
 from pathlib import Path
 
 from companion.guidance.law import EnclosingLaw
+from enclose.commands import removed_options
 from sim.cases import load_case
 
 DEFAULT_CASE = Path(__file__).resolve().parents[2] / "configs" / "cases" / "case3.toml"
@@ -28,9 +29,11 @@ DEFAULT_CASE = Path(__file__).resolve().parents[2] / "configs" / "cases" / "case
 def register(sub) -> None:
     p = sub.add_parser("bench", help="time one law step: closed-form vs scipy Riccati backend",
                        description=__doc__.split("\n\n", 1)[1])
-    p.add_argument("--steps", type=int, default=10_000, help="law steps per backend (>= 10000)")
-    p.add_argument("--case", default=str(DEFAULT_CASE), help="case file whose trajectory is used")
+    p.add_argument("--steps", type=int, metavar="N", default=10_000, help="law steps per backend (>= 10000)")
+    p.add_argument("case", metavar="CASE", nargs="?", default=str(DEFAULT_CASE),
+                   help="case file whose trajectory is used (default: configs/cases/case3.toml)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
+    removed_options(p, {"--case": "give the case file as the first argument: enclose bench CASE"})
     p.set_defaults(func=run)
 
 
@@ -66,12 +69,12 @@ def time_backend(params, period, inputs):
         t0 = clock()
         cmd = step(period, rel, ref)
         times.append(clock() - t0)
-        accels.append(cmd.lateral_accel)
+        accels.append(cmd.lateral_accel_m_s2)
     return statistics.median(times) / 1000.0, accels
 
 
 def run(args) -> int:
-    from companion.commands import UserError
+    from enclose.commands import UserError
 
     if args.steps < 10_000:
         raise UserError(f"--steps must be at least 10000, got {args.steps}")
