@@ -78,8 +78,9 @@ def test_udpin_pinned_answers_only_the_address_it_is_given():
 def test_udpout_sends_to_its_fixed_address_from_an_ephemeral_port_bound_at_once():
     with _udp_peer() as peer, open_transport(parse_connection(f"udpout:127.0.0.1:{peer.getsockname()[1]}"),
                                              peer_policy=PeerPolicy.LAST_SENDER) as t:
-        own_port = t.local_address[1]
+        own_host, own_port = t.local_address
         assert own_port != 0 and t.connected
+        assert own_host == "127.0.0.1"  # a peer on this host: the reply port is not open to the network
         stranger = _udp_peer()
         stranger.sendto(b"early reply", ("127.0.0.1", own_port))  # readable before anything was sent
         assert _read_until(t) == [(b"early reply", stranger.getsockname())]

@@ -210,8 +210,10 @@ class UdpTransport(Transport):
                 except OSError as exc:  # socket.gaierror: the name does not resolve
                     raise LinkError(
                         f"{spec}: cannot resolve host {spec.host!r}: {exc.strerror or exc}") from None
-                # Bound now, so that replies can be read before the first datagram goes out.
-                self._bind(spec, ("0.0.0.0", 0), "cannot bind a local port")
+                # Bound now, so that replies can be read before the first datagram goes out; to loopback
+                # when the peer is on this host, so that the reply port is not open to the network.
+                local = "127.0.0.1" if self.destination[0].startswith("127.") else "0.0.0.0"
+                self._bind(spec, (local, 0), "cannot bind a local port")
         except LinkError:
             self.sock.close()
             raise
