@@ -35,7 +35,7 @@ from companion.guidance.kinematics import RelativeState
 from companion.guidance.reference import ReferenceError, ReferenceSample, SumOfSinusoids
 
 __all__ = ["ShapeError", "Profile", "SuperellipseProfile", "SplineProfile", "ShapeReference",
-           "ellipse", "superellipse", "racetrack", "spline_through", "FRAMES"]
+           "superellipse_arrays", "ellipse", "superellipse", "racetrack", "spline_through", "FRAMES"]
 
 FRAMES = ("fixed", "course")
 _TWO_PI = 2.0 * math.pi
@@ -99,6 +99,27 @@ class SuperellipseProfile:
         return f, f1, f2
 
 
+def superellipse_arrays(a: np.ndarray, b: np.ndarray, n: np.ndarray, c: np.ndarray,
+                        s: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:meth:`SuperellipseProfile.evaluate` for arrays of profiles, from ``cos phi`` and ``sin phi``.
+
+    Row by row the scalar method's arithmetic (its ellipse branch where ``n == 2``), so the batch
+    simulator agrees with the scalar one to rounding; only the cosine and sine come in from outside.
+    """
+    ac, as_ = np.abs(c), np.abs(s)
+    ellipse_rows = n == 2.0
+    with np.errstate(divide="ignore", invalid="ignore"):
+        p = np.where(ellipse_rows, 1.0 / (b * b), as_ ** (n - 2.0) / b**n)
+        q = np.where(ellipse_rows, 1.0 / (a * a), ac ** (n - 2.0) / a**n)
+    g = np.where(ellipse_rows, c * c * q + s * s * p, ac * q * ac + as_ * p * as_)
+    g1 = n * c * s * (p - q)
+    g2 = n * (c * c - s * s) * (p - q) + n * (n - 2.0) * (c * c * p + s * s * q)
+    f = g ** (-1.0 / n)
+    f1 = -f * g1 / (n * g)
+    f2 = -(f / n) * (g2 / g - (1.0 / n + 1.0) * (g1 / g) ** 2)
+    return f, f1, f2
+
+
 class SplineProfile:
     """A periodic C^2 cubic spline ``f(phi)`` through ``(phi_i, r_i)`` (scipy ``bc_type='periodic'``).
 
@@ -108,7 +129,8 @@ class SplineProfile:
     bisection), a few times faster per call than scipy's ``PPoly.__call__``.
     """
 
-    __slots__ = ("kind", "_breaks", "_coeffs", "_phi0", "knots_phi_rad", "knots_r_m")
+    __slots__ = ("kind", "_breaks", "_coeffs", "_phi0", "knots_phi_rad", "knots_r_m", "_break_array",
+                 "_coeff_array")
 
     def __init__(self, phi_rad: np.ndarray, r_m: np.ndarray, kind: str = "spline") -> None:
         from scipy.interpolate import CubicSpline
@@ -127,6 +149,8 @@ class SplineProfile:
         self._phi0 = float(phi[0])
         self._breaks = [float(x) for x in spline.x]
         self._coeffs = [tuple(float(v) for v in spline.c[:, i]) for i in range(spline.c.shape[1])]
+        self._break_array = np.array(self._breaks)
+        self._coeff_array = np.array(self._coeffs).T
 
     def evaluate(self, phi_rad: float) -> tuple[float, float, float]:
         u = self._phi0 + math.fmod(phi_rad - self._phi0, _TWO_PI)
@@ -135,6 +159,15 @@ class SplineProfile:
         i = min(max(bisect.bisect_right(self._breaks, u) - 1, 0), len(self._coeffs) - 1)
         c3, c2, c1, c0 = self._coeffs[i]
         x = u - self._breaks[i]
+        return ((c3 * x + c2) * x + c1) * x + c0, (3.0 * c3 * x + 2.0 * c2) * x + c1, 6.0 * c3 * x + 2.0 * c2
+
+    def evaluate_array(self, phi_rad: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """:meth:`evaluate` at an array of bearings: the same wrap, piece and Horner sums per element."""
+        u = self._phi0 + np.fmod(phi_rad - self._phi0, _TWO_PI)
+        u = np.where(u < self._phi0, u + _TWO_PI, u)
+        i = np.clip(np.searchsorted(self._break_array, u, side="right") - 1, 0, len(self._coeffs) - 1)
+        c3, c2, c1, c0 = self._coeff_array[:, i]
+        x = u - self._break_array[i]
         return ((c3 * x + c2) * x + c1) * x + c0, (3.0 * c3 * x + 2.0 * c2) * x + c1, 6.0 * c3 * x + 2.0 * c2
 
 
@@ -319,11 +352,18 @@ class CourseRate:
     differenced here and smoothed with a first-order filter of ``time_constant_s``
     (course noise divided by the step would otherwise dominate). Below
     ``min_speed_m_s`` the course is not defined and the rate decays to 0.
+
+    The filter's lag is an error ``r_d,phi (gamma_T'_est - gamma_T')`` in ``r_d'``, hence in
+    ``rho'``, which the range loop turns into a range error of about ``k_rhodot / k_rho`` times it.
+    On the fake ArduPlane's weaving target (``gamma_T'`` up to 0.07 rad/s at 0.1 rad/s, reports at
+    10 Hz) the rate's RMS error is 0.0073 rad/s with 2 s, 0.0034 with 0.5 s and 0.0053 with 0.25 s
+    (noise), and with 2 s the ellipse's range error followed it (correlation 0.72, 1.4 m RMS):
+    hence 0.5 s.
     """
 
     __slots__ = ("time_constant_s", "min_speed_m_s", "_last", "rate_rad_s")
 
-    def __init__(self, time_constant_s: float = 2.0, min_speed_m_s: float = 0.5) -> None:
+    def __init__(self, time_constant_s: float = 0.5, min_speed_m_s: float = 0.5) -> None:
         if not (time_constant_s > 0.0 and min_speed_m_s >= 0.0):
             raise ValueError("course-rate filter needs time_constant_s > 0 and min_speed_m_s >= 0")
         self.time_constant_s = time_constant_s
