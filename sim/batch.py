@@ -5,7 +5,8 @@ unicycles in Cartesian coordinates, classical RK4 with a fixed step, the law
 evaluated every control period with its command held, optional sensing and
 response lag (:mod:`sim.sensing`) -- written on arrays of one value per
 engagement. The engagements may differ in geometry, speeds, reference
-``r_d(t)``, maneuver ``a_T(t)`` and sensing; they share the step sizes, the
+(a circle ``r_d(t)`` or a shape ``r_d(phi, t)``, :mod:`sim.batch_reference`),
+maneuver ``a_T(t)`` and sensing; they share the step sizes, the
 duration and the law (one parameter set), which is one of the laws with a
 vectorised version in :mod:`companion.guidance.batch` (the enclosing law and
 both baselines).
@@ -42,11 +43,11 @@ from typing import Any
 
 import numpy as np
 
-from companion.guidance.batch import BatchReference, BatchRelativeState, make_batch_law
+from companion.guidance.batch import BatchRelativeState, make_batch_law
 from companion.guidance.law import EnclosingLaw
 from companion.guidance.protocol import GuidanceLaw
-from companion.guidance.reference import SumOfSinusoids
 from companion.metrics import Metrics, MetricsAccumulator
+from sim.batch_reference import BatchReferences, SinusoidBank
 from sim.cases import CaseConfig
 from sim.engagement import initial_states
 from sim.sensing import BatchSensor, delay_steps
@@ -76,62 +77,6 @@ class BatchResult:
 
     metrics: list[Metrics]
     series: dict[str, np.ndarray] | None = None
-
-
-class _SinusoidBank:
-    """N sums of sinusoids ``c0 + sum s sin(w t) + c cos(w t)`` evaluated at one shared time.
-
-    Terms are padded with zeros to a common count, which adds exact zeros.
-    A term whose frequency is the same in every engagement is evaluated with
-    one scalar ``math.sin``/``math.cos``, as the scalar simulator does.
-    """
-
-    def __init__(self, signals: Sequence[SumOfSinusoids]) -> None:
-        n = len(signals)
-        k = max((len(s.terms) for s in signals), default=0)
-        self.constant = np.array([s.constant for s in signals], dtype=float)
-        self.omega = np.zeros((k, n))
-        self.sin = np.zeros((k, n))
-        self.cos = np.zeros((k, n))
-        for j, s in enumerate(signals):
-            for i, term in enumerate(s.terms):
-                self.omega[i, j] = term.omega_rad_s
-                self.sin[i, j], self.cos[i, j] = term.sin_coeff, term.cos_coeff
-        # A zero term (padding, or a still target's maneuver) adds exactly zero at any
-        # frequency: give it its column's frequency so the column stays uniform.
-        self.uniform = []
-        for i in range(k):
-            live = (self.sin[i] != 0.0) | (self.cos[i] != 0.0)
-            freqs = np.unique(self.omega[i][live])
-            if freqs.size <= 1:
-                self.omega[i][~live] = freqs[0] if freqs.size else 0.0
-            self.uniform.append(freqs.size <= 1)
-        self.bound = np.abs(self.constant) + np.sum(np.hypot(self.sin, self.cos), axis=0)
-
-    def _trig(self, i: int, t: float) -> tuple:
-        if self.uniform[i]:
-            wt = float(self.omega[i, 0]) * t
-            return math.sin(wt), math.cos(wt)
-        wt = self.omega[i] * t
-        return np.sin(wt), np.cos(wt)
-
-    def value(self, t: float) -> np.ndarray:
-        out = self.constant
-        for i in range(self.omega.shape[0]):
-            sn, cs = self._trig(i, t)
-            out = out + (self.sin[i] * sn + self.cos[i] * cs)
-        return out
-
-    def derivatives(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        v, d1, d2 = self.constant, np.zeros_like(self.constant), np.zeros_like(self.constant)
-        for i in range(self.omega.shape[0]):
-            w = self.omega[i]
-            sn, cs = self._trig(i, t)
-            a, b = self.sin[i], self.cos[i]
-            v = v + (a * sn + b * cs)
-            d1 = d1 + w * (a * cs - b * sn)
-            d2 = d2 - w * w * (a * sn + b * cs)
-        return v, d1, d2
 
 
 def _sincos_small(d: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -382,8 +327,8 @@ def _run_in_order(cases: list[CaseConfig], params: Sequence[Any] | None, law_pro
     vt_safe = np.where(moving, vt, 1.0)
     any_moving = bool(np.any(moving))
 
-    reference = _SinusoidBank([c.reference.signal for c in cases])
-    maneuver = _SinusoidBank([c.maneuver for c in cases])
+    reference = BatchReferences([c.reference for c in cases])
+    maneuver = SinusoidBank([c.maneuver for c in cases])
 
     law = _batch_law(law_proto, params, n)
     law.reset()
@@ -421,11 +366,15 @@ def _run_in_order(cases: list[CaseConfig], params: Sequence[Any] | None, law_pro
     for k in range(n_control + 1):
         t = step_index * h
         rel = BatchRelativeState.from_cartesian(xp, yp, cgp, sgp, vp, xt, yt, cgt, sgt, vt)
-        r_d, r_d1, r_d2 = reference.derivatives(t)
+        # A shape is sampled at the true state for the metrics, at the measured one for the law (as
+        # sim.engagement.simulate does); a circle depends on the time only.
+        turn_now = turn_rate(t) if reference.shapes else 0.0
+        ref = reference.sample(t, rel, turn_now)
         measured = rel if sensor is None else _measured(sensor, k, rel, xp, yp, cgp, sgp, vp, xt, yt,
                                                         cgt, sgt, vt)
-        cmd = law.step(period, measured, BatchReference(r_d, r_d1, r_d2))
-        rho = rel.range_m - r_d
+        ref_law = ref if measured is rel or not reference.shapes else reference.sample(t, measured, turn_now)
+        cmd = law.step(period, measured, ref_law)
+        rho = rel.range_m - ref.r_d_m
         acc.add(t, rho, cmd.lateral_accel, rel.sin_sigma, rel.cos_sigma, cmd.saturated, rel.range_m)
         if record:
             values = (np.full(n, t), xp, yp, gp, xt, yt, gt, rel.range_m, rho, cmd.lateral_accel,

@@ -30,7 +30,7 @@ import numpy as np
 from companion.guidance.law import GuidanceError
 from companion.guidance.registry import LAW_NAMES, make_law
 from companion.metrics import Metrics
-from sim.sweep import LawRuns, SweepConfig, build_cases, draw_table, slice_table
+from sim.sweep import LawRuns, SweepConfig, build_cases, draw_table, run_scalar, slice_table
 from sim.sweep_tuning import design_inputs, tuned_params
 
 __all__ = ["DistributedUnavailable", "SchedulerError", "connect", "chunk_bounds", "run_sweep_distributed",
@@ -116,20 +116,8 @@ def _segment_law(sweep: SweepConfig, name: str, drawn: dict[str, Any], designed:
 
 
 def _scalar(sweep, name, drawn, designed, start) -> list[Metrics | None]:
-    from sim.engagement import simulate
-
-    cases = build_cases(sweep, drawn, start, designed)
     law, params = _segment_law(sweep, name, drawn, designed)
-    metrics: list[Metrics | None] = []
-    for i, case in enumerate(cases):
-        if params is not None:
-            law = type(law)(params[i])
-        law.reset()
-        try:
-            metrics.append(simulate(case, law=law).metrics())
-        except (GuidanceError, ValueError):
-            metrics.append(None)
-    return metrics
+    return run_scalar(law, build_cases(sweep, drawn, start, designed), params)
 
 
 def _batch(segments: list[Segment], name: str, workers: int) -> list[list[Metrics | None] | None]:

@@ -351,12 +351,34 @@ class LawRuns:
     wall_time_s: float
 
 
+def run_scalar(law: Any, cases: list[CaseConfig], params: list[Any] | None = None,
+               progress: Callable[[float], None] | None = None) -> list[Metrics | None]:
+    """Fly ``cases`` one at a time with the scalar simulator: the path for what the batch cannot fly.
+
+    ``params`` (one per case, a tuned sweep's) rebuild ``law`` for each run; a run the law cannot act
+    on gives None (the sweep counts it as failed).
+    """
+    from sim.engagement import simulate
+
+    metrics: list[Metrics | None] = []
+    for i, case in enumerate(cases):
+        if params is not None:
+            law = type(law)(params[i])
+        law.reset()
+        try:
+            metrics.append(simulate(case, law=law).metrics())
+        except (GuidanceError, ValueError):
+            metrics.append(None)
+        if progress is not None:
+            progress((i + 1) / len(cases))
+    return metrics
+
+
 def _run_law(name: str, sweep: SweepConfig, cases: list[CaseConfig], workers: int,
              progress: Callable[[float], None] | None, drawn: dict[str, np.ndarray] | None = None,
              designed: dict[str, Any] | None = None) -> LawRuns:
     from companion.guidance.batch import make_batch_law
     from sim.batch import simulate_batch
-    from sim.engagement import simulate
 
     law = make_law(name, sweep.law, sweep.baselines.get(name))
     params = None
@@ -369,8 +391,6 @@ def _run_law(name: str, sweep: SweepConfig, cases: list[CaseConfig], workers: in
         vectorised = True
     except (TypeError, ValueError):
         vectorised = False  # e.g. the scipy Riccati backend: the scalar path runs it
-    if not all(type(case.reference) is Reference for case in cases):
-        vectorised = False  # the batch simulator flies circles r_d(t) only; shapes take the scalar path
     if vectorised:
         try:
             metrics = list(simulate_batch(cases, law, workers=workers, progress=progress,
@@ -379,16 +399,7 @@ def _run_law(name: str, sweep: SweepConfig, cases: list[CaseConfig], workers: in
             vectorised = False  # an engagement the law cannot act on: find it one by one
     path = "batch" if vectorised else "scalar"
     if not vectorised:
-        for i, case in enumerate(cases):
-            if params is not None:
-                law = type(law)(params[i])
-            law.reset()
-            try:
-                metrics.append(simulate(case, law=law).metrics())
-            except (GuidanceError, ValueError):
-                metrics.append(None)
-            if progress is not None:
-                progress((i + 1) / len(cases))
+        metrics = run_scalar(law, cases, params, progress)
     failed = np.array([m is None or sweep.failure.failed(m) for m in metrics], dtype=bool)
     return LawRuns(name, metrics, failed, path, time.perf_counter() - start)
 

@@ -1,4 +1,4 @@
-"""The entry phase on a shape: it acts on the shape's input gain B2, whose singular set is sigma_P + delta in {0, pi}.
+"""The entry phase on a shape acts on the shape's input gain B2, singular at sigma_P + delta in {0, pi}.
 
 docs/shapes.md, section "The entry phase on a shape".
 """

@@ -95,11 +95,17 @@ class BatchRelativeState:
 
 @dataclass(frozen=True, slots=True)
 class BatchReference:
-    """``r_d`` (m), ``r_d'`` (m/s), ``r_d''`` (m/s^2) of N engagements at one instant (arrays or floats)."""
+    """``r_d`` (m), ``r_d'`` (m/s), ``r_d''`` (m/s^2) of N engagements at one instant (arrays or floats).
+
+    ``slope_ratio`` is ``r_d,phi / r`` of a shape ``r_d(phi, t)`` (docs/shapes.md), None or 0 for a
+    circle: the input gain of [shape_eddot] is ``B2 = sin(sigma_P) + slope_ratio cos(sigma_P)``,
+    the scalar law's ``sin(sigma_P + delta) / cos(delta)`` with ``tan(delta) = slope_ratio``.
+    """
 
     r_d_m: np.ndarray
     r_d_dot_m_s: np.ndarray
     r_d_ddot_m_s2: np.ndarray
+    slope_ratio: np.ndarray | None = None
 
 
 @dataclass(frozen=True, slots=True)
@@ -191,6 +197,12 @@ class BatchEnclosingLaw:
         a = thetadot * thetadot
         s_true = rel.sin_sigma
         cos_true = rel.cos_sigma
+        if ref.slope_ratio is not None and p.curvature != "unknown":
+            # A shape's input gain B2 = sin(sigma_P + delta) / cos(delta), tan(delta) = r_d,phi / r
+            # (EnclosingLaw.step); a circle row (ratio 0) keeps sin and cos of sigma_P exactly.
+            ratio = ref.slope_ratio
+            cos_true = (cos_true - s_true * ratio) / np.sqrt(1.0 + ratio * ratio)
+            s_true = s_true + rel.cos_sigma * ratio
         abs_s = np.abs(s_true)
         singular = abs_s < p.min_abs_sin_look
         # copysign(max(|s|, floor), s) is s itself above the floor: the scalar law's clamp.
@@ -256,18 +268,24 @@ class BatchEnclosingLaw:
                     u = u - drift
             except RiccatiError:
                 u = a_pn * s
-            a_p, saturated, entry = self._entry(dt_s, rel, u * cos_true, abs_s, s, a_p, saturated)
+            a_p, saturated, entry = self._entry(dt_s, rel, u * cos_true, s_true, cos_true, s, a_p,
+                                                saturated)
         self._last_a, self._has_last = a_p, True
         self._prev = (rho, rhodot, drift, s_true, a_pn, saturated, entry)
         return BatchCommand(a_p, saturated, singular, entry)
 
-    def _entry(self, dt_s: float, rel: BatchRelativeState, wish: np.ndarray, abs_s: np.ndarray,
-               s_clamped: np.ndarray, a_law: np.ndarray, law_saturated: np.ndarray
+    def _entry(self, dt_s: float, rel: BatchRelativeState, wish: np.ndarray, s_true: np.ndarray,
+               cos_true: np.ndarray, s_clamped: np.ndarray, a_law: np.ndarray, law_saturated: np.ndarray
                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """:meth:`EnclosingLaw._entry` element by element, its branches as masks."""
+        """:meth:`EnclosingLaw._entry` element by element, its branches as masks.
+
+        ``s_true`` and ``cos_true`` are those of the input gain's look angle (``sigma_P``, or
+        ``sigma_P + delta`` on a shape).
+        """
         p = self.params
         limit = p.a_max_m_s2
-        s_true, cos_true, thetadot = rel.sin_sigma, rel.cos_sigma, rel.los_rate_rad_s
+        thetadot = rel.los_rate_rad_s
+        abs_s = np.abs(s_true)
         was = self._in_entry
         leave = was & (abs_s > p.entry_exit_abs_sin)
         enter = ~was & (abs_s < p.entry_enter_abs_sin)

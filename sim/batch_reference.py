@@ -1,0 +1,159 @@
+"""References of N engagements for the batch simulator: circles ``r_d(t)`` and shapes ``r_d(phi, t)``.
+
+:class:`SinusoidBank` evaluates N sums of sinusoids at one shared time (the
+circles' ``r_d(t)``, the shapes' time scales ``k(t)``, the targets' maneuvers).
+:class:`BatchReferences` gives what :meth:`ShapeReference.sample` gives for one
+engagement -- ``r_d``, ``r_d'``, the acceleration-free part of ``r_d''`` and the
+input gain's slope ``r_d,phi / r`` ([shape_eddot], docs/shapes.md) -- for all N
+at once, each row by its own kind: a circle row is its signal and its
+derivatives, exactly as before; a superellipse or ellipse row evaluates the
+closed form from ``cos phi`` and ``sin phi``, which the batch relative state
+gives as products of cosines and sines (no ``atan2``); a spline or racetrack
+row evaluates its periodic spline, rows sharing one spline in one pass. The
+batch and the scalar simulator then agree to rounding.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import numpy as np
+
+from companion.guidance.batch import BatchReference, BatchRelativeState
+from companion.guidance.reference import Reference, SumOfSinusoids
+from companion.guidance.shapes import ShapeReference, SplineProfile, SuperellipseProfile, superellipse_arrays
+
+__all__ = ["SinusoidBank", "BatchReferences"]
+
+
+class SinusoidBank:
+    """N sums of sinusoids ``c0 + sum s sin(w t) + c cos(w t)`` evaluated at one shared time.
+
+    Terms are padded with zeros to a common count, which adds exact zeros.
+    A term whose frequency is the same in every engagement is evaluated with
+    one scalar ``math.sin``/``math.cos``, as the scalar simulator does.
+    """
+
+    def __init__(self, signals: Sequence[SumOfSinusoids]) -> None:
+        n = len(signals)
+        k = max((len(s.terms) for s in signals), default=0)
+        self.constant = np.array([s.constant for s in signals], dtype=float)
+        self.omega = np.zeros((k, n))
+        self.sin = np.zeros((k, n))
+        self.cos = np.zeros((k, n))
+        for j, s in enumerate(signals):
+            for i, term in enumerate(s.terms):
+                self.omega[i, j] = term.omega_rad_s
+                self.sin[i, j], self.cos[i, j] = term.sin_coeff, term.cos_coeff
+        # A zero term (padding, or a still target's maneuver) adds exactly zero at any
+        # frequency: give it its column's frequency so the column stays uniform.
+        self.uniform = []
+        for i in range(k):
+            live = (self.sin[i] != 0.0) | (self.cos[i] != 0.0)
+            freqs = np.unique(self.omega[i][live])
+            if freqs.size <= 1:
+                self.omega[i][~live] = freqs[0] if freqs.size else 0.0
+            self.uniform.append(freqs.size <= 1)
+        self.bound = np.abs(self.constant) + np.sum(np.hypot(self.sin, self.cos), axis=0)
+
+    def _trig(self, i: int, t: float) -> tuple:
+        if self.uniform[i]:
+            wt = float(self.omega[i, 0]) * t
+            return math.sin(wt), math.cos(wt)
+        wt = self.omega[i] * t
+        return np.sin(wt), np.cos(wt)
+
+    def value(self, t: float) -> np.ndarray:
+        out = self.constant
+        for i in range(self.omega.shape[0]):
+            sn, cs = self._trig(i, t)
+            out = out + (self.sin[i] * sn + self.cos[i] * cs)
+        return out
+
+    def derivatives(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        v, d1, d2 = self.constant, np.zeros_like(self.constant), np.zeros_like(self.constant)
+        for i in range(self.omega.shape[0]):
+            w = self.omega[i]
+            sn, cs = self._trig(i, t)
+            a, b = self.sin[i], self.cos[i]
+            v = v + (a * sn + b * cs)
+            d1 = d1 + w * (a * cs - b * sn)
+            d2 = d2 - w * w * (a * sn + b * cs)
+        return v, d1, d2
+
+
+class BatchReferences:
+    """The references of N engagements, each a :class:`Reference` (circle) or a :class:`ShapeReference`.
+
+    Raises
+    ------
+    TypeError
+        For a reference of another type or a shape whose profile has no vectorised form.
+    """
+
+    def __init__(self, references: Sequence[Reference | ShapeReference]) -> None:
+        signals = []
+        for i, ref in enumerate(references):
+            if isinstance(ref, Reference):
+                signals.append(ref.signal)
+            elif isinstance(ref, ShapeReference):
+                if not isinstance(ref.profile, SuperellipseProfile | SplineProfile):
+                    raise TypeError(f"engagement {i}: no vectorised form of a {type(ref.profile).__name__}")
+                signals.append(ref.scale)
+            else:
+                raise TypeError(f"engagement {i}: no batch form of a {type(ref).__name__} reference")
+        # r_d(t) of a circle row, k(t) of a shape row.
+        self.signal = SinusoidBank(signals)
+        shape_rows = [i for i, ref in enumerate(references) if isinstance(ref, ShapeReference)]
+        self.shapes = bool(shape_rows)
+        if not self.shapes:
+            return
+        self.rows = np.array(shape_rows)
+        shapes = [references[i] for i in shape_rows]
+        self.course = np.array([s.frame == "course" for s in shapes])
+        self.cos_psi0 = np.array([math.cos(s.orientation_rad) for s in shapes])
+        self.sin_psi0 = np.array([math.sin(s.orientation_rad) for s in shapes])
+        conic = [j for j, s in enumerate(shapes) if isinstance(s.profile, SuperellipseProfile)]
+        self.conic = np.array(conic, dtype=int)
+        self.conic_axes = tuple(np.array([getattr(shapes[j].profile, key) for j in conic], dtype=float)
+                                for key in ("semi_axis_x_m", "semi_axis_y_m", "exponent"))
+        # Rows that share one spline object are evaluated together.
+        splines: dict[int, tuple[SplineProfile, list[int]]] = {}
+        for j, s in enumerate(shapes):
+            if isinstance(s.profile, SplineProfile):
+                splines.setdefault(id(s.profile), (s.profile, []))[1].append(j)
+        self.splines = [(profile, np.array(rows)) for profile, rows in splines.values()]
+
+    def sample(self, t: float, rel: BatchRelativeState, target_turn_rate_rad_s: np.ndarray | float
+               ) -> BatchReference:
+        """:meth:`ShapeReference.sample` (or :meth:`Reference.at`) of every row at time ``t``."""
+        r_d, r_d1, r_d2 = self.signal.derivatives(t)
+        if not self.shapes:
+            return BatchReference(r_d, r_d1, r_d2)
+        i = self.rows
+        k, k1, k2 = r_d[i], r_d1[i], r_d2[i]
+        r, rdot, thetadot = rel.range_m[i], rel.range_rate_m_s[i], rel.los_rate_rad_s[i]
+        cp, sp = self.cos_psi0, self.sin_psi0
+        ct, st = rel.cos_theta[i], rel.sin_theta[i]
+        ca, sa = rel.cos_aspect[i], rel.sin_aspect[i]
+        # phi = theta + pi - psi_0 (fixed) or pi - psi_0 - (gamma_T - theta) (course), by its cosine and sine.
+        cos_phi = np.where(self.course, -(cp * ca - sp * sa), -(ct * cp + st * sp))
+        sin_phi = np.where(self.course, sp * ca + cp * sa, -(st * cp - ct * sp))
+        turn = np.broadcast_to(np.asarray(target_turn_rate_rad_s, dtype=float), rel.range_m.shape)[i]
+        phidot = thetadot - np.where(self.course, turn, 0.0)
+        f, f1, f2 = np.empty_like(r), np.empty_like(r), np.empty_like(r)
+        if self.conic.size:
+            j = self.conic
+            f[j], f1[j], f2[j] = superellipse_arrays(*self.conic_axes, cos_phi[j], sin_phi[j])
+        for profile, j in self.splines:
+            f[j], f1[j], f2[j] = profile.evaluate_array(np.arctan2(sin_phi[j], cos_phi[j]))
+        r_phi = k * f1
+        phiddot_known = -2.0 * rdot * thetadot / r  # [shape_thetaddot] without a_P, a_T
+        out_r, out_r1, out_r2 = r_d.copy(), r_d1.copy(), r_d2.copy()
+        out_r[i] = k * f
+        out_r1[i] = k1 * f + r_phi * phidot
+        out_r2[i] = k2 * f + 2.0 * k1 * f1 * phidot + k * f2 * phidot * phidot + r_phi * phiddot_known
+        slope = np.zeros_like(r_d)
+        slope[i] = r_phi / r
+        return BatchReference(out_r, out_r1, out_r2, slope)
