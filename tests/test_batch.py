@@ -33,24 +33,25 @@ def paper_cases(duration_s: float = 8.0):
     return out
 
 
-def assert_agree(cases, law_factory):
-    """States to 1e-9 (m, rad); command and metrics to 1e-9 relative to max(1, their magnitude)."""
+def assert_agree(cases, law_factory, state_tol=TOL, relative_tol=TOL):
+    """States to ``state_tol`` (m, rad); command and metrics to ``relative_tol`` relative to max(1, their
+    magnitude)."""
     batch = simulate_batch(cases, law_factory(cases[0]), record=True)
     for j, case in enumerate(cases):
         scalar = simulate(case, law=law_factory(case))
         for key in STATE_SERIES:
             diff = np.max(np.abs(scalar.series[key] - batch.series[key][:, j]))
-            assert diff <= TOL, f"{case.name} {key}: {diff:.3g}"
+            assert diff <= state_tol, f"{case.name} {key}: {diff:.3g}"
         scale = max(1.0, float(np.max(np.abs(scalar.a_P))))
         diff = np.max(np.abs(scalar.a_P - batch.series["a_P"][:, j]))
-        assert diff <= TOL * scale, f"{case.name} a_P: {diff:.3g}"
-        assert np.array_equal(scalar.saturated, batch.series["saturated"][:, j])
+        assert diff <= relative_tol * scale, f"{case.name} a_P: {diff:.3g}"
+        assert np.array_equal(scalar.saturated, batch.series["saturated"][:, j]), case.name
         expected, got = scalar.metrics().as_dict(), batch.metrics[j].as_dict()
         for key, value in expected.items():
             if value is None:
-                assert got[key] is None, key
+                assert got[key] is None, f"{case.name} {key}"
             else:
-                assert abs(got[key] - value) <= TOL * max(1.0, abs(value)), f"{case.name} {key}"
+                assert abs(got[key] - value) <= relative_tol * max(1.0, abs(value)), f"{case.name} {key}"
 
 
 def test_closed_form_gains_batch_equals_the_scalar_closed_form_bit_for_bit():

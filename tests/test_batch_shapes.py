@@ -8,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import test_batch
 
 from companion.guidance.baselines import FeedbackLinearisingRangeLaw, LyapunovVectorFieldLaw
 from companion.guidance.batch import BatchRelativeState
@@ -31,8 +32,6 @@ CASES = Path(__file__).resolve().parents[1] / "configs" / "cases"
 # in their metrics (test_full_runs_...).
 STATE_TOL = 1e-7
 ACCEL_TOL = 1e-6
-STATE_SERIES = ("pursuer_x", "pursuer_y", "pursuer_heading", "target_x", "target_y", "target_heading",
-                "range", "rho")
 KIDNEY = [(110.0, 0.0), (70.0, 75.0), (-20.0, 95.0), (-60.0, 40.0), (-95.0, -35.0), (-10.0, -80.0),
           (70.0, -60.0)]
 
@@ -52,22 +51,7 @@ def shape_cases(curvature: str, duration_s: float = 2.5):
 
 
 def assert_agree(cases, law_factory):
-    batch = simulate_batch(cases, law_factory(cases[0]), record=True)
-    for j, case in enumerate(cases):
-        scalar = simulate(case, law=law_factory(case))
-        for key in STATE_SERIES:
-            diff = np.max(np.abs(scalar.series[key] - batch.series[key][:, j]))
-            assert diff <= STATE_TOL, f"{case.name} {key}: {diff:.3g}"
-        scale = max(1.0, float(np.max(np.abs(scalar.a_P))))
-        diff = np.max(np.abs(scalar.a_P - batch.series["a_P"][:, j]))
-        assert diff <= ACCEL_TOL * scale, f"{case.name} a_P: {diff:.3g}"
-        assert np.array_equal(scalar.saturated, batch.series["saturated"][:, j]), case.name
-        expected, got = scalar.metrics().as_dict(), batch.metrics[j].as_dict()
-        for key, value in expected.items():
-            if value is None:
-                assert got[key] is None, f"{case.name} {key}"
-            else:
-                assert abs(got[key] - value) <= ACCEL_TOL * max(1.0, abs(value)), f"{case.name} {key}"
+    test_batch.assert_agree(cases, law_factory, STATE_TOL, ACCEL_TOL)
 
 
 def test_batch_references_equal_the_scalar_samples():

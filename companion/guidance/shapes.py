@@ -91,12 +91,17 @@ class SuperellipseProfile:
             p = as_ ** (n - 2.0) / b**n  # |sin|^(n-2) / b^n
             q = ac ** (n - 2.0) / a**n
             g = ac * q * ac + as_ * p * as_
-        g1 = n * c * s * (p - q)
-        g2 = n * (c * c - s * s) * (p - q) + n * (n - 2.0) * (c * c * p + s * s * q)
-        f = g ** (-1.0 / n)
-        f1 = -f * g1 / (n * g)
-        f2 = -(f / n) * (g2 / g - (1.0 / n + 1.0) * (g1 / g) ** 2)
-        return f, f1, f2
+        return _superellipse_range(n, c, s, p, q, g)
+
+
+def _superellipse_range(n, c, s, p, q, g):
+    """``f, f', f''`` from ``g`` and its parts; floats or arrays alike (the scalar and the batch form)."""
+    g1 = n * c * s * (p - q)
+    g2 = n * (c * c - s * s) * (p - q) + n * (n - 2.0) * (c * c * p + s * s * q)
+    f = g ** (-1.0 / n)
+    f1 = -f * g1 / (n * g)
+    f2 = -(f / n) * (g2 / g - (1.0 / n + 1.0) * (g1 / g) ** 2)
+    return f, f1, f2
 
 
 def superellipse_arrays(a: np.ndarray, b: np.ndarray, n: np.ndarray, c: np.ndarray,
@@ -112,12 +117,7 @@ def superellipse_arrays(a: np.ndarray, b: np.ndarray, n: np.ndarray, c: np.ndarr
         p = np.where(ellipse_rows, 1.0 / (b * b), as_ ** (n - 2.0) / b**n)
         q = np.where(ellipse_rows, 1.0 / (a * a), ac ** (n - 2.0) / a**n)
     g = np.where(ellipse_rows, c * c * q + s * s * p, ac * q * ac + as_ * p * as_)
-    g1 = n * c * s * (p - q)
-    g2 = n * (c * c - s * s) * (p - q) + n * (n - 2.0) * (c * c * p + s * s * q)
-    f = g ** (-1.0 / n)
-    f1 = -f * g1 / (n * g)
-    f2 = -(f / n) * (g2 / g - (1.0 / n + 1.0) * (g1 / g) ** 2)
-    return f, f1, f2
+    return _superellipse_range(n, c, s, p, q, g)
 
 
 class SplineProfile:
