@@ -15,8 +15,8 @@ left (positive is counter-clockwise; angles in radians, counter-clockwise from +
 1.830 m/s^2, saturated False
 
 :class:`LawParams` defaults are the paper's (section Simulations); ``enclose tune`` sizes them for a
-vehicle. :class:`Command` carries the law's internals beside the command (``nominal_accel``,
-``sliding_surface``, ...). Importing this package loads the guidance core only (numpy, no plotting, no
+vehicle. :class:`Command` carries the law's internals beside the command (``nominal_accel_m_s2``,
+``sliding_surface_m_s``, ...). Importing this package loads the guidance core only (numpy, no plotting, no
 MAVLink, nothing of the simulator).
 """
 
