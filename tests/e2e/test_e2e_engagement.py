@@ -29,8 +29,6 @@ from harness import (
     statustexts,
 )
 
-pytestmark = pytest.mark.e2e
-
 # Stated bounds (ground truth, 10x speedup, 20 Hz control). Measured values are in docs/companion.md.
 # The RMS window starts at t = 20 s of the clock, which starts before ArduCopter's start-up trap (GUIDED
 # is lost at 4 s and taken back at 5 s) and the copter's climb from hover to 8 m/s; in some runs the

@@ -29,12 +29,9 @@ import os
 import re
 from pathlib import Path
 
-import pytest
 from harness import COMPANION_CONFIGS, SCENARIOS, run_engagement, scenario_with_faults
 
 from sim.scenario import TargetTrajectory, load_scenario
-
-pytestmark = pytest.mark.e2e
 
 LATE_NOISY = "target_delay_s = 0.3\ntarget_noise_m = 1.0\ntarget_noise_seed = 1"
 BOUND_SETTLE_S, BOUND_RMS_M, BOUND_ESTIMATE_M = 80.0, 2.0, 0.5  # measured: see the module docstring

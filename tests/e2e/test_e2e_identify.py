@@ -30,8 +30,6 @@ from sim.loopback import record_engagement
 from sim.scenario import load_scenario
 from sim.vehicles import CopterModel
 
-pytestmark = pytest.mark.e2e
-
 ROOT = Path(__file__).resolve().parents[2]
 DURATION_S = {"arduplane": 90.0, "arducopter": 70.0, "px4": 70.0}
 

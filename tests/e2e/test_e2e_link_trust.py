@@ -25,8 +25,6 @@ import pytest
 from sim.link_faults import Faults, config_with_link_keys, run_probe, write_key
 from sim.loopback import ROOT, free_port
 
-pytestmark = pytest.mark.e2e
-
 DURATION_S = 60.0  # the RMS window is t >= 20 s: a shorter run would be mostly the end of the approach
 RATE_HZ = 20.0  # [link] position_rate_hz of configs/companion/fake-arducopter.toml
 SETTLE_S, RMS_M = 40.0, 1.0  # the ArduCopter bounds of test_e2e_engagement.py

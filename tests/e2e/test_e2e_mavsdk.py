@@ -19,8 +19,7 @@ from harness import SCENARIOS, heartbeat_modes, run_engagement, scenario_with_fa
 from companion.mavlink.mavsdk_backend import mavsdk_available
 from companion.mavlink.profiles import TYPE_MASK_VEL_YAW
 
-pytestmark = [pytest.mark.e2e,
-              pytest.mark.skipif(mavsdk_available() is not None, reason=str(mavsdk_available()))]
+pytestmark = pytest.mark.skipif(mavsdk_available() is not None, reason=str(mavsdk_available()))
 
 SPEEDUP = 5.0  # as the pymavlink PX4 tests: COM_OF_LOSS_T is 1 s of simulated time
 BACKEND = ("--backend", "mavsdk")

@@ -15,14 +15,11 @@ import signal
 import time
 from pathlib import Path
 
-import pytest
 from harness import COMPANION_CONFIGS, ENCLOSE, SCENARIOS, Processes, _wait_for_port
 
 from companion.cli import main
 from companion.logs import TlogStats, read_tlog
 from sim.loopback import free_port
-
-pytestmark = pytest.mark.e2e
 
 
 def _own_setpoints(path: Path) -> int:
