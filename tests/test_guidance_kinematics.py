@@ -6,16 +6,13 @@ import math
 
 import numpy as np
 import pytest
+from helpers import fly_constant_turn
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from companion.guidance.angles import angle_difference, wrap_angle
 from companion.guidance.kinematics import PlanarState, relative_state, relative_state_from_polar
-from companion.guidance.law import Command, LawParams
 from companion.guidance.reference import Reference, SinusoidTerm, SumOfSinusoids
-from sim.cases import CaseConfig, EngagementConfig, SimConfig
-from sim.engagement import simulate
-from sim.maneuvers import paper_maneuver
 
 
 @given(st.floats(-1e4, 1e4))
@@ -73,20 +70,6 @@ def test_that_a_pursuer_on_the_target_is_rejected():
         relative_state_from_polar(0.0, 0.0, 0.0, 0.0, 40.0, 0.0)
 
 
-class ConstantTurn:
-    """A stand-in law holding a constant lateral acceleration (a smooth trajectory)."""
-
-    def __init__(self, a_p: float) -> None:
-        self.a_p = a_p
-
-    def reset(self) -> None:
-        pass
-
-    def step(self, dt_s, rel, ref) -> Command:
-        return Command(self.a_p, self.a_p, 0.0, 0.0, 0.0, rel.range_m - ref.r_d_m,
-                       rel.range_rate_m_s - ref.r_d_dot_m_s, 1.0, False, False, False)
-
-
 @settings(max_examples=12, deadline=None)
 @given(
     a_p=st.floats(-30.0, 30.0),
@@ -98,29 +81,17 @@ def test_that_the_range_error_identity_holds_against_finite_differences(
     a_p, pursuer_heading_deg, target_heading_deg, los_deg
 ):
     """[eddot]: rho'' = r thetadot^2 + a_P sin(sigma) - a_T sin(gamma_T - theta) - r_d''."""
-    case = CaseConfig(
-        name="eddot",
-        engagement=EngagementConfig(40.0, 20.0, 300.0, los_deg, pursuer_heading_deg, target_heading_deg),
-        reference=Reference(SumOfSinusoids(75.0, (SinusoidTerm(1.0, 2.0, 15.0),))),
-        maneuver=paper_maneuver(),
-        law=LawParams(),
-        sim=SimConfig(1e-3, 1e-3, 3.0),
-    )
-    res = simulate(case, law=ConstantTurn(a_p))
-    t, rho = res.t, res.rho
-    h = t[1] - t[0]
-    inner = slice(1, len(t) - 1)
-    rho_ddot_fd = (rho[2:] - 2.0 * rho[1:-1] + rho[:-2]) / h**2
+    case, res, fd = fly_constant_turn("eddot", a_p, los_deg, pursuer_heading_deg, target_heading_deg,
+                                      Reference(SumOfSinusoids(75.0, (SinusoidTerm(1.0, 2.0, 15.0),))))
+    t = res.t
     aspect = np.array([wrap_angle(g - th) for g, th in zip(res.target_heading, np.arctan2(
         res.target_y - res.pursuer_y, res.target_x - res.pursuer_x))])
     r_d_ddot = np.array([case.reference.at(float(x)).r_d_ddot_m_s2 for x in t])
     identity = (
         res.range * res.los_rate**2 + a_p * np.sin(res.sigma) - res.a_T * np.sin(aspect) - r_d_ddot
     )
-    keep = res.range[inner] > 5.0
-    err = np.abs(rho_ddot_fd - identity[inner])[keep]
     # Central differences at h = 1 ms: truncation ~ h^2 |rho''''| / 12, round-off ~ 4 eps r / h^2.
-    assert err.max() < 2e-3, f"[eddot] violated by {err.max():.3g} m/s^2"
+    err = fd.max_error(fd.rho_ddot_m_s2, identity)
+    assert err < 2e-3, f"[eddot] violated by {err:.3g} m/s^2"
     # And rhodot agrees with the first difference (checks [epsdot] with the same data).
-    rho_dot_fd = (rho[2:] - rho[:-2]) / (2 * h)
-    assert np.max(np.abs(rho_dot_fd - res.rhodot[inner])[keep]) < 1e-4
+    assert fd.max_error(fd.rho_dot_m_s, res.rhodot) < 1e-4

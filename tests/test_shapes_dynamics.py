@@ -6,34 +6,18 @@ import math
 
 import numpy as np
 import pytest
+from helpers import fly_constant_turn
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from companion.guidance.angles import wrap_angle
 from companion.guidance.kinematics import PlanarState, relative_state
-from companion.guidance.law import Command, EnclosingLaw, LawParams
+from companion.guidance.law import EnclosingLaw, LawParams
 from companion.guidance.reference import SinusoidTerm, SumOfSinusoids
 from companion.guidance.shapes import ShapeReference, ellipse, racetrack, spline_through
-from sim.cases import CaseConfig, EngagementConfig, SimConfig
-from sim.engagement import simulate
-from sim.maneuvers import paper_maneuver
 
 KIDNEY = [(110.0, 0.0), (70.0, 75.0), (-20.0, 95.0), (-60.0, 40.0), (-95.0, -35.0), (-10.0, -80.0),
           (70.0, -60.0)]
-
-
-class ConstantTurn:
-    """A stand-in law holding a constant lateral acceleration (a smooth trajectory)."""
-
-    def __init__(self, a_p: float) -> None:
-        self.a_p = a_p
-
-    def reset(self) -> None:
-        pass
-
-    def step(self, dt_s, rel, ref) -> Command:
-        return Command(self.a_p, self.a_p, 0.0, 0.0, 0.0, rel.range_m - ref.r_d_m,
-                       rel.range_rate_m_s - ref.r_d_dot_m_s, 1.0, False, False, False)
 
 
 PROFILES = {"ellipse": lambda: ellipse(120.0, 60.0), "racetrack": lambda: racetrack(120.0, 60.0, 30.0),
@@ -57,17 +41,9 @@ def test_that_the_shape_range_error_identity_holds_against_finite_differences(
     - r_d,phi (a_T cos(gamma_T - theta) / r - psi'')  with psi'' = a_T' / v_T in a course frame."""
     shape = ShapeReference(PROFILES[kind](), frame, math.radians(orientation_deg),
                            SumOfSinusoids(1.0, (SinusoidTerm(0.7, 0.08, -0.05),)))
-    maneuver = paper_maneuver()
-    case = CaseConfig(
-        name="shape-eddot",
-        engagement=EngagementConfig(40.0, 20.0, 300.0, los_deg, pursuer_heading_deg, target_heading_deg),
-        reference=shape, maneuver=maneuver, law=LawParams(), sim=SimConfig(1e-3, 1e-3, 3.0),
-    )
-    res = simulate(case, law=ConstantTurn(a_p))
-    t, rho = res.t, res.rho
-    h = t[1] - t[0]
-    inner = slice(1, len(t) - 1)
-    rho_ddot_fd = (rho[2:] - 2.0 * rho[1:-1] + rho[:-2]) / h**2
+    case, res, fd = fly_constant_turn("shape-eddot", a_p, los_deg, pursuer_heading_deg, target_heading_deg,
+                                      shape)
+    maneuver, t = case.maneuver, res.t
     v_t = case.engagement.target_speed_m_s
     predicted = np.empty(len(t))
     for i, ti in enumerate(t):
@@ -84,13 +60,11 @@ def test_that_the_shape_range_error_identity_holds_against_finite_differences(
         psi_ddot = a_t_dot / v_t if frame == "course" else 0.0
         predicted[i] = (rel.range_m * rel.los_rate_rad_s**2 + gain * a_p - a_t * math.sin(aspect)
                         - ref.r_d_ddot_m_s2 - r_phi * (a_t * math.cos(aspect) / rel.range_m - psi_ddot))
-    keep = res.range[inner] > 5.0
-    err = np.abs(rho_ddot_fd - predicted[inner])[keep]
+    err = fd.max_error(fd.rho_ddot_m_s2, predicted)
     # Central differences at 1 ms: the paper's [eddot] test holds 2e-3 m/s^2; the spline's third derivative
     # jumps at its knots, which adds h |f'''| phidot^3 / 3 there.
-    assert err.max() < 5e-3, f"[shape_eddot] violated by {err.max():.3g} m/s^2"
-    rho_dot_fd = (rho[2:] - rho[:-2]) / (2 * h)
-    assert np.max(np.abs(rho_dot_fd - res.rhodot[inner])[keep]) < 1e-4
+    assert err < 5e-3, f"[shape_eddot] violated by {err:.3g} m/s^2"
+    assert fd.max_error(fd.rho_dot_m_s, res.rhodot) < 1e-4
 
 
 def test_that_leaving_out_the_bearing_terms_breaks_the_identity():
