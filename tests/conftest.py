@@ -2,9 +2,19 @@
 
 from __future__ import annotations
 
+import os
+import sys
 from pathlib import Path
 
 import pytest
+
+# One BLAS thread, for this process and every process a test starts (they inherit the environment).
+# OpenBLAS's threaded kernels cost more than they give on the 2x2 to 4x4 problems the suite solves: on a
+# loaded two-core host scipy.linalg.solve_continuous_are takes 20 ms a call with two threads and 2.3 ms
+# with one (solve_triangular: 2.3 ms against 0.05 ms), which made a 2-engagement scalar sweep take 200 s.
+# Set before numpy is first imported, which is when OpenBLAS reads it.
+if "numpy" not in sys.modules:
+    os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 ROOT = Path(__file__).resolve().parents[1]
 CASES = ROOT / "configs" / "cases"

@@ -210,6 +210,16 @@ def config_variant(base: Path, out: Path, replacements: dict[str, str]) -> Path:
     return path
 
 
+def px4_fixed_wing_inputs(out: Path) -> tuple[Path, Path]:
+    """``(companion config, scenario)`` of a PX4 fixed wing: the plane's config flying PX4's attitude
+    offboard (bank + thrust, the autopilot's own timeout), on 70 s of the plane scenario."""
+    config = config_variant(COMPANION_CONFIGS / "fake-arduplane.toml", out, {
+        "profile": 'profile = "px4_fw"', "control_mode": 'control_mode = "turn_rate"',
+        "action": 'action = "autopilot_timeout"'})
+    scenario = scenario_with_faults(SCENARIOS / "arduplane-maneuvering.toml", out, "", duration_s=70.0)
+    return config, scenario
+
+
 def run_engagement(profile: str, out_dir: Path, *, speedup: float = 10.0, scenario: Path | None = None,
                    companion_config: Path | None = None, external_target: bool = False,
                    extra_run_args: tuple[str, ...] = (), fake_args_extra: tuple[str, ...] = (),

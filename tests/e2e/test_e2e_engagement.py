@@ -16,8 +16,6 @@ Figures and logs go to $ENCLOSE_E2E_OUT (if set) or to pytest's temporary direct
 from __future__ import annotations
 
 import math
-import os
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -48,19 +46,10 @@ SPEEDUP = {"arducopter": 10.0, "arduplane": 10.0, "px4": 5.0}
 SPEED = {"arducopter": 8.0, "arduplane": 22.0, "px4": 8.0}
 
 
-def _out_dir(tmp_path_factory, name: str) -> Path:
-    root = os.environ.get("ENCLOSE_E2E_OUT")
-    if root:
-        path = Path(root) / name
-        path.mkdir(parents=True, exist_ok=True)
-        return path
-    return tmp_path_factory.mktemp(name)
-
-
 @pytest.fixture(scope="module", params=sorted(BOUNDS))
-def engagement(request, tmp_path_factory):
+def engagement(request, e2e_out):
     profile = request.param
-    out = _out_dir(tmp_path_factory, f"e2e-{profile}")
+    out = e2e_out(f"e2e-{profile}")
     result = run_engagement(profile, out, speedup=SPEEDUP[profile])
     if result.csv_rows:
         from companion.plots import plot_engagement
@@ -222,14 +211,14 @@ def test_px4_offboard_entry_streams_before_the_mode_request(engagement):
     assert any(GUIDED["px4"](m) for _, m in modes)
 
 
-def test_arducopter_with_the_target_from_a_separate_enclose_target_process(tmp_path_factory):
+def test_arducopter_with_the_target_from_a_separate_enclose_target_process(e2e_out):
     """`enclose target` on the fake's second link, forwarded to the companion's link by the autopilot.
 
     The ground truth is the fake's own copy of the scenario's target, which the emitter reproduces only as
     well as it follows the autopilot's clock; the bound on the truth is therefore looser than with the
     fake's internal target, and the companion's own view (what it was given) is checked as tightly.
     """
-    out = _out_dir(tmp_path_factory, "e2e-arducopter-external-target")
+    out = e2e_out("e2e-arducopter-external-target")
     result = run_engagement("arducopter", out, external_target=True)
     from_target = [s for s in result.capture.from_vehicle
                    if s.message.get_type() == "GLOBAL_POSITION_INT" and s.message.get_srcSystem() == 2]
@@ -247,8 +236,8 @@ def test_arducopter_with_the_target_from_a_separate_enclose_target_process(tmp_p
 # Faults (ArduCopter): a pilot mode change, and a target dropout
 # ----------------------------------------------------------------------------------------------------
 
-def test_passive_within_one_control_period_after_a_pilot_mode_change(tmp_path_factory):
-    out = _out_dir(tmp_path_factory, "e2e-pilot-mode")
+def test_passive_within_one_control_period_after_a_pilot_mode_change(e2e_out):
+    out = e2e_out("e2e-pilot-mode")
     scenario = scenario_with_faults(SCENARIOS / "arducopter-maneuvering.toml", out,
                                     'pilot_mode_s = [[30.0, "LOITER"], [40.0, "GUIDED"]]', duration_s=55.0)
     result = run_engagement("arducopter", out, scenario=scenario)
@@ -268,8 +257,8 @@ def test_passive_within_one_control_period_after_a_pilot_mode_change(tmp_path_fa
     assert not [t for t in requests if left <= t < back]
 
 
-def test_stale_target_stops_setpoints_reports_and_recovers(tmp_path_factory):
-    out = _out_dir(tmp_path_factory, "e2e-stale-target")
+def test_stale_target_stops_setpoints_reports_and_recovers(e2e_out):
+    out = e2e_out("e2e-stale-target")
     scenario = scenario_with_faults(SCENARIOS / "arducopter-maneuvering.toml", out,
                                     "target_dropout_s = [40.0, 45.0]", duration_s=80.0)
     result = run_engagement("arducopter", out, scenario=scenario)
@@ -302,11 +291,11 @@ def test_stale_target_stops_setpoints_reports_and_recovers(tmp_path_factory):
 # The other encodings and target sources
 # ----------------------------------------------------------------------------------------------------
 
-def test_arduplane_turn_rate_mode_banks_the_right_way_and_encloses(tmp_path_factory):
+def test_arduplane_turn_rate_mode_banks_the_right_way_and_encloses(e2e_out):
     """SET_ATTITUDE_TARGET (coordinated-turn bank, quaternion yaw 0): left = left bank; it encloses."""
     from harness import COMPANION_CONFIGS, config_variant
 
-    out = _out_dir(tmp_path_factory, "e2e-arduplane-turn-rate")
+    out = e2e_out("e2e-arduplane-turn-rate")
     config = config_variant(COMPANION_CONFIGS / "fake-arduplane.toml", out,
                             {"control_mode": 'control_mode = "turn_rate"'})
     scenario = scenario_with_faults(SCENARIOS / "arduplane-maneuvering.toml", out, "", duration_s=70.0)
@@ -330,12 +319,12 @@ def test_arduplane_turn_rate_mode_banks_the_right_way_and_encloses(tmp_path_fact
 
 
 @pytest.mark.parametrize("source", ["adsb", "follow_target"])
-def test_px4_with_an_adsb_or_follow_target_source_encloses(source, tmp_path_factory):
+def test_px4_with_an_adsb_or_follow_target_source_encloses(source, e2e_out):
     from harness import COMPANION_CONFIGS, config_variant
 
     from sim.scenario import load_scenario
 
-    out = _out_dir(tmp_path_factory, f"e2e-px4-{source}")
+    out = e2e_out(f"e2e-px4-{source}")
     icao = load_scenario(SCENARIOS / "px4-maneuvering.toml").target.icao
     config = config_variant(COMPANION_CONFIGS / "fake-px4.toml", out, {
         "kind": f'kind = "{source}"\nicao_address = {icao}', })
@@ -349,11 +338,11 @@ def test_px4_with_an_adsb_or_follow_target_source_encloses(source, tmp_path_fact
     assert result.report["settle_time_s"] is not None and result.report["rho_rms_m"] < 0.6
 
 
-def test_arducopter_heading_mode_is_accepted_and_encloses(tmp_path_factory):
+def test_arducopter_heading_mode_is_accepted_and_encloses(e2e_out):
     """Heading mode (type_mask 2055: velocity + acceleration + yaw): ArduCopter echoes it and flies it."""
     from harness import COMPANION_CONFIGS, config_variant
 
-    out = _out_dir(tmp_path_factory, "e2e-arducopter-heading")
+    out = e2e_out("e2e-arducopter-heading")
     config = config_variant(COMPANION_CONFIGS / "fake-arducopter.toml", out,
                             {"control_mode": 'control_mode = "heading"'})
     scenario = scenario_with_faults(SCENARIOS / "arducopter-maneuvering.toml", out, "", duration_s=60.0)
@@ -370,16 +359,13 @@ def test_arducopter_heading_mode_is_accepted_and_encloses(tmp_path_factory):
     assert result.report["rho_rms_m"] < BOUNDS["arducopter"]["rho_rms_m"]
 
 
-def test_px4_fixed_wing_attitude_encoding_encloses(tmp_path_factory):
+def test_px4_fixed_wing_attitude_encoding_encloses(e2e_out):
     """PX4 fixed wing (the fake's px4 profile on the plane scenario): SET_ATTITUDE_TARGET bank + thrust,
     streamed before OFFBOARD is requested."""
-    from harness import COMPANION_CONFIGS, config_variant
+    from harness import px4_fixed_wing_inputs
 
-    out = _out_dir(tmp_path_factory, "e2e-px4-fixed-wing")
-    config = config_variant(COMPANION_CONFIGS / "fake-arduplane.toml", out, {
-        "profile": 'profile = "px4_fw"', "control_mode": 'control_mode = "turn_rate"',
-        "action": 'action = "autopilot_timeout"'})
-    scenario = scenario_with_faults(SCENARIOS / "arduplane-maneuvering.toml", out, "", duration_s=70.0)
+    out = e2e_out("e2e-px4-fixed-wing")
+    config, scenario = px4_fixed_wing_inputs(out)
     result = run_engagement("px4", out, scenario=scenario, companion_config=config, speedup=SPEEDUP["px4"])
     sent = result.capture.to_vehicle
     att = [s for s in sent if s.message.get_type() == "SET_ATTITUDE_TARGET"]

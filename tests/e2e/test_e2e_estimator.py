@@ -25,7 +25,6 @@ target) and prints the enclosure, for the same reason.
 from __future__ import annotations
 
 import math
-import os
 import re
 from pathlib import Path
 
@@ -35,15 +34,6 @@ from sim.scenario import TargetTrajectory, load_scenario
 
 LATE_NOISY = "target_delay_s = 0.3\ntarget_noise_m = 1.0\ntarget_noise_seed = 1"
 BOUND_SETTLE_S, BOUND_RMS_M, BOUND_ESTIMATE_M = 80.0, 2.0, 0.5  # measured: see the module docstring
-
-
-def _out_dir(tmp_path_factory, name: str) -> Path:
-    root = os.environ.get("ENCLOSE_E2E_OUT")
-    if root:
-        path = Path(root) / name
-        path.mkdir(parents=True, exist_ok=True)
-        return path
-    return tmp_path_factory.mktemp(name)
 
 
 def _companion_config(out: Path, name: str, target_lines: str) -> Path:
@@ -81,8 +71,8 @@ def _estimate_error_rms(rows, scenario: Path, t0=20.0) -> float:
     return math.sqrt(sum(e * e for e in err) / len(err))
 
 
-def test_a_late_noisy_2_hz_target_is_still_enclosed_with_the_estimator(tmp_path_factory):
-    out = _out_dir(tmp_path_factory, "e2e-estimator-late-noisy")
+def test_a_late_noisy_2_hz_target_is_still_enclosed_with_the_estimator(e2e_out):
+    out = e2e_out("e2e-estimator-late-noisy")
     scenario = _slow_scenario(out, LATE_NOISY)
     runs = {}
     for name, lines in (("estimator", "latency_s = 0.3"), ("none", '\n[target.estimator]\nkind = "none"')):
@@ -107,8 +97,8 @@ def test_a_late_noisy_2_hz_target_is_still_enclosed_with_the_estimator(tmp_path_
     assert est.replay is not None and est.replay["setpoints_bit_exact"] == est.replay["setpoints_recorded"]
 
 
-def test_a_10_km_outlier_is_rejected_and_the_range_the_law_sees_does_not_jump(tmp_path_factory):
-    out = _out_dir(tmp_path_factory, "e2e-estimator-outlier")
+def test_a_10_km_outlier_is_rejected_and_the_range_the_law_sees_does_not_jump(e2e_out):
+    out = e2e_out("e2e-estimator-outlier")
     t_out = 50.0
     scenario = scenario_with_faults(SCENARIOS / "arducopter-maneuvering.toml", out,
                                     f"target_outliers_s = [{t_out}]\ntarget_outlier_m = 10000.0",

@@ -10,7 +10,6 @@ is silent, at 20 Hz of wall time).
 from __future__ import annotations
 
 import math
-import os
 from pathlib import Path
 
 import pytest
@@ -25,15 +24,6 @@ SPEEDUP = 5.0  # as the pymavlink PX4 tests: COM_OF_LOSS_T is 1 s of simulated t
 BACKEND = ("--backend", "mavsdk")
 OFFBOARD = 6 << 16
 CONTROL_PERIOD_S = 0.05
-
-
-def _out_dir(tmp_path_factory, name: str) -> Path:
-    root = os.environ.get("ENCLOSE_E2E_OUT")
-    if root:
-        path = Path(root) / name
-        path.mkdir(parents=True, exist_ok=True)
-        return path
-    return tmp_path_factory.mktemp(name)
 
 
 def _run(out: Path, **kwargs):
@@ -56,8 +46,8 @@ def _fresh(setpoints):
 
 
 @pytest.fixture(scope="module")
-def engagement(tmp_path_factory):
-    return _run(_out_dir(tmp_path_factory, "e2e-px4-mavsdk"))
+def engagement(e2e_out):
+    return _run(e2e_out("e2e-px4-mavsdk"))
 
 
 def test_mavsdk_backend_converges_on_the_ground_truth(engagement):
@@ -112,10 +102,10 @@ def test_replay_of_a_mavsdk_engagement_reproduces_its_setpoints(engagement):
     assert replayed["max_setpoint_rel_diff"] == 0.0
 
 
-def test_mavsdk_stream_stops_at_a_pilot_mode_change(tmp_path_factory):
+def test_mavsdk_stream_stops_at_a_pilot_mode_change(e2e_out):
     """The pilot takes POSCTL: nothing more reaches PX4 and the companion does not take OFFBOARD back (PX4
     would not let the pilot select OFFBOARD again without a stream either, with either backend)."""
-    out = _out_dir(tmp_path_factory, "e2e-px4-mavsdk-pilot")
+    out = e2e_out("e2e-px4-mavsdk-pilot")
     scenario = scenario_with_faults(SCENARIOS / "px4-maneuvering.toml", out,
                                     'pilot_mode_s = [[30.0, "POSCTL"]]', duration_s=45.0)
     result = _run(out, scenario=scenario)
@@ -135,8 +125,8 @@ def test_mavsdk_stream_stops_at_a_pilot_mode_change(tmp_path_factory):
     assert not [t for t in requests if t >= left], "OFFBOARD or HOLD requested while the pilot flew"
 
 
-def test_mavsdk_stream_ends_on_stale_data_and_guidance_resumes(tmp_path_factory):
-    out = _out_dir(tmp_path_factory, "e2e-px4-mavsdk-stale")
+def test_mavsdk_stream_ends_on_stale_data_and_guidance_resumes(e2e_out):
+    out = e2e_out("e2e-px4-mavsdk-stale")
     scenario = scenario_with_faults(SCENARIOS / "px4-maneuvering.toml", out,
                                     "target_dropout_s = [40.0, 45.0]", duration_s=75.0)
     result = _run(out, scenario=scenario)
@@ -160,16 +150,13 @@ def test_mavsdk_stream_ends_on_stale_data_and_guidance_resumes(tmp_path_factory)
     assert rows and max(rows) < 1.0, f"not re-converged: max |rho| after 65 s = {max(rows):.2f} m"
 
 
-def test_px4_fixed_wing_attitude_through_mavsdk_offboard_encloses(tmp_path_factory):
+def test_px4_fixed_wing_attitude_through_mavsdk_offboard_encloses(e2e_out):
     """PX4 fixed wing through ``Offboard.set_attitude``: the same SET_ATTITUDE_TARGET (mask 7) as the
     pymavlink path (test_e2e_engagement.test_px4_fixed_wing_attitude_encoding_encloses), same bounds."""
-    from harness import COMPANION_CONFIGS, config_variant
+    from harness import px4_fixed_wing_inputs
 
-    out = _out_dir(tmp_path_factory, "e2e-px4-fixed-wing-mavsdk")
-    config = config_variant(COMPANION_CONFIGS / "fake-arduplane.toml", out, {
-        "profile": 'profile = "px4_fw"', "control_mode": 'control_mode = "turn_rate"',
-        "action": 'action = "autopilot_timeout"'})
-    scenario = scenario_with_faults(SCENARIOS / "arduplane-maneuvering.toml", out, "", duration_s=70.0)
+    out = e2e_out("e2e-px4-fixed-wing-mavsdk")
+    config, scenario = px4_fixed_wing_inputs(out)
     result = _run(out, scenario=scenario, companion_config=config)
     sent = result.capture.to_vehicle
     att = [s for s in sent if s.message.get_type() == "SET_ATTITUDE_TARGET"]
