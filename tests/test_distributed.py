@@ -15,7 +15,7 @@ import pytest
 
 from companion.cli import main
 from sim.cases import make_sim_config
-from sim.distributed import connect, run_sweep_distributed, run_sweeps_distributed
+from sim.distributed import run_sweep_distributed, run_sweeps_distributed
 from sim.grid import load_grid, run_cells
 from sim.sweep import load_sweep, run_sweep
 
@@ -59,17 +59,8 @@ needs_dask = pytest.mark.skipif(importlib.util.find_spec("distributed") is None,
                                 reason="the optional 'distributed' extra is not installed")
 
 
-@pytest.fixture(scope="module")
-def client():
-    pytest.importorskip("distributed", reason="the optional 'distributed' extra is not installed")
-    # Two single-threaded worker processes behind nannies, listening on 127.0.0.1 only; closed
-    # (workers and all) when the module's tests are done.
-    with connect("local", workers=2, timeout_s=60.0) as c:
-        c.wait_for_workers(2, timeout=60)
-        yield c
-
-
-def test_the_cluster_gives_the_single_process_result_bit_for_bit(client):
+def test_the_cluster_gives_the_single_process_result_bit_for_bit(dask_client):
+    client = dask_client
     sweep = short(load_sweep(SWEEPS / "default.toml"))  # drawn sensing, lag and tuning: every path
     expected = run_sweep(sweep, 14, 4, LAWS)
     fractions = []
@@ -79,7 +70,8 @@ def test_the_cluster_gives_the_single_process_result_bit_for_bit(client):
     assert len(fractions) == 15 and fractions == sorted(fractions) and fractions[-1] == 1.0
 
 
-def test_a_worker_killed_mid_sweep_costs_only_its_chunks(client):
+def test_a_worker_killed_mid_sweep_costs_only_its_chunks(dask_client):
+    client = dask_client
     sweep = short(load_sweep(SWEEPS / "default.toml"))
     expected = run_sweep(sweep, 12, 9, ["fblin-pd"])
     before = client.run(os.getpid)
@@ -101,7 +93,8 @@ def test_a_worker_killed_mid_sweep_costs_only_its_chunks(client):
     assert killed[0] not in client.run(os.getpid).values()
 
 
-def test_a_law_the_batch_cannot_fly_goes_scalar_as_in_one_process(client):
+def test_a_law_the_batch_cannot_fly_goes_scalar_as_in_one_process(dask_client):
+    client = dask_client
     sweep = short(load_sweep(SWEEPS / "default.toml"))
     scipy = dataclasses.replace(sweep, law=dataclasses.replace(sweep.law, riccati="scipy"))
     expected = run_sweep(scipy, 3, 2, ["sdre-ismc"])
@@ -110,7 +103,8 @@ def test_a_law_the_batch_cannot_fly_goes_scalar_as_in_one_process(client):
     assert_same(expected, got)
 
 
-def test_grid_cells_on_the_cluster_equal_the_cells_alone(client):
+def test_grid_cells_on_the_cluster_equal_the_cells_alone(dask_client):
+    client = dask_client
     grid = load_grid(SWEEPS / "grid-default.toml")
     cells = [short(c) for c in grid.cells[:3]]
     together = run_sweeps_distributed(cells, 4, 1, ["sdre-ismc", "fblin-pd"], client, chunk=5)
@@ -120,15 +114,16 @@ def test_grid_cells_on_the_cluster_equal_the_cells_alone(client):
         assert_same(run_sweep(cell, 4, 1, ["sdre-ismc", "fblin-pd"]), a)
 
 
-@needs_dask
-def test_the_command_line_on_a_local_cluster_prints_the_single_process_json(tmp_path, capsys):
+def test_the_command_line_on_a_local_cluster_prints_the_single_process_json(dask_client, tmp_path, capsys):
     config = tmp_path / "short.toml"
     config.write_text((SWEEPS / "default.toml").read_text().replace("duration_s = 60.0", "duration_s = 21.0"))
     args = ["sweep", str(config), "--n", "5", "--seed", "3", "--law", "fblin-pd", "--json"]
     assert main(args) == 0
     alone = json.loads(capsys.readouterr().out)
     out = tmp_path / "out"
-    assert main([*args, "--scheduler", "local", "--workers", "2", "--chunk", "2", "--out", str(out)]) == 0
+    # The session's cluster by its address (what --scheduler local starts is what dask_client is).
+    address = dask_client.scheduler.address
+    assert main([*args, "--scheduler", address, "--chunk", "2", "--out", str(out)]) == 0
     spread = json.loads(capsys.readouterr().out)
     alone.pop("wall_time_s"), spread.pop("wall_time_s")
     assert spread == alone

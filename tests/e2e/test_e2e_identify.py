@@ -24,6 +24,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from harness import LOCKSTEP_SPEEDUP
 
 from companion.identify import fit_response
 from sim.loopback import record_engagement
@@ -36,8 +37,8 @@ DURATION_S = {"arduplane": 90.0, "arducopter": 70.0, "px4": 70.0}
 
 def _identify(profile: str, tmp_path: Path) -> tuple[dict, object]:
     scenario = ROOT / "configs" / "scenarios" / f"sitl-{profile}-recorded.toml"
-    record_engagement(tmp_path / "record", DURATION_S[profile], 10.0, profile=profile, scenario=scenario,
-                      lockstep=True,
+    record_engagement(tmp_path / "record", DURATION_S[profile], LOCKSTEP_SPEEDUP, profile=profile,
+                      scenario=scenario, lockstep=True,
                       companion_config=ROOT / "tests" / "data" / "sitl" / profile / "config.toml",
                       truth_dir=tmp_path / "fake")
     log = tmp_path / "fake" / f"fake-{profile}.tlog"

@@ -13,21 +13,28 @@ import math
 from pathlib import Path
 
 import pytest
-from harness import SCENARIOS, heartbeat_modes, run_engagement, scenario_with_faults, statustexts
+from harness import (
+    LOCKSTEP_SPEEDUP,
+    SCENARIOS,
+    heartbeat_modes,
+    run_engagement,
+    scenario_with_faults,
+    statustexts,
+)
 
 from companion.mavlink.mavsdk_backend import mavsdk_available
 from companion.mavlink.profiles import TYPE_MASK_VEL_YAW
 
 pytestmark = pytest.mark.skipif(mavsdk_available() is not None, reason=str(mavsdk_available()))
 
-SPEEDUP = 5.0  # as the pymavlink PX4 tests: COM_OF_LOSS_T is 1 s of simulated time
 BACKEND = ("--backend", "mavsdk")
 OFFBOARD = 6 << 16
 CONTROL_PERIOD_S = 0.05
 
 
 def _run(out: Path, **kwargs):
-    return run_engagement("px4", out, speedup=SPEEDUP, extra_run_args=BACKEND, own_target_link=True, **kwargs)
+    return run_engagement("px4", out, speedup=LOCKSTEP_SPEEDUP, extra_run_args=BACKEND, own_target_link=True,
+                          **kwargs)
 
 
 def _setpoints(result):
