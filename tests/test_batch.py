@@ -88,10 +88,12 @@ def test_metrics_accumulator_equals_compute_metrics():
         assert streamed[key] == pytest.approx(value, rel=1e-12, abs=1e-15), key
 
 
+@pytest.mark.slow
 def test_paper_cases_enclosing_law_agrees_with_the_scalar_simulator():
     assert_agree(paper_cases(), lambda case: EnclosingLaw(case.law))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("factory", [lambda case: LyapunovVectorFieldLaw(),
                                      lambda case: FeedbackLinearisingRangeLaw()],
                          ids=["lyapunov-vf", "fblin-pd"])
@@ -99,6 +101,7 @@ def test_paper_cases_baselines_agree_with_the_scalar_simulator(factory):
     assert_agree(paper_cases(), factory)
 
 
+@pytest.mark.slow
 def test_sensing_lag_and_sub_steps_agree_with_the_scalar_simulator():
     sensing = [SensingConfig(position_noise_m=0.05, velocity_noise_m_s=0.02, telemetry_rate_hz=50.0,
                              delay_s=0.02, drop_probability=0.05, seed=3),
@@ -112,6 +115,7 @@ def test_sensing_lag_and_sub_steps_agree_with_the_scalar_simulator():
     assert_agree(cases, lambda case: EnclosingLaw(case.law))
 
 
+@pytest.mark.slow
 def test_the_measured_drift_mode_agrees_with_the_scalar_simulator():
     cases = [dataclasses.replace(case, law=dataclasses.replace(case.law, curvature="measured"))
              for case in paper_cases()]
@@ -122,6 +126,7 @@ def test_the_measured_drift_mode_agrees_with_the_scalar_simulator():
     assert_agree(lagged, lambda case: EnclosingLaw(case.law))
 
 
+@pytest.mark.slow
 def test_results_do_not_depend_on_the_number_of_workers():
     cases = paper_cases(3.0)
     one = simulate_batch(cases, workers=1).metrics

@@ -59,6 +59,7 @@ needs_dask = pytest.mark.skipif(importlib.util.find_spec("distributed") is None,
                                 reason="the optional 'distributed' extra is not installed")
 
 
+@pytest.mark.slow
 def test_the_cluster_gives_the_single_process_result_bit_for_bit(dask_client):
     client = dask_client
     sweep = short(load_sweep(SWEEPS / "default.toml"))  # drawn sensing, lag and tuning: every path
@@ -70,6 +71,7 @@ def test_the_cluster_gives_the_single_process_result_bit_for_bit(dask_client):
     assert len(fractions) == 15 and fractions == sorted(fractions) and fractions[-1] == 1.0
 
 
+@pytest.mark.slow
 def test_a_worker_killed_mid_sweep_costs_only_its_chunks(dask_client):
     client = dask_client
     sweep = short(load_sweep(SWEEPS / "default.toml"))
@@ -93,6 +95,7 @@ def test_a_worker_killed_mid_sweep_costs_only_its_chunks(dask_client):
     assert killed[0] not in client.run(os.getpid).values()
 
 
+@pytest.mark.slow
 def test_a_law_the_batch_cannot_fly_goes_scalar_as_in_one_process(dask_client):
     client = dask_client
     sweep = short(load_sweep(SWEEPS / "default.toml"))
@@ -103,6 +106,7 @@ def test_a_law_the_batch_cannot_fly_goes_scalar_as_in_one_process(dask_client):
     assert_same(expected, got)
 
 
+@pytest.mark.slow
 def test_grid_cells_on_the_cluster_equal_the_cells_alone(dask_client):
     client = dask_client
     grid = load_grid(SWEEPS / "grid-default.toml")
@@ -114,6 +118,7 @@ def test_grid_cells_on_the_cluster_equal_the_cells_alone(dask_client):
         assert_same(run_sweep(cell, 4, 1, ["sdre-ismc", "fblin-pd"]), a)
 
 
+@pytest.mark.slow
 def test_the_command_line_on_a_local_cluster_prints_the_single_process_json(dask_client, tmp_path, capsys):
     config = tmp_path / "short.toml"
     config.write_text((SWEEPS / "default.toml").read_text().replace("duration_s = 60.0", "duration_s = 21.0"))
@@ -130,6 +135,7 @@ def test_the_command_line_on_a_local_cluster_prints_the_single_process_json(dask
     assert (out / "runs.csv").read_text().count("\n") == 6 and (out / "scatter_outcomes.png").stat().st_size
 
 
+@pytest.mark.slow
 @needs_dask
 def test_an_unreachable_scheduler_is_one_clear_error(capsys):
     import socket

@@ -180,6 +180,7 @@ def _agree(cases, law_factory, tol=1e-9):
         assert np.array_equal(scalar.saturated, batch.series["saturated"][:, j])
 
 
+@pytest.mark.slow
 def test_that_the_batch_law_runs_the_same_entry(case_path):
     paper = [_singular_start(load_case(case_path(n)), off) for n, off in ((2, 0.0), (3, 179.0), (4, 0.0),
                                                                          (4, 180.0))]

@@ -160,6 +160,7 @@ def _paths(data, prefix=()):
             yield from _paths(value, (*prefix, key))
 
 
+@pytest.mark.slow
 @settings(max_examples=150, deadline=None)
 @given(name=st.sampled_from(sorted(VALID)), pick=st.integers(0, 10_000), value=VALUES,
        action=st.sampled_from(["replace", "delete", "add"]))

@@ -39,6 +39,7 @@ def test_every_cell_is_the_sweep_with_the_grid_values_set():
     assert load_grid(ROOT / "configs" / "sweeps" / "default.toml") is None
 
 
+@pytest.mark.slow
 def test_cells_differ_only_in_what_the_grid_sets(tmp_path):
     grid = load_grid(grid_file(tmp_path, '"sensing.telemetry_rate_hz" = [5.0, 20.0]\n'))
     (low, high) = (run_sweep(c, 6, 2, ["fblin-pd"])[0] for c in grid.cells)
@@ -48,6 +49,7 @@ def test_cells_differ_only_in_what_the_grid_sets(tmp_path):
     assert set(low["telemetry_rate_hz"]) == {5.0} and set(high["telemetry_rate_hz"]) == {20.0}
 
 
+@pytest.mark.slow
 def test_cells_flown_together_equal_each_cell_alone(tmp_path):
     axes = '"tune.bandwidth_max_rad_s" = [0.3, 1.2]\n"law.beta" = [0.5, 0.8]\n'
     grid = load_grid(grid_file(tmp_path, axes))
@@ -60,6 +62,7 @@ def test_cells_flown_together_equal_each_cell_alone(tmp_path):
             assert a.metrics == b.metrics  # exactly
 
 
+@pytest.mark.slow
 def test_the_grid_command_prints_a_table_and_writes_csv_and_heat_maps(tmp_path, capsys):
     axes = '"engagement.a_max_m_s2" = [3.0, 5.0]\n"sensing.telemetry_rate_hz" = [5.0, 20.0]\n'
     config = grid_file(tmp_path, axes)
@@ -102,6 +105,7 @@ def test_a_bad_grid_names_the_key(tmp_path, capsys, grid, message):
     assert message in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_a_grid_over_the_sim_step_is_refused_only_when_invalid(tmp_path):
     grid = load_grid(grid_file(tmp_path, '"sim.duration_s" = [21.0, 25.0]\n'))
     assert [c.sim.duration_s for c in grid.cells] == [21.0, 25.0]

@@ -128,6 +128,7 @@ def test_that_the_manifold_measures_only_the_disturbance(case_path):
     assert np.max(np.abs(res.S)) < 0.05
 
 
+@pytest.mark.slow
 def test_that_the_measured_drift_mode_leaves_only_the_maneuver_to_the_twisting_term(case_path):
     """Case 4 (still target): the turn v_P^2 / r_d is the feed-forward's, not w's; case 3: S measures a_T."""
     case = load_case(case_path(4))
@@ -171,6 +172,7 @@ def test_that_freeze_anti_windup_holds_s_and_w_while_saturated(case_path):
     assert np.max(np.abs(raw.S)) > 100 * np.max(np.abs(frozen.S))
 
 
+@pytest.mark.slow
 def test_that_both_backends_command_the_same(case_path):
     case = load_case(case_path(3))
     closed = simulate(case, duration_s=0.5)

@@ -36,6 +36,7 @@ def test_fit_recovers_a_known_first_order_response(gain, lag_s, delay_s):
     assert f.fit_rms_m_s2 == pytest.approx(0.05, rel=0.2)
 
 
+@pytest.mark.slow
 def test_second_order_option_separates_two_lags():
     t, u = _excitation()
     y = simulate_response(u, 0.02, 1.0, 0.5, 0.1, lag2_s=0.2)

@@ -22,6 +22,7 @@ def paper_runs(case_path):
     return {n: simulate(load_case(case_path(n))) for n in (1, 2, 3, 4)}
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("n", [1, 2, 3, 4])
 def test_that_every_paper_case_converges(paper_runs, n):
     m = paper_runs[n].metrics()
@@ -32,6 +33,7 @@ def test_that_every_paper_case_converges(paper_runs, n):
     assert np.all(np.isfinite(a_p)) and np.max(np.abs(a_p)) <= 98.1
 
 
+@pytest.mark.slow
 def test_that_case_4_settles_on_the_circle_the_physics_demands(paper_runs):
     res, m = paper_runs[4], paper_runs[4].metrics()
     v_p, r_d = 40.0, 75.0
@@ -42,6 +44,7 @@ def test_that_case_4_settles_on_the_circle_the_physics_demands(paper_runs):
     assert np.all(res.a_P[last] * np.sin(res.sigma[last]) < 0.0)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("n", [3, 4])
 def test_that_a_start_straight_at_the_target_passes_the_singularity(case_path, n):
     case = load_case(case_path(n))
@@ -55,6 +58,7 @@ def test_that_a_start_straight_at_the_target_passes_the_singularity(case_path, n
     assert m.rho_rms_m <= RMS_LIMIT_M, m
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("n", [1, 3])
 def test_that_the_unknown_curvature_mode_converges(case_path, n):
     case = load_case(case_path(n))
@@ -98,6 +102,7 @@ def test_that_rk4_flies_the_exact_circle_of_a_constant_turn(case_path):
     assert res.pursuer_heading[-1] == pytest.approx(g0 + a_p / v * res.t[-1], rel=1e-12)
 
 
+@pytest.mark.slow
 def test_that_the_simulator_polar_state_agrees_with_its_cartesian_state(paper_runs):
     res = paper_runs[1]
     i = 12345

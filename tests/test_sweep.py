@@ -29,6 +29,7 @@ def run_json(capsys, *args) -> dict:
     return json.loads(capsys.readouterr().out)
 
 
+@pytest.mark.slow
 def test_json_has_one_summary_per_law_and_the_same_seed_gives_the_same_numbers(tmp_path, capsys):
     config = short_sweep(tmp_path)
     first = run_json(capsys, config, "--n", 6, "--seed", 3)
@@ -47,6 +48,7 @@ def test_json_has_one_summary_per_law_and_the_same_seed_gives_the_same_numbers(t
     assert other != first
 
 
+@pytest.mark.slow
 def test_law_selection_and_outputs(tmp_path, capsys):
     out = tmp_path / "out"
     config = short_sweep(tmp_path)
@@ -106,6 +108,7 @@ def test_bad_arguments_are_user_errors(tmp_path, capsys):
     assert "no such configuration file" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_a_law_without_a_vectorised_path_runs_through_the_scalar_simulator(tmp_path, capsys):
     # The scipy Riccati backend is not vectorised: the sweep flies it one engagement at a
     # time, and it reproduces the closed-form backend's batch results (the two backends'
