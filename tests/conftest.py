@@ -1,4 +1,4 @@
-"""Shared fixtures: paths to the shipped configs; the ``e2e`` and ``slow`` markers of tests/e2e/."""
+"""Shared fixtures (config paths, one Dask cluster), the e2e and slow marks of tests/e2e/, one BLAS thread."""
 
 from __future__ import annotations
 

@@ -32,8 +32,9 @@ COMPANION_CONFIGS = ROOT / "configs" / "companion"
 
 # The speedup of the lockstep runs: a cap, not a rate. Lockstep holds simulated time until the setpoint
 # answering each position arrives, so the loop flown is the same at any cap and the run goes as fast as
-# the two processes answer each other (x10-x25 of wall time on two cores, less on a loaded host); the
-# firmware timeouts (GUID_TIMEOUT, PX4's COM_OF_LOSS_T) are in simulated time, which a host stall holds.
+# the two processes answer each other (x10 of wall time on a loaded two-core host, where a 10x cap gave
+# x6); the firmware timeouts (GUID_TIMEOUT, PX4's COM_OF_LOSS_T) are in simulated time, which a host
+# stall holds.
 LOCKSTEP_SPEEDUP = 20.0
 
 
