@@ -30,12 +30,15 @@ ENCLOSE = [sys.executable, "-m", "companion.cli"]
 SCENARIOS = ROOT / "configs" / "scenarios"
 COMPANION_CONFIGS = ROOT / "configs" / "companion"
 
-# The speedup of the lockstep runs: a cap, not a rate. Lockstep holds simulated time until the setpoint
-# answering each position arrives, so the loop flown is the same at any cap and the run goes as fast as
-# the two processes answer each other (x10 of wall time on a loaded two-core host, where a 10x cap gave
-# x6); the firmware timeouts (GUID_TIMEOUT, PX4's COM_OF_LOSS_T) are in simulated time, which a host
-# stall holds.
-LOCKSTEP_SPEEDUP = 20.0
+# The speedup of the lockstep runs, by the fake's profile: a cap, not a rate. Lockstep holds simulated
+# time until the setpoint answering each position arrives, so once the companion answers the loop flown
+# is the same at any cap and the run goes as fast as the two processes answer each other (x10 of wall
+# time on a loaded two-core host, where a 10x cap gave x6). Where the fake runs free (before the
+# companion answers, while it is silent) a host delay is cap times longer in vehicle time, and so is the
+# error of a stamp the proxy gives (the last vehicle time it saw). PX4 stays at 5x: at 20x on a loaded
+# host its first OFFBOARD request was refused and the proxy stamped the request 3.2 s after the
+# pre-OFFBOARD stream began, where the tests allow 2 s.
+LOCKSTEP_SPEEDUP = {"arducopter": 20.0, "arduplane": 20.0, "px4": 5.0}
 
 
 @dataclass

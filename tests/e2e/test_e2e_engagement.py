@@ -1,6 +1,6 @@
 """End to end over loopback: fake autopilot, `enclose target` and `enclose run` as separate processes.
 
-Each profile flies its maneuvering-target scenario in lockstep (harness.LOCKSTEP_SPEEDUP). Asserted:
+Each profile flies its maneuvering-target scenario in lockstep (caps: harness.LOCKSTEP_SPEEDUP). Asserted:
 
 * convergence on the ground truth (the fake's --report, computed from the true states): settle time
   (|rho| < 1 m from then on) and RMS |rho| over t >= 20 s within the bounds below;
@@ -48,7 +48,7 @@ SPEED = {"arducopter": 8.0, "arduplane": 22.0, "px4": 8.0}
 def engagement(request, e2e_out):
     profile = request.param
     out = e2e_out(f"e2e-{profile}")
-    result = run_engagement(profile, out, speedup=LOCKSTEP_SPEEDUP)
+    result = run_engagement(profile, out, speedup=LOCKSTEP_SPEEDUP[profile])
     if result.csv_rows:
         from companion.plots import plot_engagement
 
@@ -238,7 +238,7 @@ def test_passive_within_one_control_period_after_a_pilot_mode_change(e2e_out):
     out = e2e_out("e2e-pilot-mode")
     scenario = scenario_with_faults(SCENARIOS / "arducopter-maneuvering.toml", out,
                                     'pilot_mode_s = [[30.0, "LOITER"], [40.0, "GUIDED"]]', duration_s=55.0)
-    result = run_engagement("arducopter", out, scenario=scenario, speedup=LOCKSTEP_SPEEDUP)
+    result = run_engagement("arducopter", out, scenario=scenario, speedup=LOCKSTEP_SPEEDUP["arducopter"])
     sps = [_stamp(s) for s in result.capture.to_vehicle
            if s.message.get_type() == "SET_POSITION_TARGET_LOCAL_NED"]
     modes = heartbeat_modes(result.capture)
@@ -259,7 +259,9 @@ def test_stale_target_stops_setpoints_reports_and_recovers(e2e_out):
     out = e2e_out("e2e-stale-target")
     scenario = scenario_with_faults(SCENARIOS / "arducopter-maneuvering.toml", out,
                                     "target_dropout_s = [40.0, 45.0]", duration_s=80.0)
-    result = run_engagement("arducopter", out, scenario=scenario, speedup=LOCKSTEP_SPEEDUP)
+    # 10x, not the lockstep cap: the fake runs free while the target is stale, and the report's bound
+    # below has one vehicle period (0.05 s) for the proxy's stamp of the STATUSTEXT.
+    result = run_engagement("arducopter", out, scenario=scenario, speedup=10.0)
     target_fixes = [s.vehicle_t_s for s in result.capture.from_vehicle
                     if s.message.get_type() == "GLOBAL_POSITION_INT" and s.message.get_srcSystem() == 2
                     and s.vehicle_t_s is not None]
@@ -298,7 +300,7 @@ def test_arduplane_turn_rate_mode_banks_the_right_way_and_encloses(e2e_out):
                             {"control_mode": 'control_mode = "turn_rate"'})
     scenario = scenario_with_faults(SCENARIOS / "arduplane-maneuvering.toml", out, "", duration_s=70.0)
     result = run_engagement("arduplane", out, scenario=scenario, companion_config=config,
-                            speedup=LOCKSTEP_SPEEDUP)
+                            speedup=LOCKSTEP_SPEEDUP["arduplane"])
     sent = [s.message for s in result.capture.to_vehicle if s.message.get_type() == "SET_ATTITUDE_TARGET"]
     assert len(sent) > 500 and {m.type_mask for m in sent} == {7}
     for m in sent:
@@ -329,7 +331,7 @@ def test_px4_with_an_adsb_or_follow_target_source_encloses(source, e2e_out):
         "kind": f'kind = "{source}"\nicao_address = {icao}', })
     scenario = scenario_with_faults(SCENARIOS / "px4-maneuvering.toml", out, "", duration_s=60.0)
     result = run_engagement("px4", out, scenario=scenario, companion_config=config,
-                            fake_args_extra=("--target-as", source), speedup=LOCKSTEP_SPEEDUP)
+                            fake_args_extra=("--target-as", source), speedup=LOCKSTEP_SPEEDUP["px4"])
     kinds = {s.message.get_type() for s in result.capture.from_vehicle}
     assert ("ADSB_VEHICLE" if source == "adsb" else "FOLLOW_TARGET") in kinds
     report = result.report
@@ -346,7 +348,7 @@ def test_arducopter_heading_mode_is_accepted_and_encloses(e2e_out):
                             {"control_mode": 'control_mode = "heading"'})
     scenario = scenario_with_faults(SCENARIOS / "arducopter-maneuvering.toml", out, "", duration_s=60.0)
     result = run_engagement("arducopter", out, scenario=scenario, companion_config=config,
-                            speedup=LOCKSTEP_SPEEDUP)
+                            speedup=LOCKSTEP_SPEEDUP["arducopter"])
     sps = [s.message for s in result.capture.to_vehicle
            if s.message.get_type() == "SET_POSITION_TARGET_LOCAL_NED"]
     assert len(sps) > 500 and {m.type_mask for m in sps} == {2055}
@@ -366,7 +368,8 @@ def test_px4_fixed_wing_attitude_encoding_encloses(e2e_out):
 
     out = e2e_out("e2e-px4-fixed-wing")
     config, scenario = px4_fixed_wing_inputs(out)
-    result = run_engagement("px4", out, scenario=scenario, companion_config=config, speedup=LOCKSTEP_SPEEDUP)
+    result = run_engagement("px4", out, scenario=scenario, companion_config=config,
+                            speedup=LOCKSTEP_SPEEDUP["px4"])
     sent = result.capture.to_vehicle
     att = [s for s in sent if s.message.get_type() == "SET_ATTITUDE_TARGET"]
     assert len(att) > 500 and {s.message.type_mask for s in att} == {7}

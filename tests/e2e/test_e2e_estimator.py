@@ -78,7 +78,7 @@ def test_a_late_noisy_2_hz_target_is_still_enclosed_with_the_estimator(e2e_out):
     for name, lines in (("estimator", "latency_s = 0.3"), ("none", '\n[target.estimator]\nkind = "none"')):
         config = _companion_config(out, name, lines)
         runs[name] = run_engagement("arducopter", out / name, scenario=scenario, companion_config=config,
-                                    speedup=LOCKSTEP_SPEEDUP)
+                                    speedup=LOCKSTEP_SPEEDUP["arducopter"])
     error = {name: _estimate_error_rms(result.csv_rows, scenario) for name, result in runs.items()}
     for name, result in runs.items():
         r = result.report
@@ -104,7 +104,7 @@ def test_a_10_km_outlier_is_rejected_and_the_range_the_law_sees_does_not_jump(e2
     scenario = scenario_with_faults(SCENARIOS / "arducopter-maneuvering.toml", out,
                                     f"target_outliers_s = [{t_out}]\ntarget_outlier_m = 10000.0",
                                     duration_s=70.0)
-    result = run_engagement("arducopter", out, scenario=scenario, speedup=LOCKSTEP_SPEEDUP)
+    result = run_engagement("arducopter", out, scenario=scenario, speedup=LOCKSTEP_SPEEDUP["arducopter"])
     rejected = [line for line in result.companion_log.splitlines() if "target fix rejected" in line]
     assert len(rejected) == 1, rejected
     distance_m = float(re.search(r"rejected: ([0-9.]+) m from the estimate", rejected[0]).group(1))

@@ -37,7 +37,7 @@ DURATION_S = {"arduplane": 90.0, "arducopter": 70.0, "px4": 70.0}
 
 def _identify(profile: str, tmp_path: Path) -> tuple[dict, object]:
     scenario = ROOT / "configs" / "scenarios" / f"sitl-{profile}-recorded.toml"
-    record_engagement(tmp_path / "record", DURATION_S[profile], LOCKSTEP_SPEEDUP, profile=profile,
+    record_engagement(tmp_path / "record", DURATION_S[profile], LOCKSTEP_SPEEDUP[profile], profile=profile,
                       scenario=scenario, lockstep=True,
                       companion_config=ROOT / "tests" / "data" / "sitl" / profile / "config.toml",
                       truth_dir=tmp_path / "fake")

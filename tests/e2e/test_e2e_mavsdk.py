@@ -33,8 +33,8 @@ CONTROL_PERIOD_S = 0.05
 
 
 def _run(out: Path, **kwargs):
-    return run_engagement("px4", out, speedup=LOCKSTEP_SPEEDUP, extra_run_args=BACKEND, own_target_link=True,
-                          **kwargs)
+    return run_engagement("px4", out, speedup=LOCKSTEP_SPEEDUP["px4"], extra_run_args=BACKEND,
+                          own_target_link=True, **kwargs)
 
 
 def _setpoints(result):
