@@ -1,13 +1,33 @@
-"""Shared fixtures: paths to the shipped configs."""
+"""Shared fixtures (config paths, one Dask cluster), the e2e and slow marks of tests/e2e/, one BLAS thread."""
 
 from __future__ import annotations
 
+import os
+import sys
 from pathlib import Path
 
 import pytest
 
+# One BLAS thread, for this process and every process a test starts (they inherit the environment).
+# OpenBLAS's threaded kernels cost more than they give on the 2x2 to 4x4 problems the suite solves: on a
+# loaded two-core host scipy.linalg.solve_continuous_are takes 20 ms a call with two threads and 2.3 ms
+# with one (solve_triangular: 2.3 ms against 0.05 ms), which made a 2-engagement scalar sweep take 200 s.
+# Set before numpy is first imported, which is when OpenBLAS reads it.
+if "numpy" not in sys.modules:
+    os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
 ROOT = Path(__file__).resolve().parents[1]
 CASES = ROOT / "configs" / "cases"
+E2E = Path(__file__).resolve().parent / "e2e"
+
+
+def pytest_collection_modifyitems(config, items):
+    # Every test under tests/e2e/ starts separate processes and flies an engagement of tens of simulated
+    # seconds: e2e and slow by where it lives, so that no file there can forget the marks.
+    for item in items:
+        if E2E in item.path.parents:
+            item.add_marker(pytest.mark.e2e)
+            item.add_marker(pytest.mark.slow)
 
 
 @pytest.fixture(scope="session")
@@ -16,3 +36,16 @@ def case_path():
         return CASES / f"case{n}.toml"
 
     return _path
+
+
+@pytest.fixture(scope="session")
+def dask_client():
+    """A ``distributed.Client`` on one local cluster for the whole session: two single-threaded worker
+    processes behind nannies, on 127.0.0.1 only, started as ``enclose sweep --scheduler local`` starts
+    its own (sim.distributed.connect) and closed, workers and all, at the end of the session."""
+    pytest.importorskip("distributed", reason="the optional 'distributed' extra is not installed")
+    from sim.distributed import connect
+
+    with connect("local", workers=2, timeout_s=60.0) as client:
+        client.wait_for_workers(2, timeout=60)
+        yield client

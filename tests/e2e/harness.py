@@ -30,7 +30,15 @@ ENCLOSE = [sys.executable, "-m", "enclose"]
 SCENARIOS = ROOT / "configs" / "scenarios"
 COMPANION_CONFIGS = ROOT / "configs" / "companion"
 
-
+# The speedup of the lockstep runs, by the fake's profile: a cap, not a rate. Lockstep holds simulated
+# time until the setpoint answering each position arrives, so once the companion answers the loop flown
+# is the same at any cap and the run goes as fast as the two processes answer each other (x10 of wall
+# time on a loaded two-core host, where a 10x cap gave x6). Where the fake runs free (before the
+# companion answers, while it is silent) a host delay is cap times longer in vehicle time, and so is the
+# error of a stamp the proxy gives (the last vehicle time it saw). PX4 stays at 5x: at 20x on a loaded
+# host its first OFFBOARD request was refused and the proxy stamped the request 3.2 s after the
+# pre-OFFBOARD stream began, where the tests allow 2 s.
+LOCKSTEP_SPEEDUP = {"arducopter": 20.0, "arduplane": 20.0, "px4": 5.0}
 
 
 @dataclass
@@ -208,6 +216,16 @@ def config_variant(base: Path, out: Path, replacements: dict[str, str]) -> Path:
     path = out / f"{base.stem}-variant.toml"
     path.write_text(text)
     return path
+
+
+def px4_fixed_wing_inputs(out: Path) -> tuple[Path, Path]:
+    """``(companion config, scenario)`` of a PX4 fixed wing: the plane's config flying PX4's attitude
+    offboard (bank + thrust, the autopilot's own timeout), on 70 s of the plane scenario."""
+    config = config_variant(COMPANION_CONFIGS / "fake-arduplane.toml", out, {
+        "profile": 'profile = "px4_fw"', "control_mode": 'control_mode = "turn_rate"',
+        "action": 'action = "autopilot_timeout"'})
+    scenario = scenario_with_faults(SCENARIOS / "arduplane-maneuvering.toml", out, "", duration_s=70.0)
+    return config, scenario
 
 
 def run_engagement(profile: str, out_dir: Path, *, speedup: float = 10.0, scenario: Path | None = None,

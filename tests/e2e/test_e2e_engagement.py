@@ -1,6 +1,6 @@
 """End to end over loopback: fake autopilot, `enclose target` and `enclose run` as separate processes.
 
-Each profile flies its maneuvering-target scenario at 10x (PX4 at 5x, see SPEEDUP). Asserted:
+Each profile flies its maneuvering-target scenario in lockstep (caps: harness.LOCKSTEP_SPEEDUP). Asserted:
 
 * convergence on the ground truth (the fake's report.json, computed from the true states): settle time
   (|rho| < 1 m from then on) and RMS |rho| over t >= 20 s within the bounds below;
@@ -16,12 +16,11 @@ Figures and logs go to $ENCLOSE_E2E_OUT (if set) or to pytest's temporary direct
 from __future__ import annotations
 
 import math
-import os
-from pathlib import Path
 
 import numpy as np
 import pytest
 from harness import (
+    LOCKSTEP_SPEEDUP,
     SCENARIOS,
     heartbeat_modes,
     run_engagement,
@@ -29,9 +28,7 @@ from harness import (
     statustexts,
 )
 
-pytestmark = pytest.mark.e2e
-
-# Stated bounds (ground truth, 10x speedup, 20 Hz control). Measured values are in docs/companion.md.
+# Stated bounds (ground truth, lockstep, 20 Hz control). Measured values are in docs/companion.md.
 # The RMS window starts at t = 20 s of the clock, which starts before ArduCopter's start-up trap (GUIDED
 # is lost at 4 s and taken back at 5 s) and the copter's climb from hover to 8 m/s; in some runs the
 # end of the approach transient (the steady turn is carried by the twisting integral w, which builds at
@@ -44,26 +41,14 @@ BOUNDS = {
 GUIDED = {"arducopter": lambda m: m == 4, "arduplane": lambda m: m == 15,
           "px4": lambda m: (m >> 16) & 0xFF == 6}
 CONTROL_PERIOD_S = 0.05
-# PX4 fails over to HOLD after COM_OF_LOSS_T = 1 s of simulated time without setpoints: at 10x a 100 ms
-# scheduling stall of the host (seen on a loaded two-core machine) is enough, so PX4 runs at 5x.
-SPEEDUP = {"arducopter": 10.0, "arduplane": 10.0, "px4": 5.0}
 SPEED = {"arducopter": 8.0, "arduplane": 22.0, "px4": 8.0}
 
 
-def _out_dir(tmp_path_factory, name: str) -> Path:
-    root = os.environ.get("ENCLOSE_E2E_OUT")
-    if root:
-        path = Path(root) / name
-        path.mkdir(parents=True, exist_ok=True)
-        return path
-    return tmp_path_factory.mktemp(name)
-
-
 @pytest.fixture(scope="module", params=sorted(BOUNDS))
-def engagement(request, tmp_path_factory):
+def engagement(request, e2e_out):
     profile = request.param
-    out = _out_dir(tmp_path_factory, f"e2e-{profile}")
-    result = run_engagement(profile, out, speedup=SPEEDUP[profile])
+    out = e2e_out(f"e2e-{profile}")
+    result = run_engagement(profile, out, speedup=LOCKSTEP_SPEEDUP[profile])
     if result.csv_rows:
         from companion.observers import by_symbol
         from companion.plots import plot_engagement
@@ -226,14 +211,14 @@ def test_px4_offboard_entry_streams_before_the_mode_request(engagement):
     assert any(GUIDED["px4"](m) for _, m in modes)
 
 
-def test_arducopter_with_the_target_from_a_separate_enclose_target_process(tmp_path_factory):
+def test_arducopter_with_the_target_from_a_separate_enclose_target_process(e2e_out):
     """`enclose target` on the fake's second link, forwarded to the companion's link by the autopilot.
 
     The ground truth is the fake's own copy of the scenario's target, which the emitter reproduces only as
     well as it follows the autopilot's clock; the bound on the truth is therefore looser than with the
     fake's internal target, and the companion's own view (what it was given) is checked as tightly.
     """
-    out = _out_dir(tmp_path_factory, "e2e-arducopter-external-target")
+    out = e2e_out("e2e-arducopter-external-target")
     result = run_engagement("arducopter", out, external_target=True)
     from_target = [s for s in result.capture.from_vehicle
                    if s.message.get_type() == "GLOBAL_POSITION_INT" and s.message.get_srcSystem() == 2]
@@ -251,11 +236,11 @@ def test_arducopter_with_the_target_from_a_separate_enclose_target_process(tmp_p
 # Faults (ArduCopter): a pilot mode change, and a target dropout
 # ----------------------------------------------------------------------------------------------------
 
-def test_passive_within_one_control_period_after_a_pilot_mode_change(tmp_path_factory):
-    out = _out_dir(tmp_path_factory, "e2e-pilot-mode")
+def test_passive_within_one_control_period_after_a_pilot_mode_change(e2e_out):
+    out = e2e_out("e2e-pilot-mode")
     scenario = scenario_with_faults(SCENARIOS / "arducopter-maneuvering.toml", out,
                                     'pilot_mode_s = [[30.0, "LOITER"], [40.0, "GUIDED"]]', duration_s=55.0)
-    result = run_engagement("arducopter", out, scenario=scenario)
+    result = run_engagement("arducopter", out, scenario=scenario, speedup=LOCKSTEP_SPEEDUP["arducopter"])
     sps = [_stamp(s) for s in result.capture.to_vehicle
            if s.message.get_type() == "SET_POSITION_TARGET_LOCAL_NED"]
     modes = heartbeat_modes(result.capture)
@@ -272,11 +257,13 @@ def test_passive_within_one_control_period_after_a_pilot_mode_change(tmp_path_fa
     assert not [t for t in requests if left <= t < back]
 
 
-def test_stale_target_stops_setpoints_reports_and_recovers(tmp_path_factory):
-    out = _out_dir(tmp_path_factory, "e2e-stale-target")
+def test_stale_target_stops_setpoints_reports_and_recovers(e2e_out):
+    out = e2e_out("e2e-stale-target")
     scenario = scenario_with_faults(SCENARIOS / "arducopter-maneuvering.toml", out,
                                     "target_dropout_s = [40.0, 45.0]", duration_s=80.0)
-    result = run_engagement("arducopter", out, scenario=scenario)
+    # 10x, not the lockstep cap: the fake runs free while the target is stale, and the report's bound
+    # below has one vehicle period (0.05 s) for the proxy's stamp of the STATUSTEXT.
+    result = run_engagement("arducopter", out, scenario=scenario, speedup=10.0)
     target_fixes = [s.vehicle_t_s for s in result.capture.from_vehicle
                     if s.message.get_type() == "GLOBAL_POSITION_INT" and s.message.get_srcSystem() == 2
                     and s.vehicle_t_s is not None]
@@ -306,15 +293,16 @@ def test_stale_target_stops_setpoints_reports_and_recovers(tmp_path_factory):
 # The other encodings and target sources
 # ----------------------------------------------------------------------------------------------------
 
-def test_arduplane_turn_rate_mode_banks_the_right_way_and_encloses(tmp_path_factory):
+def test_arduplane_turn_rate_mode_banks_the_right_way_and_encloses(e2e_out):
     """SET_ATTITUDE_TARGET (coordinated-turn bank, quaternion yaw 0): left = left bank; it encloses."""
     from harness import COMPANION_CONFIGS, config_variant
 
-    out = _out_dir(tmp_path_factory, "e2e-arduplane-turn-rate")
+    out = e2e_out("e2e-arduplane-turn-rate")
     config = config_variant(COMPANION_CONFIGS / "fake-arduplane.toml", out,
                             {"control_mode": 'control_mode = "turn_rate"'})
     scenario = scenario_with_faults(SCENARIOS / "arduplane-maneuvering.toml", out, "", duration_s=70.0)
-    result = run_engagement("arduplane", out, scenario=scenario, companion_config=config)
+    result = run_engagement("arduplane", out, scenario=scenario, companion_config=config,
+                            speedup=LOCKSTEP_SPEEDUP["arduplane"])
     sent = [s.message for s in result.capture.to_vehicle if s.message.get_type() == "SET_ATTITUDE_TARGET"]
     assert len(sent) > 500 and {m.type_mask for m in sent} == {7}
     for m in sent:
@@ -334,18 +322,18 @@ def test_arduplane_turn_rate_mode_banks_the_right_way_and_encloses(tmp_path_fact
 
 
 @pytest.mark.parametrize("source", ["adsb", "follow_target"])
-def test_px4_with_an_adsb_or_follow_target_source_encloses(source, tmp_path_factory):
+def test_px4_with_an_adsb_or_follow_target_source_encloses(source, e2e_out):
     from harness import COMPANION_CONFIGS, config_variant
 
     from sim.scenario import load_scenario
 
-    out = _out_dir(tmp_path_factory, f"e2e-px4-{source}")
+    out = e2e_out(f"e2e-px4-{source}")
     icao = load_scenario(SCENARIOS / "px4-maneuvering.toml").target.icao
     config = config_variant(COMPANION_CONFIGS / "fake-px4.toml", out, {
         "kind": f'kind = "{source}"\nicao_address = {icao}', })
     scenario = scenario_with_faults(SCENARIOS / "px4-maneuvering.toml", out, "", duration_s=60.0)
     result = run_engagement("px4", out, scenario=scenario, companion_config=config,
-                            fake_args_extra=("--target-as", source), speedup=SPEEDUP["px4"])
+                            fake_args_extra=("--target-as", source), speedup=LOCKSTEP_SPEEDUP["px4"])
     kinds = {s.message.get_type() for s in result.capture.from_vehicle}
     assert ("ADSB_VEHICLE" if source == "adsb" else "FOLLOW_TARGET") in kinds
     report = result.report
@@ -353,15 +341,16 @@ def test_px4_with_an_adsb_or_follow_target_source_encloses(source, tmp_path_fact
     assert result.report["settle_time_s"] is not None and result.report["rho_rms_m"] < 0.6
 
 
-def test_arducopter_heading_mode_is_accepted_and_encloses(tmp_path_factory):
+def test_arducopter_heading_mode_is_accepted_and_encloses(e2e_out):
     """Heading mode (type_mask 2055: velocity + acceleration + yaw): ArduCopter echoes it and flies it."""
     from harness import COMPANION_CONFIGS, config_variant
 
-    out = _out_dir(tmp_path_factory, "e2e-arducopter-heading")
+    out = e2e_out("e2e-arducopter-heading")
     config = config_variant(COMPANION_CONFIGS / "fake-arducopter.toml", out,
                             {"control_mode": 'control_mode = "heading"'})
     scenario = scenario_with_faults(SCENARIOS / "arducopter-maneuvering.toml", out, "", duration_s=60.0)
-    result = run_engagement("arducopter", out, scenario=scenario, companion_config=config)
+    result = run_engagement("arducopter", out, scenario=scenario, companion_config=config,
+                            speedup=LOCKSTEP_SPEEDUP["arducopter"])
     sps = [s.message for s in result.capture.to_vehicle
            if s.message.get_type() == "SET_POSITION_TARGET_LOCAL_NED"]
     assert len(sps) > 500 and {m.type_mask for m in sps} == {2055}
@@ -374,17 +363,15 @@ def test_arducopter_heading_mode_is_accepted_and_encloses(tmp_path_factory):
     assert result.report["rho_rms_m"] < BOUNDS["arducopter"]["rho_rms_m"]
 
 
-def test_px4_fixed_wing_attitude_encoding_encloses(tmp_path_factory):
+def test_px4_fixed_wing_attitude_encoding_encloses(e2e_out):
     """PX4 fixed wing (the fake's px4 profile on the plane scenario): SET_ATTITUDE_TARGET bank + thrust,
     streamed before OFFBOARD is requested."""
-    from harness import COMPANION_CONFIGS, config_variant
+    from harness import px4_fixed_wing_inputs
 
-    out = _out_dir(tmp_path_factory, "e2e-px4-fixed-wing")
-    config = config_variant(COMPANION_CONFIGS / "fake-arduplane.toml", out, {
-        "profile": 'profile = "px4_fw"', "control_mode": 'control_mode = "turn_rate"',
-        "action": 'action = "autopilot_timeout"'})
-    scenario = scenario_with_faults(SCENARIOS / "arduplane-maneuvering.toml", out, "", duration_s=70.0)
-    result = run_engagement("px4", out, scenario=scenario, companion_config=config, speedup=SPEEDUP["px4"])
+    out = e2e_out("e2e-px4-fixed-wing")
+    config, scenario = px4_fixed_wing_inputs(out)
+    result = run_engagement("px4", out, scenario=scenario, companion_config=config,
+                            speedup=LOCKSTEP_SPEEDUP["px4"])
     sent = result.capture.to_vehicle
     att = [s for s in sent if s.message.get_type() == "SET_ATTITUDE_TARGET"]
     assert len(att) > 500 and {s.message.type_mask for s in att} == {7}

@@ -24,13 +24,12 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from harness import LOCKSTEP_SPEEDUP
 
 from companion.identify import fit_response
 from sim.loopback import record_engagement
 from sim.scenario import load_scenario
 from sim.vehicles import CopterModel
-
-pytestmark = pytest.mark.e2e
 
 ROOT = Path(__file__).resolve().parents[2]
 DURATION_S = {"arduplane": 90.0, "arducopter": 70.0, "px4": 70.0}
@@ -38,8 +37,8 @@ DURATION_S = {"arduplane": 90.0, "arducopter": 70.0, "px4": 70.0}
 
 def _identify(profile: str, tmp_path: Path) -> tuple[dict, object]:
     scenario = ROOT / "configs" / "scenarios" / f"sitl-{profile}-recorded.toml"
-    record_engagement(tmp_path / "record", DURATION_S[profile], 10.0, profile=profile, scenario=scenario,
-                      lockstep=True,
+    record_engagement(tmp_path / "record", DURATION_S[profile], LOCKSTEP_SPEEDUP[profile], profile=profile,
+                      scenario=scenario, lockstep=True,
                       companion_config=ROOT / "tests" / "data" / "sitl" / profile / "config.toml",
                       truth_dir=tmp_path / "fake")
     log = tmp_path / "fake" / f"fake-{profile}.tlog"
