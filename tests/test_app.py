@@ -28,7 +28,7 @@ ORIGIN = GeodeticPoint(-35.363261, 149.165230, 584.0)
 # Engagement
 # ---------------------------------------------------------------------------------------------------
 
-def test_that_without_engage_the_companion_waits_for_the_pilot_and_never_requests():
+def test_without_engage_the_companion_waits_for_the_pilot_and_never_requests():
     e = Engagement("GUIDED", engage=False)
     e.on_mode(False, 0.0)
     for k in range(100):
@@ -39,7 +39,7 @@ def test_that_without_engage_the_companion_waits_for_the_pilot_and_never_request
     assert e.commanding and d.reset_law
 
 
-def test_that_engage_requests_the_mode_once_data_is_fresh_and_retries():
+def test_engage_requests_the_mode_once_data_is_fresh_and_retries():
     e = Engagement("GUIDED", engage=True, retry_s=1.0)
     e.on_mode(False, 0.0)
     assert not e.decide(0.0, data_fresh=False).request_mode
@@ -49,7 +49,7 @@ def test_that_engage_requests_the_mode_once_data_is_fresh_and_retries():
     assert e.attempts == 2
 
 
-def test_that_an_early_drop_after_our_request_is_the_startup_trap_and_is_requested_again():
+def test_an_early_drop_after_our_request_is_the_startup_trap_and_is_requested_again():
     e = Engagement("GUIDED", engage=True, confirm_s=6.0, retry_s=1.0)
     e.on_mode(False, 0.0)
     assert e.decide(0.0, True).request_mode
@@ -64,7 +64,7 @@ def test_that_an_early_drop_after_our_request_is_the_startup_trap_and_is_request
     assert e.decide(4.1, True).request_mode
 
 
-def test_that_a_late_mode_change_is_the_pilot_and_the_companion_stays_passive():
+def test_a_late_mode_change_is_the_pilot_and_the_companion_stays_passive():
     e = Engagement("GUIDED", engage=True, confirm_s=6.0)
     e.on_mode(False, 0.0)
     e.decide(0.0, True)
@@ -78,7 +78,7 @@ def test_that_a_late_mode_change_is_the_pilot_and_the_companion_stays_passive():
     assert e.commanding and d.reset_law
 
 
-def test_that_px4_streams_before_requesting_offboard():
+def test_px4_streams_before_requesting_offboard():
     e = Engagement("OFFBOARD", engage=True, stream_before_s=1.0)
     e.on_mode(False, 0.0)
     decisions = [e.decide(0.05 * k, True) for k in range(30)]
@@ -87,7 +87,7 @@ def test_that_px4_streams_before_requesting_offboard():
     assert 0.05 * first_request >= 1.0 - 1e-9
 
 
-def test_that_a_mode_lost_while_stale_is_taken_back_when_data_returns():
+def test_a_mode_lost_while_stale_is_taken_back_when_data_returns():
     e = Engagement("OFFBOARD", engage=True, confirm_s=1.0)
     e.on_mode(False, 0.0)
     e.decide(0.0, True)
@@ -99,7 +99,7 @@ def test_that_a_mode_lost_while_stale_is_taken_back_when_data_returns():
     assert e.decide(13.0, True).request_mode
 
 
-def test_that_refused_requests_give_up_after_max_attempts():
+def test_refused_requests_give_up_after_max_attempts():
     e = Engagement("GUIDED", engage=True, retry_s=1.0, max_attempts=3)
     e.on_mode(False, 0.0)
     requests = sum(e.decide(0.5 * k, True).request_mode for k in range(40))
@@ -110,7 +110,7 @@ def test_that_refused_requests_give_up_after_max_attempts():
 # Stale data and the commanded course
 # ---------------------------------------------------------------------------------------------------
 
-def test_that_stale_target_is_reported_once_and_fresh_again_once():
+def test_stale_target_is_reported_once_and_fresh_again_once():
     s = StaleMonitor(1.0)
     msgs, fresh = s.update(0.0, 0.0, 0.0)
     assert fresh and s.fresh
@@ -124,14 +124,14 @@ def test_that_stale_target_is_reported_once_and_fresh_again_once():
     assert fresh and "resumes" in msgs[0]
 
 
-def test_that_a_vehicle_position_gap_is_stale():
+def test_a_vehicle_position_gap_is_stale():
     s = StaleMonitor(1.0)
     s.update(0.0, 0.0, 0.0)
     msgs, _ = s.update(2.0, 1.5, 0.1)
     assert "vehicle position stale" in msgs[0]
 
 
-def test_that_the_commanded_course_turns_at_a_over_v_and_stays_near_the_measured_course():
+def test_the_commanded_course_turns_at_a_over_v_and_stays_near_the_measured_course():
     c = CourseCommand(math.radians(30.0))
     assert c.step(0.05, 2.0, 8.0, 0.3) == pytest.approx(0.3)
     assert c.step(0.05, 2.0, 8.0, 0.3) == pytest.approx(0.3 + 2.0 / 8.0 * 0.05)
@@ -140,7 +140,7 @@ def test_that_the_commanded_course_turns_at_a_over_v_and_stays_near_the_measured
     assert course == pytest.approx(0.3 + math.radians(30.0))
 
 
-def test_that_the_measured_course_reference_leads_by_a_over_v_times_lead_s_and_never_accumulates():
+def test_the_measured_course_reference_leads_by_a_over_v_times_lead_s_and_never_accumulates():
     c = CourseCommand(math.radians(30.0), "measured", 0.15)
     for _ in range(200):
         course = c.step(0.05, 2.0, 8.0, 0.3)  # vehicle not turning: the lead does not grow
@@ -149,13 +149,13 @@ def test_that_the_measured_course_reference_leads_by_a_over_v_times_lead_s_and_n
     assert c.step(0.05, 4.0, 1.0, 0.3) == pytest.approx(0.3 + math.radians(30.0))    # clipped at the limit
 
 
-def test_that_the_measured_course_reference_wraps_across_pi():
+def test_the_measured_course_reference_wraps_across_pi():
     c = CourseCommand(math.radians(30.0), "measured", 0.5)
     course = c.step(0.05, 2.0, 8.0, math.pi - 0.01)   # lead 0.125 rad carries it past +pi
     assert course == pytest.approx(math.pi - 0.01 + 0.125 - 2.0 * math.pi)
 
 
-def test_that_an_unknown_course_reference_is_refused():
+def test_an_unknown_course_reference_is_refused():
     with pytest.raises(ValueError, match="course reference"):
         CourseCommand(0.5, "predicted", 0.1)
 
@@ -165,7 +165,7 @@ def test_that_an_unknown_course_reference_is_refused():
 # ---------------------------------------------------------------------------------------------------
 
 @pytest.mark.parametrize("path", sorted(CONFIGS.glob("*.toml")), ids=lambda p: p.stem)
-def test_that_every_shipped_companion_config_loads(path):
+def test_every_shipped_companion_config_loads(path):
     cfg = load_companion_config(path)
     assert cfg.vehicle.profile in path.stem.replace("-", "_") or cfg.vehicle.profile in path.stem
 
@@ -176,12 +176,12 @@ def _table(**tables) -> Table:
     return Table(base, "test.toml")
 
 
-def test_that_an_unknown_key_is_a_config_error():
+def test_an_unknown_key_is_a_config_error():
     with pytest.raises(ConfigError, match="unknown key"):
         parse_companion_config(_table(vehicle={"profile": "arducopter", "speeed_m_s": 3}), "t")
 
 
-def test_that_the_encoding_keys_reach_the_profiles():
+def test_the_encoding_keys_reach_the_profiles():
     plane = parse_companion_config(_table(vehicle={
         "profile": "arduplane", "control_mode": "heading", "guided_p_cdeg_per_rad": 4000.0,
         "roll_limit_deg": 50.0, "turn_coordination": 0.8}), "t").make_profile()
@@ -206,22 +206,22 @@ def test_that_the_encoding_keys_reach_the_profiles():
     ("turn_coordination", 0.1, "turn_coordination"), ("guided_p_cdeg_per_rad", 0.0, "guided_p_cdeg_per_rad"),
     ("accel_feedforward", 1, "accel_feedforward"), ("lateral_accel_limit_m_s2", -1.0, "lateral_accel_limit"),
 ])
-def test_that_a_bad_encoding_key_is_a_config_error(key, value, match):
+def test_a_bad_encoding_key_is_a_config_error(key, value, match):
     with pytest.raises(ConfigError, match=match):
         parse_companion_config(_table(vehicle={"profile": "arduplane", key: value}), "t")
 
 
-def test_that_the_target_cannot_be_the_vehicle_itself():
+def test_the_target_cannot_be_the_vehicle_itself():
     with pytest.raises(ConfigError, match="vehicle's own system id"):
         parse_companion_config(_table(target={"system_id": 1}), "t")
 
 
-def test_that_a_bad_connection_string_is_a_config_error():
+def test_a_bad_connection_string_is_a_config_error():
     with pytest.raises(ConfigError, match="connect"):
         parse_companion_config(_table(link={"connect": "tcp:localhost"}), "t")
 
 
-def test_that_a_stale_limit_below_two_updates_is_rejected():
+def test_a_stale_limit_below_two_updates_is_rejected():
     with pytest.raises(ConfigError, match="two position updates"):
         parse_companion_config(_table(link={"position_rate_hz": 1.0}, stale={"limit_s": 1.0}), "t")
 
@@ -316,7 +316,7 @@ def copter_config():
     return load_companion_config(CONFIGS / "fake-arducopter.toml")
 
 
-def test_that_the_in_process_loop_engages_and_converges_on_the_circle(copter_config):
+def test_the_in_process_loop_engages_and_converges_on_the_circle(copter_config):
     world = World(copter_config)
     world.run(80.0)
     assert world.mode == 4
@@ -326,7 +326,7 @@ def test_that_the_in_process_loop_engages_and_converges_on_the_circle(copter_con
     assert max(late) < 1.0, f"|rho| after 60 s up to {max(late):.2f} m"
 
 
-def test_that_the_observers_are_told_every_step_reset_and_event(copter_config):
+def test_the_observers_are_told_every_step_reset_and_event(copter_config):
     world = World(copter_config)
     world.run(20.0)
     steps = world.steps
@@ -337,7 +337,7 @@ def test_that_the_observers_are_told_every_step_reset_and_event(copter_config):
     assert all(a[0] < b[0] for a, b in zip(steps.rows, steps.rows[1:]))
 
 
-def test_that_an_engagement_policy_given_to_the_companion_decides_who_flies(copter_config):
+def test_an_engagement_policy_given_to_the_companion_decides_who_flies(copter_config):
     from companion.replay import AlwaysEngaged
 
     world = World(copter_config, engagement=AlwaysEngaged())  # the vehicle stays in LOITER
@@ -362,7 +362,7 @@ class _FailingReference:
         return self.reference.sample(t_s, rel, target_heading_rad, target_turn_rate_rad_s)
 
 
-def test_that_a_defined_guidance_failure_skips_the_step_and_the_law_starts_afresh(copter_config):
+def test_a_defined_guidance_failure_skips_the_step_and_the_law_starts_afresh(copter_config):
     failing = _FailingReference(copter_config.reference, GuidanceError("no reference here"), 10.0, 10.5)
     world = World(dataclasses.replace(copter_config, reference=failing))
     world.run(15.0)
@@ -373,7 +373,7 @@ def test_that_a_defined_guidance_failure_skips_the_step_and_the_law_starts_afres
     assert len(skipped) == 10  # 0.5 s at 20 Hz
 
 
-def test_that_a_defect_raising_value_error_is_not_taken_for_a_skipped_step(copter_config):
+def test_a_defect_raising_value_error_is_not_taken_for_a_skipped_step(copter_config):
     failing = _FailingReference(copter_config.reference, ValueError("math domain error"), 10.0)
     world = World(dataclasses.replace(copter_config, reference=failing))
     with pytest.raises(ValueError, match="math domain error") as caught:
@@ -383,7 +383,7 @@ def test_that_a_defect_raising_value_error_is_not_taken_for_a_skipped_step(copte
     assert not any("guidance step skipped" in text for _, text in world.steps.events)
 
 
-def test_that_no_setpoint_is_sent_before_guided_and_none_after_the_pilot_leaves(copter_config):
+def test_no_setpoint_is_sent_before_guided_and_none_after_the_pilot_leaves(copter_config):
     world = World(copter_config)
     switch = {"done": False}
 
@@ -402,7 +402,7 @@ def test_that_no_setpoint_is_sent_before_guided_and_none_after_the_pilot_leaves(
     assert any("pilot selected LOITER" in text for text in world.statustexts())
 
 
-def test_that_a_stale_target_stops_setpoints_reports_and_recovers(copter_config):
+def test_a_stale_target_stops_setpoints_reports_and_recovers(copter_config):
     world = World(copter_config)
 
     def dropout(w):
@@ -419,14 +419,14 @@ def test_that_a_stale_target_stops_setpoints_reports_and_recovers(copter_config)
     assert any("resumes" in text for text in texts)
 
 
-def test_that_a_malformed_position_is_dropped_without_a_traceback(copter_config):
+def test_a_malformed_position_is_dropped_without_a_traceback(copter_config):
     world = World(copter_config)
     bad = mavlink2.MAVLink_global_position_int_message(100, 0, 0, 0, 0, 0, 0, 0, 65535)
     world.deliver(bad, 1)
     assert world.companion.last_fix is None
 
 
-def test_that_after_our_own_safe_command_the_companion_takes_the_mode_back_when_data_returns():
+def test_after_our_own_safe_command_the_companion_takes_the_mode_back_when_data_returns():
     e = Engagement("GUIDED", engage=True, confirm_s=5.0)
     e.on_mode(False, 0.0)
     e.decide(0.0, True)
@@ -440,7 +440,7 @@ def test_that_after_our_own_safe_command_the_companion_takes_the_mode_back_when_
     assert e.decide(22.0, True).request_mode
 
 
-def test_that_after_our_safe_command_a_vehicle_still_in_guided_is_resumed():
+def test_after_our_safe_command_a_vehicle_still_in_guided_is_resumed():
     e = Engagement("GUIDED", engage=False)
     e.on_mode(True, 0.0)
     e.relinquish(10.0)
@@ -450,7 +450,7 @@ def test_that_after_our_safe_command_a_vehicle_still_in_guided_is_resumed():
 
 
 @pytest.mark.parametrize("arm", [False, True])
-def test_that_the_companion_arms_only_when_told_to(copter_config, arm):
+def test_the_companion_arms_only_when_told_to(copter_config, arm):
     import dataclasses
 
     cfg = dataclasses.replace(copter_config, engage=dataclasses.replace(copter_config.engage, arm=arm))

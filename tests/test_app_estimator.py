@@ -35,7 +35,7 @@ def _config():
     return load_companion_config(CONFIGS / "fake-arducopter.toml")
 
 
-def test_that_a_10_km_outlier_is_rejected_reported_and_invisible_to_the_law():
+def test_a_10_km_outlier_is_rejected_reported_and_invisible_to_the_law():
     hit = {"t": None}
 
     def once_at_40(t):
@@ -60,7 +60,7 @@ def test_that_a_10_km_outlier_is_rejected_reported_and_invisible_to_the_law():
     assert max(late) < 1.0
 
 
-def test_that_a_source_sending_only_outliers_goes_stale_and_is_reported_at_most_once_a_second():
+def test_a_source_sending_only_outliers_goes_stale_and_is_reported_at_most_once_a_second():
     rng = np.random.default_rng(5)
 
     def garbage_30_to_35(t):
@@ -79,7 +79,7 @@ def test_that_a_source_sending_only_outliers_goes_stale_and_is_reported_at_most_
     assert not any("re-acquired" in text for _, text in world.steps.events)
 
 
-def test_that_the_rows_carry_the_estimate_and_the_off_switch_gives_the_last_fix():
+def test_the_rows_carry_the_estimate_and_the_off_switch_gives_the_last_fix():
     world = World(_config())
     world.run(20.0)
     rows = world.steps.rows

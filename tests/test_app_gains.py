@@ -68,13 +68,13 @@ def closed_loop_poles(law: LawParams, v_p: float, r_d: float, tau_s: float, dela
     return np.linalg.eigvals(m)
 
 
-def test_that_the_papers_weights_put_a_pole_near_minus_50():
+def test_the_papers_weights_put_a_pole_near_minus_50():
     poles = closed_loop_poles(PAPER, 40.0, 75.0, 0.0 + 1e-6, 0.0)
     assert min(p.real for p in poles if abs(p.real) < 1e5) == pytest.approx(-50.0, rel=0.05)
 
 
 @pytest.mark.parametrize("profile", PROFILES)
-def test_that_the_shipped_gains_are_stable_with_the_vehicle_lag(profile):
+def test_the_shipped_gains_are_stable_with_the_vehicle_lag(profile):
     cfg = load_companion_config(ROOT / "configs" / "companion" / f"fake-{profile}.toml")
     v = described_vehicle(profile)
     r_d = cfg.reference.at(0.0).r_d_m
@@ -125,7 +125,7 @@ def planar_with_lag(profile: str, duration_s: float = 100.0):
 
 
 @pytest.mark.parametrize("profile", PROFILES)
-def test_that_a_planar_engagement_with_the_lag_settles(profile):
+def test_a_planar_engagement_with_the_lag_settles(profile):
     run = planar_with_lag(profile)
     late = run[run[:, 0] >= 40.0, 1]
     rms = np.sqrt(np.mean(late ** 2))

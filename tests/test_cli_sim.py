@@ -25,7 +25,7 @@ def enclose(*args, timeout=120):
                           text=True, timeout=timeout)
 
 
-def test_that_sim_json_prints_exactly_the_documented_keys(case_path):
+def test_sim_json_prints_exactly_the_documented_keys(case_path):
     out = enclose("sim", str(case_path(4)), "--json", "--sim-seconds", "25")
     assert out.returncode == 0, out.stderr
     metrics = json.loads(out.stdout)
@@ -34,7 +34,7 @@ def test_that_sim_json_prints_exactly_the_documented_keys(case_path):
     assert metrics["wall_time_s"] > 0
 
 
-def test_that_sim_writes_the_series_and_three_figures(case_path, tmp_path):
+def test_sim_writes_the_series_and_three_figures(case_path, tmp_path):
     csv_path, plot_dir = tmp_path / "case3.csv", tmp_path / "figs"
     out = enclose("sim", str(case_path(3)), "--sim-seconds", "2", "--dt", "0.002",
                   "--csv", str(csv_path), "--out", str(plot_dir))
@@ -50,7 +50,7 @@ def test_that_sim_writes_the_series_and_three_figures(case_path, tmp_path):
     assert all((plot_dir / p).stat().st_size > 10_000 for p in pngs)
 
 
-def test_that_a_bad_config_is_one_line_and_exit_code_2(tmp_path):
+def test_a_bad_config_is_one_line_and_exit_code_2(tmp_path):
     bad = tmp_path / "bad.toml"
     bad.write_text("[engagement]\npursuer_speed_m_s = 40\n")
     out = enclose("sim", str(bad))
@@ -60,17 +60,17 @@ def test_that_a_bad_config_is_one_line_and_exit_code_2(tmp_path):
     assert "missing required key" in out.stderr
 
 
-def test_that_a_bad_override_is_refused(case_path):
+def test_a_bad_override_is_refused(case_path):
     out = enclose("sim", str(case_path(1)), "--dt", "-1")
     assert out.returncode == 2 and "--dt must be positive" in out.stderr
 
 
-def test_that_bench_refuses_too_few_steps():
+def test_bench_refuses_too_few_steps():
     out = enclose("bench", "--steps", "100")
     assert out.returncode == 2 and "at least 10000" in out.stderr
 
 
-def test_that_both_backends_agree_along_the_benchmark_trajectory(case_path):
+def test_both_backends_agree_along_the_benchmark_trajectory(case_path):
     case = load_case(case_path(3))
     period, inputs = bench.record_inputs(case, 400)
     _, closed = bench.time_backend(dataclasses.replace(case.law, riccati="closed_form"), period, inputs)

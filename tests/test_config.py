@@ -35,7 +35,7 @@ def _write(tmp_path, text):
 
 
 @pytest.mark.parametrize("n", [1, 2, 3, 4])
-def test_that_the_paper_cases_load_with_the_paper_parameters(case_path, n):
+def test_the_paper_cases_load_with_the_paper_parameters(case_path, n):
     case = load_case(case_path(n))
     law = case.law
     assert (law.q1, law.q2, law.r_weight, law.alpha1, law.alpha2, law.beta) == (1e8, 1e8, 4e4, 10, 10, 0.5)
@@ -47,7 +47,7 @@ def test_that_the_paper_cases_load_with_the_paper_parameters(case_path, n):
     assert case.reference.minimum_m == pytest.approx(75.0 if n in (3, 4) else 75.0 - 229**0.5)
 
 
-def test_that_a_minimal_case_uses_documented_defaults(tmp_path):
+def test_a_minimal_case_uses_documented_defaults(tmp_path):
     case = load_case(_write(tmp_path, GOOD))
     assert case.law.curvature == "known" and case.law.riccati == "closed_form"
     assert case.sim.control_period_s == case.sim.dt_s
@@ -68,20 +68,20 @@ def test_that_a_minimal_case_uses_documented_defaults(tmp_path):
         (("initial_range_m = 100.0\n", ""), "missing required key 'initial_range_m'"),
     ],
 )
-def test_that_mistakes_are_reported_with_where_and_why(tmp_path, edit, message):
+def test_mistakes_are_reported_with_where_and_why(tmp_path, edit, message):
     old, new = edit
     assert old in GOOD
     with pytest.raises(ConfigError, match=message):
         load_case(_write(tmp_path, GOOD.replace(old, new, 1)))
 
 
-def test_that_a_still_target_cannot_maneuver(tmp_path):
+def test_a_still_target_cannot_maneuver(tmp_path):
     text = GOOD.replace("target_speed_m_s = 20.0", "target_speed_m_s = 0.0")
     with pytest.raises(ConfigError, match="still target"):
         load_case(_write(tmp_path, text))
 
 
-def test_that_missing_and_malformed_files_are_reported(tmp_path):
+def test_missing_and_malformed_files_are_reported(tmp_path):
     with pytest.raises(ConfigError, match="no such configuration file"):
         load_case(tmp_path / "nope.toml")
     with pytest.raises(ConfigError, match="not valid TOML"):
@@ -101,14 +101,14 @@ def test_that_missing_and_malformed_files_are_reported(tmp_path):
         ({"constant_m": 50.0, "terms": [{"omega_rad_s": 1e6, "cos_m": 1.0}]}, r"omega_rad_s: must be >= -1"),
     ],
 )
-def test_that_the_desired_range_is_kept_within_1_m_and_100_km(reference, message):
+def test_the_desired_range_is_kept_within_1_m_and_100_km(reference, message):
     from companion.config import Table, parse_reference
 
     with pytest.raises(ConfigError, match=message):
         parse_reference(Table(reference, "reference"))
 
 
-def test_that_the_bounds_of_the_desired_range_are_accepted():
+def test_the_bounds_of_the_desired_range_are_accepted():
     from companion.config import Table, parse_reference
 
     assert parse_reference(Table({"constant_m": 1.0}, "reference")).minimum_m == 1.0
@@ -118,7 +118,7 @@ def test_that_the_bounds_of_the_desired_range_are_accepted():
 
 
 @pytest.mark.parametrize("folder", ["../../../x", "/tmp/x", "runs/../../x", "a/../.."])
-def test_that_the_record_folder_cannot_leave_the_run_folder(folder):
+def test_the_record_folder_cannot_leave_the_run_folder(folder):
     from companion.companion_config import _parse_log
     from companion.config import Table
 
@@ -126,7 +126,7 @@ def test_that_the_record_folder_cannot_leave_the_run_folder(folder):
         _parse_log(Table({"folder": folder}, "log"))
 
 
-def test_that_a_record_folder_with_subfolders_is_accepted():
+def test_a_record_folder_with_subfolders_is_accepted():
     from companion.companion_config import _parse_log
     from companion.config import Table
 

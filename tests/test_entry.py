@@ -45,7 +45,7 @@ def _copter_case(case, heading_offset_deg: float, params: LawParams = COPTER, du
 
 @pytest.mark.parametrize("n", [2, 3, 4])
 @pytest.mark.parametrize("offset_deg", [0.0, 179.0, 180.0])
-def test_that_the_paper_pursuer_flies_through_the_singularity_without_chatter(case_path, n, offset_deg):
+def test_the_paper_pursuer_flies_through_the_singularity_without_chatter(case_path, n, offset_deg):
     res = simulate(_singular_start(load_case(case_path(n)), offset_deg), duration_s=20.0)
     assert abs(math.sin(res.sigma[0])) < 0.02 and res.series["entry"][0]
     assert saturated_reversals(res.t, res.a_P, res.saturated) <= 2
@@ -57,7 +57,7 @@ def test_that_the_paper_pursuer_flies_through_the_singularity_without_chatter(ca
 @pytest.mark.parametrize("n", [2, 4])
 @pytest.mark.parametrize("offset_deg", [0.0, 180.0])
 @pytest.mark.parametrize("fraction", [0.5, 1.0])
-def test_that_a_copter_with_noise_and_lag_enters_cleanly_where_the_bare_law_chatters(case_path, n,
+def test_a_copter_with_noise_and_lag_enters_cleanly_where_the_bare_law_chatters(case_path, n,
                                                                                      offset_deg, fraction):
     params = dataclasses.replace(COPTER, entry_accel_fraction=fraction)
     case = _copter_case(load_case(case_path(n)), offset_deg, params)
@@ -79,7 +79,7 @@ def test_that_a_copter_with_noise_and_lag_enters_cleanly_where_the_bare_law_chat
 
 @pytest.mark.parametrize("curvature, anti_windup", [("known", "freeze"), ("unknown", "freeze"),
                                                     ("known", "none")])
-def test_that_the_hand_over_has_no_jump_and_the_integrators_wait(case_path, curvature, anti_windup):
+def test_the_hand_over_has_no_jump_and_the_integrators_wait(case_path, curvature, anti_windup):
     params = dataclasses.replace(load_case(case_path(4)).law, curvature=curvature, anti_windup=anti_windup)
     case = dataclasses.replace(_singular_start(load_case(case_path(4)), 0.0), law=params)
     res = simulate(case, duration_s=6.0)
@@ -108,7 +108,7 @@ def test_that_the_hand_over_has_no_jump_and_the_integrators_wait(case_path, curv
     assert np.all(steps[blend] <= bound * (1 + 1e-12) + law_steps[blend])
 
 
-def test_that_the_hysteresis_holds_under_noisy_look_angle():
+def test_the_hysteresis_holds_under_noisy_look_angle():
     """sigma_P = 0 plus seeded noise: one entry phase, no saturated reversal, one turn sense."""
     rng = np.random.default_rng(15)
     ref = Reference.constant(35.0).at(0.0)
@@ -132,7 +132,7 @@ def test_that_the_hysteresis_holds_under_noisy_look_angle():
         assert turning.any() and len(set(np.sign(a[turning]))) == 1
 
 
-def test_that_the_turn_sense_is_against_the_los_rotation():
+def test_the_turn_sense_is_against_the_los_rotation():
     ref = Reference.constant(35.0).at(0.0)
     for target_heading, sense in ((math.pi / 2, -1.0), (-math.pi / 2, 1.0)):
         # Target crossing to the left (LOS turning counter-clockwise): turn right, and vice versa.
@@ -143,7 +143,7 @@ def test_that_the_turn_sense_is_against_the_los_rotation():
         assert all(c.entry for c in cmds) and math.copysign(1.0, cmds[-1].lateral_accel_m_s2) == sense
 
 
-def test_that_a_course_not_measured_holds_the_phase_and_freezes_the_integrators():
+def test_a_course_not_measured_holds_the_phase_and_freezes_the_integrators():
     ref = Reference.constant(35.0).at(0.0)
     law = EnclosingLaw(COPTER)
     moving = relative_state_from_polar(60.0, 0.0, 1.0, 0.5, 8.0, 2.0)
@@ -182,7 +182,7 @@ def _agree(cases, law_factory, tol=1e-9):
 
 
 @pytest.mark.slow
-def test_that_the_batch_law_runs_the_same_entry(case_path):
+def test_the_batch_law_runs_the_same_entry(case_path):
     paper = [_singular_start(load_case(case_path(n)), off) for n, off in ((2, 0.0), (3, 179.0), (4, 0.0),
                                                                          (4, 180.0))]
     paper = [dataclasses.replace(c, sim=make_sim_config(c.sim.dt_s, c.sim.control_period_s, 4.0))
@@ -194,7 +194,7 @@ def test_that_the_batch_law_runs_the_same_entry(case_path):
     _agree(copter, lambda case: EnclosingLaw(case.law))
 
 
-def test_that_parse_law_reads_and_checks_the_entry_keys():
+def test_parse_law_reads_and_checks_the_entry_keys():
     table = Table({"entry_mode": "off", "entry_enter_abs_sin": 0.05, "entry_exit_abs_sin": 0.2,
                    "entry_accel_fraction": 1.0, "entry_look_gain_per_s": 0.5, "entry_blend_s": 0.0}, "law")
     p = parse_law(table)
@@ -209,7 +209,7 @@ def test_that_parse_law_reads_and_checks_the_entry_keys():
             parse_law(Table(bad, "law"))
 
 
-def test_that_saturated_reversals_counts_sign_changes_between_saturated_samples():
+def test_saturated_reversals_counts_sign_changes_between_saturated_samples():
     t = np.arange(10) * 0.05
     a = np.array([4.0, -4.0, 4.0, 1.0, -2.0, -4.0, -4.0, 3.0, 4.0, -4.0])
     sat = np.abs(a) >= 4.0
@@ -219,7 +219,7 @@ def test_that_saturated_reversals_counts_sign_changes_between_saturated_samples(
     assert saturated_reversals(t, np.full(10, 4.0), np.ones(10, dtype=bool)) == 0
 
 
-def test_that_the_entry_decides_from_the_nominal_command_not_the_frozen_twisting_integral(case_path):
+def test_the_entry_decides_from_the_nominal_command_not_the_frozen_twisting_integral(case_path):
     """A default-sweep engagement (copter at 8.2 m/s, 0.48 s lag, unknown curvature) that, with the
     decision taken from the whole command, held the course at the target on the frozen ``w`` and ran
     through the circle to within 0.39 m of it; decided from the nominal command it turns out in time."""

@@ -27,7 +27,7 @@ APPROACH = dataclasses.replace(COPTER, entry_turn="approach", entry_accel_fracti
                                entry_handover_m=2.0)
 
 
-def test_that_the_approach_reference_brakes_far_out_and_is_linear_near_the_circle():
+def test_the_approach_reference_brakes_far_out_and_is_linear_near_the_circle():
     b, k = 1.4, 3.0
     near = 1e-4
     # Slope -k/4 at the circle (a critically damped range-acceleration loop of gain k follows it).
@@ -43,7 +43,7 @@ def test_that_the_approach_reference_brakes_far_out_and_is_linear_near_the_circl
 
 
 @pytest.mark.parametrize("n, offset_deg", [(4, 0.0), (4, 180.0)])
-def test_that_the_approach_settles_a_lagged_copter_sooner_without_chatter(case_path, n, offset_deg):
+def test_the_approach_settles_a_lagged_copter_sooner_without_chatter(case_path, n, offset_deg):
     case = _copter_case(load_case(case_path(n)), offset_deg, APPROACH)
     res = simulate(case)
     law = simulate(dataclasses.replace(case, law=COPTER)).metrics()
@@ -54,7 +54,7 @@ def test_that_the_approach_settles_a_lagged_copter_sooner_without_chatter(case_p
     assert m.rho_rms_m <= 1.25 * law.rho_rms_m + 0.05, (m, law)
 
 
-def test_that_the_approach_hands_over_near_the_circle_with_w_at_the_circles_curvature(case_path):
+def test_the_approach_hands_over_near_the_circle_with_w_at_the_circles_curvature(case_path):
     case = _copter_case(load_case(case_path(4)), 0.0, APPROACH)
     res = simulate(case)
     entry = res.series["entry"].astype(bool)
@@ -73,7 +73,7 @@ def test_that_the_approach_hands_over_near_the_circle_with_w_at_the_circles_curv
 
 
 @pytest.mark.parametrize("offset_deg", [12.0, 45.0, -60.0])
-def test_that_the_approach_takes_a_first_step_that_closes_from_far_out_at_any_look_angle(case_path,
+def test_the_approach_takes_a_first_step_that_closes_from_far_out_at_any_look_angle(case_path,
                                                                                          offset_deg):
     base = _copter_case(load_case(case_path(4)), offset_deg, APPROACH, duration_s=20.0)
     res = simulate(base)
@@ -84,14 +84,14 @@ def test_that_the_approach_takes_a_first_step_that_closes_from_far_out_at_any_lo
     assert res.metrics().settle_time_s < law.metrics().settle_time_s
 
 
-def test_that_the_batch_law_refuses_the_scalar_only_options():
+def test_the_batch_law_refuses_the_scalar_only_options():
     for change in ({"entry_turn": "approach"}, {"entry_handover_w": "curvature"}):
         params = dataclasses.replace(COPTER, **change)
         with pytest.raises(ValueError, match="scalar simulator"):
             BatchEnclosingLaw(params, 3)
 
 
-def test_that_parse_law_reads_and_checks_the_approach_keys():
+def test_parse_law_reads_and_checks_the_approach_keys():
     p = parse_law(Table({"curvature": "unknown", "entry_turn": "approach", "entry_handover_w": "curvature",
                          "entry_approach_gain_per_s": 2.5, "entry_approach_braking": 0.4,
                          "entry_approach_lead_s": 0.7, "entry_handover_m": 1.5}, "law"))
@@ -107,7 +107,7 @@ def test_that_parse_law_reads_and_checks_the_approach_keys():
     assert LawParams().entry_turn == "law" and LawParams().entry_handover_w == "hold"
 
 
-def test_that_the_speed_feed_forward_closes_the_speed_error_within_the_budget_beside_a_p():
+def test_the_speed_feed_forward_closes_the_speed_error_within_the_budget_beside_a_p():
     off = VehicleConfig()
     assert along_course_accel(off, 1.0, 2.0) == 0.0  # the default leaves the speed to the vehicle
     v = dataclasses.replace(off, speed_m_s=8.0, speed_accel_m_s2=5.0, speed_gain_per_s=1.0)
@@ -122,7 +122,7 @@ def test_that_the_speed_feed_forward_closes_the_speed_error_within_the_budget_be
     assert along_course_accel(jerk, 0.0, 7.9) == pytest.approx(2.0 * 0.1)  # near the speed: the gain
 
 
-def test_that_the_velocity_encoding_carries_the_along_course_acceleration():
+def test_the_velocity_encoding_carries_the_along_course_acceleration():
     course = math.radians(30.0)
     base = P.GuidanceSetpoint(1000, course, course, 8.0, 2.0, 0.0, 0.0)
     with_along = base._replace(along_accel_m_s2=1.5)

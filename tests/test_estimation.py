@@ -59,7 +59,7 @@ def weaving_fixes(rate_hz, duration_s, accel_m_s2, *, speed=20.0, with_velocity=
 # Convergence, consistency, prediction
 # ----------------------------------------------------------------------------------------------------
 
-def test_that_it_converges_on_a_constant_velocity_target_from_positions_alone():
+def test_it_converges_on_a_constant_velocity_target_from_positions_alone():
     # q sized for a target that barely accelerates (the default is sized for 2 m/s^2 weaves).
     f = TargetFilter(EstimatorParams(accel_psd_m2_s3=0.01, position_noise_m=1.0))
     nees = []
@@ -78,7 +78,7 @@ def test_that_it_converges_on_a_constant_velocity_target_from_positions_alone():
     assert f.accepted == 240 and f.rejected == 0
 
 
-def test_that_a_measured_velocity_is_used_and_tightens_the_estimate():
+def test_a_measured_velocity_is_used_and_tightens_the_estimate():
     with_v, without = TargetFilter(), TargetFilter()
     for t, x, y, zv, *_ in cv_fixes(2.0, 20.0, 1.0, velocity_noise=0.3):
         with_v.update(t, x, y, zv)
@@ -89,7 +89,7 @@ def test_that_a_measured_velocity_is_used_and_tightens_the_estimate():
     assert math.hypot(a.vx_m_s - 3.0, a.vy_m_s + 1.0) < 3.0 * a.sigma_velocity_m_s
 
 
-def test_that_prediction_extrapolates_the_mean_and_grows_the_covariance_without_changing_the_filter():
+def test_prediction_extrapolates_the_mean_and_grows_the_covariance_without_changing_the_filter():
     q = 1.0
     f = TargetFilter(EstimatorParams(accel_psd_m2_s3=q))
     for t, x, y, zv, *_ in cv_fixes(10.0, 10.0, 0.5, velocity_noise=0.2):
@@ -106,7 +106,7 @@ def test_that_prediction_extrapolates_the_mean_and_grows_the_covariance_without_
     assert f.predict(t0) == now  # predicting changed nothing
 
 
-def test_that_the_default_gate_keeps_a_target_weaving_at_2_m_s2_at_every_rate():
+def test_the_default_gate_keeps_a_target_weaving_at_2_m_s2_at_every_rate():
     for rate in (1.0, 2.0, 10.0, 20.0):
         for with_velocity in (True, False):
             f = TargetFilter()
@@ -116,7 +116,7 @@ def test_that_the_default_gate_keeps_a_target_weaving_at_2_m_s2_at_every_rate():
             assert outcomes.count("rejected") <= max(1, len(fixes) // 1000), (rate, with_velocity)
 
 
-def test_that_the_chi_square_quantile_matches_scipy():
+def test_the_chi_square_quantile_matches_scipy():
     for p in (0.5, 0.99, 0.9999, 0.999999):
         for dof in (2, 4, 6):
             assert chi2_quantile(p, dof) == pytest.approx(stats.chi2.ppf(p, dof), rel=1e-9)
@@ -136,7 +136,7 @@ def _tracked(rate=10.0, duration=10.0):
     return f, fixes[-1][0]
 
 
-def test_that_the_gate_rejects_a_10_km_outlier_and_tracking_goes_on():
+def test_the_gate_rejects_a_10_km_outlier_and_tracking_goes_on():
     f, t = _tracked()
     before = f.predict(t + 0.1)
     result = f.update(t + 0.1, 10_000.0, 10_000.0, (3.0, -1.0))
@@ -152,7 +152,7 @@ def test_that_the_gate_rejects_a_10_km_outlier_and_tracking_goes_on():
     assert (f.rejected, f.reacquisitions) == (1, 0)
 
 
-def test_that_scattered_outliers_never_capture_the_track():
+def test_scattered_outliers_never_capture_the_track():
     f, t = _tracked()
     rng = np.random.default_rng(3)
     for k in range(1, 11):  # ten in a row, each kilometres from the others
@@ -163,7 +163,7 @@ def test_that_scattered_outliers_never_capture_the_track():
     assert f.update(tk, 10.0 + 3.0 * tk, 20.0 - tk, (3.0, -1.0)).outcome == "accepted"
 
 
-def test_that_a_target_that_really_jumped_is_reacquired_after_consistent_fixes():
+def test_a_target_that_really_jumped_is_reacquired_after_consistent_fixes():
     params = EstimatorParams(reacquire_after=3)
     f = TargetFilter(params)
     for t, x, y, zv, *_ in cv_fixes(10.0, 10.0, 1.0, velocity_noise=0.3):
@@ -180,7 +180,7 @@ def test_that_a_target_that_really_jumped_is_reacquired_after_consistent_fixes()
     assert abs(e.x_m - (10.0 + 3.0 * (t0 + 0.5) + jump)) < 2.0 and f.reacquisitions == 1
 
 
-def test_that_a_track_lost_over_a_long_gap_starts_again_from_the_next_fix():
+def test_a_track_lost_over_a_long_gap_starts_again_from_the_next_fix():
     params = EstimatorParams(max_position_sigma_m=20.0)
     f, t = TargetFilter(params), 0.0
     for t, x, y, zv, *_ in cv_fixes(10.0, 5.0, 1.0, velocity_noise=0.3):
@@ -195,7 +195,7 @@ def test_that_a_track_lost_over_a_long_gap_starts_again_from_the_next_fix():
 # Time and bad input
 # ----------------------------------------------------------------------------------------------------
 
-def test_that_a_late_fix_is_dropped_and_a_clock_that_went_back_restarts_the_track():
+def test_a_late_fix_is_dropped_and_a_clock_that_went_back_restarts_the_track():
     f, t = _tracked()
     state = f.predict(t)
     assert f.update(t - 0.2, 0.0, 0.0).outcome == "late"
@@ -209,7 +209,7 @@ def test_that_a_late_fix_is_dropped_and_a_clock_that_went_back_restarts_the_trac
     (math.nan, 1.0, 2.0, None), (5.0, math.inf, 2.0, None), (5.0, 1.0, math.nan, None),
     (5.0, 1.0, 2.0, (math.nan, 0.0)), (5.0, 1.0, 2.0, (0.0, -math.inf)),
 ])
-def test_that_non_finite_input_is_rejected_and_changes_nothing(bad):
+def test_non_finite_input_is_rejected_and_changes_nothing(bad):
     f, t = _tracked()
     state = f.predict(t)
     assert f.update(*bad).outcome == "invalid"
@@ -218,7 +218,7 @@ def test_that_non_finite_input_is_rejected_and_changes_nothing(bad):
     assert TargetFilter().update(*bad).outcome == "invalid"  # nor does it start a track
 
 
-def test_that_without_a_measured_velocity_the_filter_is_ready_only_after_two_fixes():
+def test_without_a_measured_velocity_the_filter_is_ready_only_after_two_fixes():
     f = TargetFilter()
     f.update(0.0, 1.0, 2.0)
     assert f.initialised and not f.ready
@@ -233,7 +233,7 @@ def test_that_without_a_measured_velocity_the_filter_is_ready_only_after_two_fix
 # Parameters
 # ----------------------------------------------------------------------------------------------------
 
-def test_that_the_defaults_are_the_cv_filter():
+def test_the_defaults_are_the_cv_filter():
     p = parse_estimator(Table({}, "target.estimator"))
     assert p == EstimatorParams() and p.kind == "cv"
 
@@ -247,13 +247,13 @@ def test_that_the_defaults_are_the_cv_filter():
     ({"max_position_sigma_m": 2.0}, "must exceed 3 x position_noise_m"),
     ({"gate": 0.99}, "unknown key(s) 'gate'"),
 ])
-def test_that_bad_estimator_parameters_are_one_clear_error(table, message):
+def test_bad_estimator_parameters_are_one_clear_error(table, message):
     with pytest.raises(ConfigError) as info:
         parse_estimator(Table(table, "cfg.toml.target.estimator"))
     assert message in str(info.value) and "target.estimator" in str(info.value)
 
 
-def test_that_bad_target_latency_in_a_companion_config_is_one_clear_error(tmp_path):
+def test_bad_target_latency_in_a_companion_config_is_one_clear_error(tmp_path):
     from companion.companion_config import load_companion_config
 
     configs = Path(__file__).resolve().parents[1] / "configs" / "companion"

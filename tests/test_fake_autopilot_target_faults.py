@@ -11,7 +11,7 @@ from companion.mavlink.geodesy import LocalFrame
 from sim.scenario import TargetTrajectory, load_scenario
 
 
-def test_that_the_published_target_is_late_noisy_and_has_the_outlier_asked_for(tmp_path):
+def test_the_published_target_is_late_noisy_and_has_the_outlier_asked_for(tmp_path):
     base = SCENARIOS["arducopter"].read_text().replace("rate_hz = 10.0", "rate_hz = 2.0", 1)
     path = tmp_path / "late-noisy.toml"
     path.write_text(base + "\n[faults]\ntarget_delay_s = 0.3\ntarget_noise_m = 1.0\ntarget_noise_seed = 7\n"

@@ -113,7 +113,7 @@ def start(args: list[str]) -> subprocess.Popen:
 # ------------------------------------------------------------------------------------------------
 
 
-def test_that_attitude_setpoints_read_roll_and_yaw_from_the_zyx_quaternion():
+def test_attitude_setpoints_read_roll_and_yaw_from_the_zyx_quaternion():
     for roll, yaw in ((0.0, 0.0), (math.radians(-30.0), math.radians(40.0)), (0.5, -2.5)):
         cr, sr, cy, sy = math.cos(roll / 2), math.sin(roll / 2), math.cos(yaw / 2), math.sin(yaw / 2)
         q = [cr * cy, sr * cy, sr * sy, cr * sy]  # ZYX with pitch 0
@@ -121,7 +121,7 @@ def test_that_attitude_setpoints_read_roll_and_yaw_from_the_zyx_quaternion():
         assert r == pytest.approx(roll, abs=1e-12) and y == pytest.approx(yaw, abs=1e-12)
 
 
-def test_that_the_shared_geodesy_puts_east_and_north_where_pymavlink_does():
+def test_the_shared_geodesy_puts_east_and_north_where_pymavlink_does():
     """The fake and the companion share companion.mavlink.geodesy, so an error in it would cancel between
     them; its axes and signs are pinned here by pymavlink's own (spherical) offset formula instead."""
     from pymavlink import mavextra

@@ -17,20 +17,20 @@ from companion.guidance.reference import Reference, SinusoidTerm, SumOfSinusoids
 
 
 @given(st.floats(-1e4, 1e4))
-def test_that_wrapped_angles_lie_in_the_half_open_interval(angle):
+def test_wrapped_angles_lie_in_the_half_open_interval(angle):
     w = wrap_angle(angle)
     assert -math.pi < w <= math.pi
     assert math.isclose(math.cos(w), math.cos(angle), abs_tol=1e-9)
     assert math.isclose(math.sin(w), math.sin(angle), abs_tol=1e-9)
 
 
-def test_that_pi_and_minus_pi_both_wrap_to_pi():
+def test_pi_and_minus_pi_both_wrap_to_pi():
     assert wrap_angle(math.pi) == math.pi
     assert wrap_angle(-math.pi) == math.pi
     assert angle_difference(0.1, 2 * math.pi - 0.1) == pytest.approx(0.2)
 
 
-def test_that_flying_straight_at_a_still_target_closes_at_full_speed():
+def test_flying_straight_at_a_still_target_closes_at_full_speed():
     pursuer = PlanarState(-100.0, 0.0, 40.0, 0.0)
     target = PlanarState(0.0, 0.0, 0.0, 0.0)
     rel = relative_state(pursuer, target)
@@ -40,7 +40,7 @@ def test_that_flying_straight_at_a_still_target_closes_at_full_speed():
     assert rel.los_rate_rad_s == 0.0
 
 
-def test_that_a_target_on_the_right_at_look_angle_plus_half_pi_is_circled_clockwise():
+def test_a_target_on_the_right_at_look_angle_plus_half_pi_is_circled_clockwise():
     # Pursuer heading north (+y) with the target due east: theta = 0, sigma = +pi/2.
     rel = relative_state(PlanarState(0.0, 0.0, 40.0, math.pi / 2), PlanarState(75.0, 0.0, 0.0, 0.0))
     assert rel.look_angle_rad == pytest.approx(math.pi / 2)
@@ -54,7 +54,7 @@ def test_that_a_target_on_the_right_at_look_angle_plus_half_pi_is_circled_clockw
     px=st.floats(-500, 500), py=st.floats(-500, 500), gp=st.floats(-4, 4), vp=st.floats(1, 60),
     tx=st.floats(-500, 500), ty=st.floats(-500, 500), gt=st.floats(-4, 4), vt=st.floats(0, 30),
 )
-def test_that_range_and_los_rates_match_the_cartesian_motion(px, py, gp, vp, tx, ty, gt, vt):
+def test_range_and_los_rates_match_the_cartesian_motion(px, py, gp, vp, tx, ty, gt, vt):
     if math.hypot(tx - px, ty - py) < 1.0:
         return
     rel = relative_state(PlanarState(px, py, vp, gp), PlanarState(tx, ty, vt, gt))
@@ -66,7 +66,7 @@ def test_that_range_and_los_rates_match_the_cartesian_motion(px, py, gp, vp, tx,
     assert rel.los_rate_rad_s == pytest.approx((dx * dvy - dy * dvx) / r**2, abs=1e-9)
 
 
-def test_that_a_pursuer_on_the_target_is_rejected_with_the_defined_guidance_failure():
+def test_a_pursuer_on_the_target_is_rejected_with_the_defined_guidance_failure():
     with pytest.raises(CoincidentError, match="range must be positive"):
         relative_state_from_polar(0.0, 0.0, 0.0, 0.0, 40.0, 0.0)
     with pytest.raises(GuidanceError, match="pursuer on the target"):
@@ -80,7 +80,7 @@ def test_that_a_pursuer_on_the_target_is_rejected_with_the_defined_guidance_fail
     target_heading_deg=st.floats(-180.0, 180.0),
     los_deg=st.floats(-180.0, 180.0),
 )
-def test_that_the_range_error_identity_holds_against_finite_differences(
+def test_the_range_error_identity_holds_against_finite_differences(
     a_p, pursuer_heading_deg, target_heading_deg, los_deg
 ):
     """[eddot]: rho'' = r thetadot^2 + a_P sin(sigma) - a_T sin(gamma_T - theta) - r_d''."""

@@ -18,7 +18,7 @@ from sim.engagement import simulate
 REF75 = Reference.constant(75.0).at(0.0)
 
 
-def test_that_the_first_step_anchors_the_manifold_at_zero():
+def test_the_first_step_anchors_the_manifold_at_zero():
     law = EnclosingLaw()
     cmd = law.step(0.001, relative_state_from_polar(90.0, 0.2, 1.5, 0.3, 40.0, 20.0), REF75)
     assert cmd.sliding_surface_m_s == 0.0 and cmd.twisting_integral_m_s2 == 0.0
@@ -26,7 +26,7 @@ def test_that_the_first_step_anchors_the_manifold_at_zero():
     assert cmd.range_error_m == pytest.approx(15.0)
 
 
-def test_that_the_nominal_input_is_the_sdre_feedback():
+def test_the_nominal_input_is_the_sdre_feedback():
     params = LawParams(a_max_m_s2=1e9)
     rel = relative_state_from_polar(80.0, 0.1, 1.7, 0.9, 40.0, 20.0)
     ref = ReferenceSample(75.0, 1.0, -2.0)
@@ -42,14 +42,14 @@ def test_that_the_nominal_input_is_the_sdre_feedback():
     assert cmd.lateral_accel_m_s2 == cmd.nominal_accel_m_s2
 
 
-def test_that_the_command_saturates_with_its_sign():
+def test_the_command_saturates_with_its_sign():
     law = EnclosingLaw(LawParams(a_max_m_s2=5.0))
     cmd = law.step(0.001, relative_state_from_polar(150.0, 0.0, 1.2, 0.0, 40.0, 0.0), REF75)
     assert cmd.saturated and abs(cmd.lateral_accel_m_s2) == 5.0
     assert math.copysign(1.0, cmd.lateral_accel_m_s2) == math.copysign(1.0, cmd.nominal_accel_m_s2)
 
 
-def test_that_the_singularity_guard_keeps_the_command_finite_at_zero_look_angle():
+def test_the_singularity_guard_keeps_the_command_finite_at_zero_look_angle():
     # The guard alone, as the paper writes the law: the clamped gains saturate the command.
     law = EnclosingLaw(LawParams(entry_mode="off"))
     cmd = law.step(0.001, relative_state_from_polar(100.0, 0.0, 0.0, 0.0, 40.0, 0.0), REF75)
@@ -62,13 +62,13 @@ def test_that_the_singularity_guard_keeps_the_command_finite_at_zero_look_angle(
 
 
 @pytest.mark.parametrize("field", ["range_m", "los_rate_rad_s", "range_rate_m_s"])
-def test_that_non_finite_telemetry_is_refused(field):
+def test_non_finite_telemetry_is_refused(field):
     rel = relative_state_from_polar(90.0, 0.2, 1.5, 0.3, 40.0, 20.0)._replace(**{field: float("nan")})
     with pytest.raises(GuidanceError, match="non-finite"):
         EnclosingLaw().step(0.001, rel, REF75)
 
 
-def test_that_a_non_positive_step_is_refused_after_the_first():
+def test_a_non_positive_step_is_refused_after_the_first():
     law = EnclosingLaw()
     rel = relative_state_from_polar(90.0, 0.2, 1.5, 0.3, 40.0, 20.0)
     law.step(0.001, rel, REF75)
@@ -87,12 +87,12 @@ def test_that_a_non_positive_step_is_refused_after_the_first():
         (dict(alpha1=float("nan")), "finite"),
     ],
 )
-def test_that_bad_parameters_are_refused_with_a_reason(kwargs, message):
+def test_bad_parameters_are_refused_with_a_reason(kwargs, message):
     with pytest.raises(ValueError, match=message):
         LawParams(**kwargs)
 
 
-def test_that_a_solver_failure_holds_the_last_gains_and_says_so():
+def test_a_solver_failure_holds_the_last_gains_and_says_so():
     law = EnclosingLaw()
     rel = relative_state_from_polar(90.0, 0.2, 1.5, 0.3, 40.0, 20.0)
     first = law.step(0.001, rel, REF75)
@@ -110,7 +110,7 @@ def test_that_a_solver_failure_holds_the_last_gains_and_says_so():
         fresh.step(0.001, rel, REF75)
 
 
-def test_that_the_manifold_measures_only_the_disturbance(case_path):
+def test_the_manifold_measures_only_the_disturbance(case_path):
     """Fact 3: S' = l2 (sin(sigma) a_Pd - a_T sin(gamma_T - theta)) while unsaturated."""
     case = load_case(case_path(3))
     res = simulate(case, duration_s=20.0)
@@ -130,7 +130,7 @@ def test_that_the_manifold_measures_only_the_disturbance(case_path):
 
 
 @pytest.mark.slow
-def test_that_the_measured_drift_mode_leaves_only_the_maneuver_to_the_twisting_term(case_path):
+def test_the_measured_drift_mode_leaves_only_the_maneuver_to_the_twisting_term(case_path):
     """Case 4 (still target): the turn v_P^2 / r_d is the feed-forward's, not w's; case 3: S measures a_T."""
     case = load_case(case_path(4))
     unknown = simulate(dataclasses.replace(case, law=dataclasses.replace(case.law, curvature="unknown")),
@@ -159,7 +159,7 @@ def test_that_the_measured_drift_mode_leaves_only_the_maneuver_to_the_twisting_t
     assert np.max(np.abs(h)) > 1.0 and np.max(np.abs(res.S[res.t > 2.0])) < 0.05
 
 
-def test_that_freeze_anti_windup_holds_s_and_w_while_saturated(case_path):
+def test_freeze_anti_windup_holds_s_and_w_while_saturated(case_path):
     case = load_case(case_path(1))
     frozen = simulate(case, duration_s=3.0)
     sat = frozen.saturated.astype(bool)
@@ -174,7 +174,7 @@ def test_that_freeze_anti_windup_holds_s_and_w_while_saturated(case_path):
 
 
 @pytest.mark.slow
-def test_that_both_backends_command_the_same(case_path):
+def test_both_backends_command_the_same(case_path):
     case = load_case(case_path(3))
     closed = simulate(case, duration_s=0.5)
     scipy = simulate(dataclasses.replace(case, law=dataclasses.replace(case.law, riccati="scipy")),

@@ -48,7 +48,7 @@ states = st.tuples(
 
 @settings(max_examples=300, deadline=None)
 @given(states)
-def test_that_the_closed_form_matches_scipy_on_random_states(state):
+def test_the_closed_form_matches_scipy_on_random_states(state):
     a, s, c, lam = state
     closed = solve_closed_form(a, s, c, lam, PAPER_Q1, PAPER_Q2, PAPER_R)
     oracle = solve_scipy(a, s, c, lam, PAPER_Q1, PAPER_Q2, PAPER_R)
@@ -66,7 +66,7 @@ def test_that_the_closed_form_matches_scipy_on_random_states(state):
     st.floats(0.0, 1e9),    # q2
     st.floats(1e-2, 1e6),   # R
 )
-def test_that_the_closed_form_solves_its_equation_for_any_weights(state, q1, q2, r):
+def test_the_closed_form_solves_its_equation_for_any_weights(state, q1, q2, r):
     a, s, c, lam = state
     sol = solve_closed_form(a, s, c, lam, q1, q2, r)
     assert _relative_residual(sol, a, s, c, lam, q1, q2, r) < 1e-10
@@ -93,7 +93,7 @@ def test_edge_cases_against_scipy(a, s, c, lam):
     _assert_stabilising(closed, a, s, c, lam, PAPER_R)
 
 
-def test_that_the_double_integrator_gives_the_textbook_lqr_gain():
+def test_the_double_integrator_gives_the_textbook_lqr_gain():
     # rho'' = u with Q = diag(q1, q2), R: K = [sqrt(q1/R), sqrt(2 sqrt(q1/R) + q2/R)].
     q1, q2, r = 4.0, 9.0, 1.0
     sol = solve_closed_form(0.0, 1.0, 0.0, 0.01, q1, q2, r)
@@ -102,30 +102,30 @@ def test_that_the_double_integrator_gives_the_textbook_lqr_gain():
     assert sol.k_eta == 0.0
 
 
-def test_that_unknown_curvature_decouples_the_auxiliary_state():
+def test_unknown_curvature_decouples_the_auxiliary_state():
     sol = solve_closed_form(0.2, 0.7, 0.0, 0.01, PAPER_Q1, PAPER_Q2, PAPER_R)
     assert sol.p13 == 0.0 and sol.p23 == 0.0 and sol.p33 == 0.0 and sol.k_eta == 0.0
 
 
-def test_that_the_gain_sign_follows_the_input_direction():
+def test_the_gain_sign_follows_the_input_direction():
     plus = solve_closed_form(0.1, 0.5, 3.0, 0.01, PAPER_Q1, PAPER_Q2, PAPER_R)
     minus = solve_closed_form(0.1, -0.5, 3.0, 0.01, PAPER_Q1, PAPER_Q2, PAPER_R)
     assert plus.k_rho == -minus.k_rho and plus.k_rhodot == -minus.k_rhodot
 
 
 @pytest.mark.parametrize("solver", [solve_closed_form, solve_scipy])
-def test_that_a_zero_input_gain_is_refused_with_a_reason(solver):
+def test_a_zero_input_gain_is_refused_with_a_reason(solver):
     with pytest.raises(RiccatiError, match="singularity"):
         solver(0.1, 0.0, 1.0, 0.01, PAPER_Q1, PAPER_Q2, PAPER_R)
 
 
 @pytest.mark.parametrize("bad", [dict(a=float("nan")), dict(c=float("inf")), dict(s=float("nan"))])
-def test_that_non_finite_states_are_refused(bad):
+def test_non_finite_states_are_refused(bad):
     args = dict(a=0.1, s=0.5, c=1.0, lam=0.01, q1=1.0, q2=1.0, r=1.0) | bad
     with pytest.raises(RiccatiError, match="non-finite"):
         solve_closed_form(**args)
 
 
-def test_that_bad_weights_are_refused():
+def test_bad_weights_are_refused():
     with pytest.raises(RiccatiError, match="R > 0"):
         solve_closed_form(0.1, 0.5, 1.0, 0.01, 1.0, 1.0, 0.0)

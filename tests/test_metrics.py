@@ -21,21 +21,21 @@ def _metrics(t, rho, a_p=None, sigma=None, sat=None, rng=None):
     )
 
 
-def test_that_settle_time_is_the_first_instant_after_the_last_excursion():
+def test_settle_time_is_the_first_instant_after_the_last_excursion():
     t = np.arange(0.0, 30.0, 0.5)
     rho = np.where(t < 4.0, 5.0, 0.1)
     rho[t == 10.0] = -1.0  # |rho| = 1 counts as outside the open band
     assert _metrics(t, rho).settle_time_s == 10.5
 
 
-def test_that_a_run_ending_outside_the_band_never_settles():
+def test_a_run_ending_outside_the_band_never_settles():
     t = np.arange(0.0, 30.0, 0.5)
     rho = np.zeros_like(t)
     rho[-1] = 2.0
     assert _metrics(t, rho).settle_time_s is None
 
 
-def test_that_rms_and_max_use_only_the_steady_window():
+def test_rms_and_max_use_only_the_steady_window():
     t = np.arange(0.0, 40.0, 1.0)
     rho = np.where(t < 20.0, 50.0, np.where(t % 2 == 0, 0.3, -0.4))
     m = _metrics(t, rho)
@@ -43,20 +43,20 @@ def test_that_rms_and_max_use_only_the_steady_window():
     assert m.rho_rms_m == pytest.approx(math.sqrt((0.09 + 0.16) / 2))
 
 
-def test_that_energy_integrates_the_held_command():
+def test_energy_integrates_the_held_command():
     t = np.array([0.0, 1.0, 3.0, 4.0])
     a_p = np.array([2.0, 3.0, 1.0, 100.0])  # the last sample is held for no time
     assert _metrics(t, np.zeros(4), a_p=a_p).energy_m2ps3 == pytest.approx(4 * 1 + 9 * 2 + 1 * 1)
 
 
-def test_that_the_mean_look_angle_is_circular():
+def test_the_mean_look_angle_is_circular():
     t = np.arange(0.0, 30.0, 1.0)
     sigma = np.where(t % 2 == 0, math.pi - 0.1, -math.pi + 0.1)
     # Angles straddling +-pi average near pi, where an arithmetic mean would give about 0.
     assert abs(_metrics(t, np.zeros_like(t), sigma=sigma).mean_sigma_last10_rad) > math.pi - 0.1
 
 
-def test_that_saturation_share_and_min_range_are_reported():
+def test_saturation_share_and_min_range_are_reported():
     t = np.arange(0.0, 10.0, 1.0)
     m = _metrics(t, np.zeros(10), sat=[1, 1, 0, 0, 0, 0, 0, 0, 0, 0], rng=np.linspace(80, 60, 10))
     assert m.saturated_fraction == 0.2 and m.min_range_m == 60.0

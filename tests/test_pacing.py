@@ -17,13 +17,13 @@ def _heading_command():
     return mavlink2.MAVLink_command_int_message(1, 1, 0, 43002, 0, 0, 0, 90.0, 22.0, 0, 0, 0, 0)
 
 
-def test_that_a_peer_that_never_answered_is_not_waited_for():
+def test_a_peer_that_never_answered_is_not_waited_for():
     ls = Lockstep(0.25)
     ls.position_sent("vehicle", 1000, wall_s=0.0)
     assert not ls.holding(0.0)
 
 
-def test_that_after_an_answer_the_next_position_holds_until_its_setpoint_arrives():
+def test_after_an_answer_the_next_position_holds_until_its_setpoint_arrives():
     ls = Lockstep(0.25)
     ls.received("vehicle", _setpoint(950), wall_s=0.0)
     ls.position_sent("vehicle", 1000, wall_s=1.0)
@@ -37,7 +37,7 @@ def test_that_after_an_answer_the_next_position_holds_until_its_setpoint_arrives
     assert ls.stats() == {"answered": 1, "timeouts": 0, "waited_s": pytest.approx(0.04)}
 
 
-def test_that_a_setpoint_without_a_time_stamp_answers_the_position():
+def test_a_setpoint_without_a_time_stamp_answers_the_position():
     ls = Lockstep(0.25)
     ls.received("vehicle", _heading_command(), wall_s=0.0)
     ls.position_sent("vehicle", 1000, wall_s=0.1)
@@ -46,7 +46,7 @@ def test_that_a_setpoint_without_a_time_stamp_answers_the_position():
     assert not ls.holding(0.11)
 
 
-def test_that_a_setpoint_stamped_zero_counts_as_unstamped():
+def test_a_setpoint_stamped_zero_counts_as_unstamped():
     ls = Lockstep(0.25)
     ls.received("vehicle", _setpoint(0), wall_s=0.0)
     ls.position_sent("vehicle", 1000, wall_s=0.1)
@@ -54,7 +54,7 @@ def test_that_a_setpoint_stamped_zero_counts_as_unstamped():
     assert not ls.holding(0.12)
 
 
-def test_that_a_wait_ends_at_the_timeout_and_a_peer_silent_three_times_then_runs_free():
+def test_a_wait_ends_at_the_timeout_and_a_peer_silent_three_times_then_runs_free():
     ls = Lockstep(0.25)
     ls.received("vehicle", _setpoint(950), wall_s=0.0)
     wall = 1.0
@@ -71,7 +71,7 @@ def test_that_a_wait_ends_at_the_timeout_and_a_peer_silent_three_times_then_runs
     assert ls.holding(wall + 0.05), "answering again brings the lockstep back"
 
 
-def test_that_one_answer_between_timeouts_keeps_the_peer_in_lockstep():
+def test_one_answer_between_timeouts_keeps_the_peer_in_lockstep():
     ls = Lockstep(0.25)
     ls.received("vehicle", _setpoint(950), wall_s=0.0)
     for k in range(2 * MISSES_BEFORE_FREE):
@@ -84,7 +84,7 @@ def test_that_one_answer_between_timeouts_keeps_the_peer_in_lockstep():
     assert ls.holding(100.0)
 
 
-def test_that_links_are_independent_and_a_lost_peer_is_forgotten():
+def test_links_are_independent_and_a_lost_peer_is_forgotten():
     ls = Lockstep(0.25)
     ls.received("vehicle", _setpoint(950), wall_s=0.0)
     ls.position_sent("target", 1000, wall_s=1.0)  # the target emitter's link never answers
@@ -97,6 +97,6 @@ def test_that_links_are_independent_and_a_lost_peer_is_forgotten():
     assert not ls.holding(1.1)
 
 
-def test_that_the_timeout_must_be_positive():
+def test_the_timeout_must_be_positive():
     with pytest.raises(ValueError, match="timeout"):
         Lockstep(0.0)

@@ -29,14 +29,14 @@ def euler_from_quaternion(q):
     return roll, pitch, yaw
 
 
-def test_that_the_type_masks_are_the_documented_numbers():
+def test_the_type_masks_are_the_documented_numbers():
     assert P.TYPE_MASK_VEL_ACCEL_YAW_RATE == 1031  # accepted by ArduCopter (echoed 3079)
     assert P.TYPE_MASK_VEL_ACCEL_YAW == 2055
     assert P.TYPE_MASK_VEL_YAW_RATE == 1479        # PX4 offboard velocity + yaw rate
     assert P.ATTITUDE_MASK_ATTITUDE_THRUST == 7
 
 
-def test_that_the_mode_numbers_are_the_firmware_numbers():
+def test_the_mode_numbers_are_the_firmware_numbers():
     assert P.ArduCopterProfile.GUIDED == 4 and P.ArduCopterProfile.LOITER == 5
     assert P.ArduPlaneProfile.GUIDED == 15 and P.ArduPlaneProfile.LOITER == 12
     assert P.Px4Profile.OFFBOARD == 0x60000
@@ -48,14 +48,14 @@ def test_that_the_mode_numbers_are_the_firmware_numbers():
 @pytest.mark.parametrize("profile,p2,p3", [
     (P.ArduCopterProfile(), 4, 0.0), (P.ArduPlaneProfile(), 15, 0.0), (P.Px4Profile(), 6, 0.0),
 ])
-def test_that_the_mode_request_is_do_set_mode_with_the_custom_mode_flag(profile, p2, p3):
+def test_the_mode_request_is_do_set_mode_with_the_custom_mode_flag(profile, p2, p3):
     m = profile.mode_request(1, 1)
     assert m.get_type() == "COMMAND_LONG" and m.command == 176
     assert (m.param1, m.param2, m.param3) == (1.0, p2, p3)
     assert (m.target_system, m.target_component) == (1, 1)
 
 
-def test_that_the_safe_modes_are_loiter_and_hold():
+def test_the_safe_modes_are_loiter_and_hold():
     assert P.ArduCopterProfile().safe_mode_request(1, 1).param2 == 5
     assert P.ArduPlaneProfile().safe_mode_request(1, 1).param2 == 12
     m = P.Px4Profile().safe_mode_request(1, 1)
@@ -67,7 +67,7 @@ ALL_PROFILES = [P.ArduCopterProfile(), P.ArduPlaneProfile(), P.Px4Profile(), P.P
 
 
 @pytest.mark.parametrize("profile", ALL_PROFILES, ids=lambda p: type(p).__name__)
-def test_that_the_declared_safe_mode_is_the_one_the_safe_mode_request_asks_for(profile):
+def test_the_declared_safe_mode_is_the_one_the_safe_mode_request_asks_for(profile):
     m = profile.safe_mode_request(1, 1)
     if isinstance(profile, P.Px4Profile):  # DO_SET_MODE p2 = main mode, p3 = sub mode
         requested = (int(m.param2) << 16) | (int(m.param3) << 24)
@@ -81,12 +81,12 @@ def test_that_the_declared_safe_mode_is_the_one_the_safe_mode_request_asks_for(p
     (P.ArduCopterProfile(), True), (P.ArduPlaneProfile(), False), (P.Px4Profile(), True),
     (P.Px4FixedWingProfile(), False), (P.Px4VelocityYawProfile(), True),
 ], ids=lambda p: type(p).__name__ if isinstance(p, P.Profile) else str(p))
-def test_that_the_velocity_encodings_declare_that_they_command_the_speed(profile, commands_speed):
+def test_the_velocity_encodings_declare_that_they_command_the_speed(profile, commands_speed):
     assert profile.commands_speed is commands_speed
 
 
 @pytest.mark.parametrize("profile", ALL_PROFILES, ids=lambda p: type(p).__name__)
-def test_that_a_hold_setpoint_exists_exactly_where_a_stream_must_precede_the_guided_mode(profile):
+def test_a_hold_setpoint_exists_exactly_where_a_stream_must_precede_the_guided_mode(profile):
     hold = profile.hold_velocity(1500, (3.0, -4.0, 0.5), 1, 1)
     assert (hold is not None) == (profile.stream_before_engage_s > 0.0)
     if hold is not None:
@@ -236,7 +236,7 @@ def test_px4_fixed_wing_attitude_target_fields():
 @pytest.mark.parametrize("name,mode", [("arducopter", "turn_rate"), ("arducopter", "heading"),
                                        ("arduplane", "turn_rate"), ("arduplane", "heading"),
                                        ("px4", "turn_rate"), ("px4_fw", "turn_rate")])
-def test_that_a_left_turn_command_is_a_left_turn_in_every_encoding(name, mode):
+def test_a_left_turn_command_is_a_left_turn_in_every_encoding(name, mode):
     """a_P > 0 (CCW) must mean: NED yaw rate < 0, NED roll < 0, or a NED course left of the present one."""
     profile = P.get_profile(name)
     course = math.radians(10.0)
@@ -257,12 +257,12 @@ def test_that_a_left_turn_command_is_a_left_turn_in_every_encoding(name, mode):
         assert angle_difference(math.radians(m.param2), present_ned) < 0
 
 
-def test_that_an_unknown_control_mode_is_refused():
+def test_an_unknown_control_mode_is_refused():
     with pytest.raises(ValueError):
         P.ArduCopterProfile().encode(sp(), "attitude", 1, 1)
 
 
-def test_that_the_messages_pack_as_mavlink2():
+def test_the_messages_pack_as_mavlink2():
     mav = mavlink2.MAVLink(None, srcSystem=1, srcComponent=191)
     for name in P.PROFILES:
         for message in P.get_profile(name).encode(sp(), "turn_rate", 1, 1):

@@ -29,7 +29,7 @@ def _table(**tables) -> Table:
     return Table({"reference": {"constant_m": 40.0}, **tables}, "test.toml")
 
 
-def test_that_the_log_table_is_read_and_checked():
+def test_the_log_table_is_read_and_checked():
     log = {"dir": "/data/runs", "tlog": "a.tlog", "named_value_hz": 1.0}
     cfg = parse_companion_config(_table(log=log), "t")
     assert (cfg.log.dir, cfg.log.tlog, cfg.log.csv, cfg.log.named_value_hz) == (
@@ -41,7 +41,7 @@ def test_that_the_log_table_is_read_and_checked():
     assert load_companion_config(ROOT / "configs" / "companion" / "fake-arducopter.toml").log.record is True
 
 
-def test_that_each_run_gets_its_own_folder_named_by_its_start_time(tmp_path):
+def test_each_run_gets_its_own_folder_named_by_its_start_time(tmp_path):
     t = 1797138723.4  # 2026-12-13T05:12:03.4 UTC
     first = engagement_folder(tmp_path, "%Y-%m-%dT%H-%M-%S", t)
     assert first.name == "2026-12-13T05-12-03"
@@ -49,7 +49,7 @@ def test_that_each_run_gets_its_own_folder_named_by_its_start_time(tmp_path):
     assert engagement_folder(tmp_path, "%Y-%m-%dT%H-%M-%S", t).name == "2026-12-13T05-12-03-2"
 
 
-def test_that_record_timestamps_give_back_the_exact_host_times():
+def test_record_timestamps_give_back_the_exact_host_times():
     clock = RecordClock()
     rng = random.Random(1)
     for _ in range(100_000):
@@ -58,7 +58,7 @@ def test_that_record_timestamps_give_back_the_exact_host_times():
     assert abs(clock() - clock.now_us() / 1e6) < 1.0
 
 
-def test_that_records_are_written_after_their_batch_in_time_order(tmp_path):
+def test_records_are_written_after_their_batch_in_time_order(tmp_path):
     clock = RecordClock()
     rec = Recorder(tmp_path / "c.tlog", None, None, clock)
     vehicle = as_received_from(mavlink2.MAVLink_heartbeat_message(2, 3, 0, 4, 4, 3), 1, 1)
@@ -88,7 +88,7 @@ def test_that_records_are_written_after_their_batch_in_time_order(tmp_path):
     assert [e.timestamp_us for e in entries][0::2] == [stamp_us(t0 + k * 0.01) for k in (1, 2, 3)]
 
 
-def test_that_a_recorder_used_with_with_writes_out_its_records_and_closes_its_files(tmp_path):
+def test_a_recorder_used_with_with_writes_out_its_records_and_closes_its_files(tmp_path):
     vehicle = as_received_from(mavlink2.MAVLink_heartbeat_message(2, 3, 0, 4, 4, 3), 1, 1)
     with Recorder(tmp_path / "c.tlog", tmp_path / "g.csv", tmp_path / "e.log", RecordClock()) as rec:
         rec.received([Received(vehicle, 1_800_000_000.0)])
@@ -97,7 +97,7 @@ def test_that_a_recorder_used_with_with_writes_out_its_records_and_closes_its_fi
     assert len(list(read_tlog(tmp_path / "c.tlog", stats=TlogStats()))) == 1
 
 
-def test_that_named_values_go_out_at_the_configured_rate_of_vehicle_time(tmp_path):
+def test_named_values_go_out_at_the_configured_rate_of_vehicle_time(tmp_path):
     sent = []
     publisher = NamedValuePublisher(sent.append, named_value_hz=2.0)
     row = [0.0] * len(CSV_COLUMNS)

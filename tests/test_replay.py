@@ -64,7 +64,7 @@ def _copy_golden(tmp_path: Path) -> Path:
 # The golden engagement
 # ----------------------------------------------------------------------------------------------------
 
-def test_that_replay_reproduces_the_golden_command_trace(capsys, tmp_path):
+def test_replay_reproduces_the_golden_command_trace(capsys, tmp_path):
     out = _replay(capsys, TLOG, "--csv", tmp_path / "replay.csv")
     assert out["setpoints_recorded"] > 300
     assert out["setpoints_recomputed"] == out["setpoints_matched"] == out["setpoints_recorded"]
@@ -83,7 +83,7 @@ def test_that_replay_reproduces_the_golden_command_trace(capsys, tmp_path):
         assert {k for k in a if a[k] != b[k]} <= {"sent_s"}
 
 
-def test_that_pymavlink_reads_the_companion_log_whole():
+def test_pymavlink_reads_the_companion_log_whole():
     conn = mavutil.mavlink_connection(str(TLOG), dialect="ardupilotmega")
     types = {}
     while (m := conn.recv_match()) is not None:
@@ -93,7 +93,7 @@ def test_that_pymavlink_reads_the_companion_log_whole():
     assert types["SET_POSITION_TARGET_LOCAL_NED"] > 300 and types["GLOBAL_POSITION_INT"] > 300
 
 
-def test_that_the_record_publishes_named_values_at_about_2_hz_of_vehicle_time():
+def test_the_record_publishes_named_values_at_about_2_hz_of_vehicle_time():
     named = [e.message for e in read_tlog(TLOG, {"NAMED_VALUE_FLOAT"})]
     names = {m.name for m in named}
     assert names == {"rho", "a_P", "S", "range"}
@@ -104,7 +104,7 @@ def test_that_the_record_publishes_named_values_at_about_2_hz_of_vehicle_time():
     assert 400 <= min(gaps) and sorted(gaps)[len(gaps) // 2] == 500
 
 
-def test_that_another_config_is_an_open_loop_what_if(capsys, tmp_path):
+def test_another_config_is_an_open_loop_what_if(capsys, tmp_path):
     text = CONFIG.read_text()
     variant = tmp_path / "variant.toml"
     variant.write_text(text.replace("alpha1 = 0.7 ", "alpha1 = 1.4 ").replace(
@@ -120,7 +120,7 @@ def test_that_another_config_is_an_open_loop_what_if(capsys, tmp_path):
     assert "OPEN LOOP" in capsys.readouterr().out
 
 
-def test_that_plots_and_the_table_come_out(capsys, tmp_path):
+def test_plots_and_the_table_come_out(capsys, tmp_path):
     rc = main(["replay", str(TLOG), "--out", str(tmp_path / "fig")])
     text = capsys.readouterr().out
     assert rc == 0
@@ -131,7 +131,7 @@ def test_that_plots_and_the_table_come_out(capsys, tmp_path):
         "companion_trajectory.png"]
 
 
-def test_that_a_log_without_our_setpoints_is_replayed_open_loop_at_every_update(capsys, tmp_path):
+def test_a_log_without_our_setpoints_is_replayed_open_loop_at_every_update(capsys, tmp_path):
     # What MAVProxy or QGroundControl would have recorded: the vehicle and the target, nothing of ours,
     # and the ground station's own HEARTBEAT (system 255, component 190) once a second.
     gcs = mavlink2.MAVLink(None, srcSystem=255, srcComponent=190)
@@ -150,7 +150,7 @@ def test_that_a_log_without_our_setpoints_is_replayed_open_loop_at_every_update(
     assert out["guidance_steps"] > 400 and out["target_found"] is True
 
 
-def test_that_sysid_options_select_the_vehicle_and_the_target(capsys, tmp_path):
+def test_sysid_options_select_the_vehicle_and_the_target(capsys, tmp_path):
     out = _replay(capsys, TLOG, "--target-sysid", 7)
     assert out["target_found"] is False and out["guidance_steps"] == 0
     assert any("no target" in n for n in out["notes"])
@@ -162,7 +162,7 @@ def test_that_sysid_options_select_the_vehicle_and_the_target(capsys, tmp_path):
 # Damaged input: skipped, counted, and the replay finishes
 # ----------------------------------------------------------------------------------------------------
 
-def test_that_a_truncated_log_replays_up_to_the_cut(capsys, tmp_path):
+def test_a_truncated_log_replays_up_to_the_cut(capsys, tmp_path):
     path = _copy_golden(tmp_path)
     whole = _replay(capsys, path)
     path.write_bytes(path.read_bytes()[:-7])
@@ -171,7 +171,7 @@ def test_that_a_truncated_log_replays_up_to_the_cut(capsys, tmp_path):
     assert out["messages"] == whole["messages"] - 1
 
 
-def test_that_garbage_bytes_are_skipped_and_counted(capsys, tmp_path):
+def test_garbage_bytes_are_skipped_and_counted(capsys, tmp_path):
     path = _copy_golden(tmp_path)
     recs = _records(path)
     junk = [random.Random(k).randbytes(40) for k in range(3)]
@@ -187,7 +187,7 @@ def test_that_garbage_bytes_are_skipped_and_counted(capsys, tmp_path):
     assert out["max_setpoint_rel_diff"] == 0.0  # nothing of the engagement was lost
 
 
-def test_that_frames_with_a_bad_crc_are_skipped_and_counted(capsys, tmp_path):
+def test_frames_with_a_bad_crc_are_skipped_and_counted(capsys, tmp_path):
     path = _copy_golden(tmp_path)
     recs = _records(path)
     damaged = [500, 501, 1500, 2000]
@@ -200,7 +200,7 @@ def test_that_frames_with_a_bad_crc_are_skipped_and_counted(capsys, tmp_path):
     assert out["guidance_steps"] > 300
 
 
-def test_that_out_of_order_timestamps_are_counted_and_replay_finishes(capsys, tmp_path):
+def test_out_of_order_timestamps_are_counted_and_replay_finishes(capsys, tmp_path):
     path = _copy_golden(tmp_path)
     recs = _records(path)
     swapped, i = 0, 300
@@ -217,7 +217,7 @@ def test_that_out_of_order_timestamps_are_counted_and_replay_finishes(capsys, tm
 
 @pytest.mark.parametrize("content", [b"", b"time,x,y\n0,1,2\n" * 200, random.Random(3).randbytes(20000)],
                          ids=["empty", "csv", "random"])
-def test_that_a_file_that_is_not_a_log_gets_one_line_and_exit_2(capsys, tmp_path, content):
+def test_a_file_that_is_not_a_log_gets_one_line_and_exit_2(capsys, tmp_path, content):
     path = tmp_path / "rec" / "notes.tlog"
     path.parent.mkdir()
     shutil.copy(CONFIG, path.parent / "config.toml")
@@ -227,7 +227,7 @@ def test_that_a_file_that_is_not_a_log_gets_one_line_and_exit_2(capsys, tmp_path
     assert rc == 2 and len(err.strip().splitlines()) == 1 and "not a telemetry log" in err
 
 
-def test_that_a_px4_ulog_is_refused_in_one_line(capsys, tmp_path):
+def test_a_px4_ulog_is_refused_in_one_line(capsys, tmp_path):
     path = tmp_path / "flight.ulg"
     path.write_bytes(b"ULog\x01\x12\x35\x01" + bytes(100))
     rc = main(["replay", str(path), str(CONFIG)])
@@ -235,7 +235,7 @@ def test_that_a_px4_ulog_is_refused_in_one_line(capsys, tmp_path):
     assert rc == 2 and len(err.strip().splitlines()) == 1 and "ULog" in err
 
 
-def test_that_a_missing_config_is_one_line(capsys, tmp_path):
+def test_a_missing_config_is_one_line(capsys, tmp_path):
     path = tmp_path / "a.tlog"
     shutil.copy(TLOG, path)
     rc = main(["replay", str(path)])
@@ -296,7 +296,7 @@ def _adsb_config(tmp_path: Path) -> Path:
     return path
 
 
-def test_that_a_dataflash_log_with_adsb_target_is_replayed(capsys, tmp_path):
+def test_a_dataflash_log_with_adsb_target_is_replayed(capsys, tmp_path):
     path = _dataflash(tmp_path / "00000042.BIN", with_target=True)
     out = _replay(capsys, path, _adsb_config(tmp_path))
     assert out["format"] == "dataflash" and out["target_found"] is True
@@ -304,14 +304,14 @@ def test_that_a_dataflash_log_with_adsb_target_is_replayed(capsys, tmp_path):
     assert 30.0 < out["min_range_m"] < 40.0  # the copter circles the target at 35 m
 
 
-def test_that_a_dataflash_log_without_target_says_so(capsys, tmp_path):
+def test_a_dataflash_log_without_target_says_so(capsys, tmp_path):
     path = _dataflash(tmp_path / "00000043.BIN", with_target=False)
     out = _replay(capsys, path, _adsb_config(tmp_path))
     assert out["target_found"] is False and out["guidance_steps"] == 0
     assert any("no ADSB records" in n for n in out["notes"])
 
 
-def test_that_a_file_that_is_not_a_log_is_refused_before_any_config_is_needed(tmp_path):
+def test_a_file_that_is_not_a_log_is_refused_before_any_config_is_needed(tmp_path):
     import subprocess
     import sys
 
@@ -339,7 +339,7 @@ def _setpoints():
     ]
 
 
-def test_that_a_recomputed_setpoint_packs_as_its_sender_packed_it():
+def test_a_recomputed_setpoint_packs_as_its_sender_packed_it():
     from companion.replay import _wire_payload
 
     sender = mavlink2.MAVLink(None, srcSystem=255, srcComponent=190)
@@ -351,7 +351,7 @@ def test_that_a_recomputed_setpoint_packs_as_its_sender_packed_it():
         assert full[:len(payload)] == payload and not any(full[len(payload):]), message.get_type()
 
 
-def test_that_the_comparison_pairs_setpoints_and_measures_the_largest_difference():
+def test_the_comparison_pairs_setpoints_and_measures_the_largest_difference():
     from companion.replay import compare_setpoints
 
     sender, parser = mavlink2.MAVLink(None, srcSystem=255, srcComponent=190), mavlink2.MAVLink(None)

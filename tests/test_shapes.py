@@ -35,7 +35,7 @@ def _fd_errors(profile, h=1e-5):
     return worst
 
 
-def test_that_an_ellipse_has_its_semi_axes_on_its_axes_and_exact_derivatives():
+def test_an_ellipse_has_its_semi_axes_on_its_axes_and_exact_derivatives():
     e = ellipse(120.0, 60.0)
     assert e.evaluate(0.0)[0] == pytest.approx(120.0)
     assert e.evaluate(math.pi / 2)[0] == pytest.approx(60.0)
@@ -49,18 +49,18 @@ def test_that_an_ellipse_has_its_semi_axes_on_its_axes_and_exact_derivatives():
 @pytest.mark.parametrize("profile", [superellipse(100.0, 70.0, 4.0), superellipse(90.0, 90.0, 3.0),
                                      racetrack(120.0, 60.0, 30.0), spline_through(KIDNEY)],
                          ids=["superellipse4", "superellipse3", "racetrack", "spline"])
-def test_that_profile_derivatives_match_finite_differences(profile):
+def test_profile_derivatives_match_finite_differences(profile):
     assert _fd_errors(profile) < 1e-3
 
 
-def test_that_a_rounded_rectangle_lies_on_its_superellipse():
+def test_a_rounded_rectangle_lies_on_its_superellipse():
     s = superellipse(100.0, 70.0, 4.0)
     for phi in np.linspace(0.0, 6.0, 13):
         r = s.evaluate(float(phi))[0]
         assert abs(r * math.cos(phi) / 100.0) ** 4 + abs(r * math.sin(phi) / 70.0) ** 4 == pytest.approx(1.0)
 
 
-def test_that_the_racetrack_is_as_long_and_wide_as_its_parts_and_has_continuous_curvature():
+def test_the_racetrack_is_as_long_and_wide_as_its_parts_and_has_continuous_curvature():
     rt = racetrack(120.0, 60.0, 30.0)
     assert rt.evaluate(0.0)[0] == pytest.approx(rt.evaluate(math.pi)[0])
     assert 60.0 + 60.0 < rt.evaluate(0.0)[0] < 60.0 + 60.0 + 30.0  # half straight + turn, the ramp adds
@@ -74,7 +74,7 @@ def test_that_the_racetrack_is_as_long_and_wide_as_its_parts_and_has_continuous_
     assert abs(kappa.min()) < 1e-4
 
 
-def test_that_the_spline_passes_through_its_points_in_either_order():
+def test_the_spline_passes_through_its_points_in_either_order():
     forward, backward = spline_through(KIDNEY), spline_through(KIDNEY[::-1])
     for x, y in KIDNEY:
         phi = math.atan2(y, x)
@@ -94,7 +94,7 @@ def test_that_the_spline_passes_through_its_points_in_either_order():
      "must stay positive"),
     (lambda: ellipse(1100.0, 50.0), "barely star-shaped"),
 ])
-def test_that_shapes_that_cannot_be_enclosed_are_refused(build, message):
+def test_shapes_that_cannot_be_enclosed_are_refused(build, message):
     def shape():
         built = build()
         return built if isinstance(built, ShapeReference) else ShapeReference(built)
@@ -106,14 +106,14 @@ def test_that_shapes_that_cannot_be_enclosed_are_refused(build, message):
         shape()
 
 
-def test_that_a_spline_that_dips_through_the_target_is_refused():
+def test_a_spline_that_dips_through_the_target_is_refused():
     # Points in bearing order, but the interpolated range goes negative between two of them.
     points = [(100, 0), (3 * math.cos(1.0), 3 * math.sin(1.0)), (0, 100), (-100, 0), (0, -100)]
     with pytest.raises(ShapeError):
         ShapeReference(spline_through(points))
 
 
-def test_that_a_course_frame_turns_the_shape_with_the_target():
+def test_a_course_frame_turns_the_shape_with_the_target():
     shape = ShapeReference(ellipse(120.0, 60.0), "course")
     # Target heading north: the major axis points north, so a pursuer due north is 120 m out.
     assert shape.range_at(0.0, math.pi / 2, math.pi / 2) == pytest.approx(120.0)
@@ -128,7 +128,7 @@ def _reference(text: str):
     return parse_reference(Table(tomllib.loads(text), "case").table("reference"))
 
 
-def test_that_a_circle_shape_is_the_classic_reference_bit_for_bit():
+def test_a_circle_shape_is_the_classic_reference_bit_for_bit():
     classic = _reference("[reference]\nconstant_m = 75.0\n"
                          "terms = [{omega_rad_s = 1.0, sin_m = 2.0, cos_m = 15.0}]")
     circle = _reference('[reference]\nshape = {kind = "circle", radius_m = 75.0, '
@@ -138,7 +138,7 @@ def test_that_a_circle_shape_is_the_classic_reference_bit_for_bit():
     assert circle.sample(1.3, rel, 0.7, 0.1) == classic.at(1.3)
 
 
-def test_that_shape_tables_are_parsed_and_checked():
+def test_shape_tables_are_parsed_and_checked():
     shape = _reference('[reference]\nshape = {kind = "ellipse", semi_major_m = 120.0, semi_minor_m = 60.0, '
                        'frame = "course", orientation_deg = 90.0, terms = [{omega_rad_s = 0.5, sin = 0.1}]}')
     assert isinstance(shape, ShapeReference) and shape.frame == "course"
@@ -159,7 +159,7 @@ def test_that_shape_tables_are_parsed_and_checked():
             _reference("[reference]\n" + text)
 
 
-def test_that_a_bad_shape_in_a_case_file_is_one_line_and_exit_2(tmp_path, capsys):
+def test_a_bad_shape_in_a_case_file_is_one_line_and_exit_2(tmp_path, capsys):
     text = (ROOT / "configs" / "cases" / "shape-spline7-known.toml").read_text()
     bad = tmp_path / "bad.toml"
     bad.write_text(text.replace("[-60.0, 40.0]", "[-60.0, -40.0]"))

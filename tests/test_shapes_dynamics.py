@@ -34,7 +34,7 @@ PROFILES = {"ellipse": lambda: ellipse(120.0, 60.0), "racetrack": lambda: racetr
     los_deg=st.floats(-180.0, 180.0),
     orientation_deg=st.floats(-180.0, 180.0),
 )
-def test_that_the_shape_range_error_identity_holds_against_finite_differences(
+def test_the_shape_range_error_identity_holds_against_finite_differences(
     kind, frame, a_p, pursuer_heading_deg, target_heading_deg, los_deg, orientation_deg
 ):
     """rho'' = r thetadot^2 + B2 a_P - a_T sin(gamma_T - theta) - r_d''_0
@@ -67,7 +67,7 @@ def test_that_the_shape_range_error_identity_holds_against_finite_differences(
     assert fd.max_error(fd.rho_dot_m_s, res.rhodot) < 1e-4
 
 
-def test_that_leaving_out_the_bearing_terms_breaks_the_identity():
+def test_leaving_out_the_bearing_terms_breaks_the_identity():
     """The paper's circle formula (B = sin sigma, r_d'' without the bearing) is off for an ellipse."""
     shape = ShapeReference(ellipse(120.0, 60.0), "course")
     rel = relative_state(PlanarState(-100.0, 20.0, 40.0, 0.3), PlanarState(0.0, 0.0, 20.0, 0.7))
@@ -76,7 +76,7 @@ def test_that_leaving_out_the_bearing_terms_breaks_the_identity():
     assert ref.gain_scale == pytest.approx(1.0 / math.cos(ref.look_offset_rad))
 
 
-def test_that_the_known_curvature_law_uses_the_shape_gain_and_the_unknown_keeps_sin_sigma():
+def test_the_known_curvature_law_uses_the_shape_gain_and_the_unknown_keeps_sin_sigma():
     shape = ShapeReference(ellipse(120.0, 60.0))
     # sigma_P = 0 (flying at the target) is singular for a circle, not where the ellipse's slope is large.
     rel = relative_state(PlanarState(-60.0, -60.0, 40.0, math.pi / 4), PlanarState(0.0, 0.0, 0.0, 0.0))

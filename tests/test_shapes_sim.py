@@ -17,7 +17,7 @@ from sim.sweep import draw_cases, load_sweep
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def test_that_the_known_curvature_law_encloses_the_2_to_1_ellipse_around_the_maneuvering_target():
+def test_the_known_curvature_law_encloses_the_2_to_1_ellipse_around_the_maneuvering_target():
     case = load_case(ROOT / "configs" / "cases" / "shape-ellipse-fixed-known.toml")
     case = dataclasses.replace(case, sim=make_sim_config(0.002, 0.002, 30.0))
     res = simulate(case)
@@ -30,7 +30,7 @@ def test_that_the_known_curvature_law_encloses_the_2_to_1_ellipse_around_the_man
     assert res.r_d[late].max() == pytest.approx(120.0, abs=2.0)
 
 
-def test_that_a_shape_sweep_draws_ellipses_in_both_frames():
+def test_a_shape_sweep_draws_ellipses_in_both_frames():
     sweep = load_sweep(ROOT / "configs" / "sweeps" / "shapes.toml")
     cases, drawn = draw_cases(sweep, 40, 3)
     assert all(isinstance(c.reference, ShapeReference) for c in cases)
@@ -49,7 +49,7 @@ def test_that_a_shape_sweep_draws_ellipses_in_both_frames():
     assert [c.reference for c in again] == [c.reference for c in cases]
 
 
-def test_that_the_course_rate_follows_a_steady_turn_through_the_wrap():
+def test_the_course_rate_follows_a_steady_turn_through_the_wrap():
     rate = CourseRate(time_constant_s=1.0)
     heading = 3.0
     for _ in range(200):  # 10 s at 20 Hz, crossing +-pi
@@ -62,7 +62,7 @@ def test_that_the_course_rate_follows_a_steady_turn_through_the_wrap():
 
 
 @pytest.mark.parametrize("profile", ["arducopter", "arduplane"])
-def test_that_the_ellipse_scenarios_and_their_companion_configs_agree(profile):
+def test_the_ellipse_scenarios_and_their_companion_configs_agree(profile):
     from companion.companion_config import load_companion_config
     from sim.scenario import load_scenario
 

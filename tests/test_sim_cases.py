@@ -24,7 +24,7 @@ def paper_runs(case_path):
 
 @pytest.mark.slow
 @pytest.mark.parametrize("n", [1, 2, 3, 4])
-def test_that_every_paper_case_converges(paper_runs, n):
+def test_every_paper_case_converges(paper_runs, n):
     m = paper_runs[n].metrics()
     assert m.settle_time_s is not None and m.settle_time_s <= SETTLE_LIMIT_S, m
     assert m.rho_rms_m <= RMS_LIMIT_M, m
@@ -34,7 +34,7 @@ def test_that_every_paper_case_converges(paper_runs, n):
 
 
 @pytest.mark.slow
-def test_that_case_4_settles_on_the_circle_the_physics_demands(paper_runs):
+def test_case_4_settles_on_the_circle_the_physics_demands(paper_runs):
     res, m = paper_runs[4], paper_runs[4].metrics()
     v_p, r_d = 40.0, 75.0
     assert abs(abs(m.mean_aP_last10_mps2) - v_p**2 / r_d) <= 0.01 * v_p**2 / r_d, m
@@ -46,7 +46,7 @@ def test_that_case_4_settles_on_the_circle_the_physics_demands(paper_runs):
 
 @pytest.mark.slow
 @pytest.mark.parametrize("n", [3, 4])
-def test_that_a_start_straight_at_the_target_passes_the_singularity(case_path, n):
+def test_a_start_straight_at_the_target_passes_the_singularity(case_path, n):
     case = load_case(case_path(n))
     # Pursuer heading along the initial LOS: sigma_P(0) = 0, where B = 0.
     case = dataclasses.replace(case, engagement=dataclasses.replace(case.engagement, pursuer_heading_deg=0.0))
@@ -60,7 +60,7 @@ def test_that_a_start_straight_at_the_target_passes_the_singularity(case_path, n
 
 @pytest.mark.slow
 @pytest.mark.parametrize("n", [1, 3])
-def test_that_the_unknown_curvature_mode_converges(case_path, n):
+def test_the_unknown_curvature_mode_converges(case_path, n):
     case = load_case(case_path(n))
     case = dataclasses.replace(case, law=dataclasses.replace(case.law, curvature="unknown"))
     m = simulate(case).metrics()
@@ -68,7 +68,7 @@ def test_that_the_unknown_curvature_mode_converges(case_path, n):
     assert m.rho_rms_m <= RMS_LIMIT_M, m
 
 
-def test_that_the_same_config_gives_the_same_result_bit_for_bit(case_path):
+def test_the_same_config_gives_the_same_result_bit_for_bit(case_path):
     first = simulate(load_case(case_path(1)), duration_s=5.0)
     second = simulate(load_case(case_path(1)), duration_s=5.0)
     for key in SERIES:
@@ -87,7 +87,7 @@ class Hold:
         return Command(self.a_p, self.a_p, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0, False, False, False)
 
 
-def test_that_rk4_flies_the_exact_circle_of_a_constant_turn(case_path):
+def test_rk4_flies_the_exact_circle_of_a_constant_turn(case_path):
     case = load_case(case_path(4))
     case = dataclasses.replace(case, sim=dataclasses.replace(case.sim, duration_s=10.0))
     a_p, v = 16.0, 40.0
@@ -103,7 +103,7 @@ def test_that_rk4_flies_the_exact_circle_of_a_constant_turn(case_path):
 
 
 @pytest.mark.slow
-def test_that_the_simulator_polar_state_agrees_with_its_cartesian_state(paper_runs):
+def test_the_simulator_polar_state_agrees_with_its_cartesian_state(paper_runs):
     res = paper_runs[1]
     i = 12345
     rel = relative_state(
@@ -113,7 +113,7 @@ def test_that_the_simulator_polar_state_agrees_with_its_cartesian_state(paper_ru
     assert rel.range_m == res.range[i] and rel.look_angle_rad == res.sigma[i]
 
 
-def test_that_a_coarser_control_period_holds_the_command(case_path):
+def test_a_coarser_control_period_holds_the_command(case_path):
     case = load_case(case_path(4))
     coarse = dataclasses.replace(case.sim, control_period_s=0.01, duration_s=30.0)
     case = dataclasses.replace(case, sim=coarse)

@@ -72,7 +72,7 @@ def test_adsb_honours_icao_and_validity_flags():
     assert geo.velocity_ned == pytest.approx((0.0, 5.0), abs=1e-9)  # course 90 deg = east
 
 
-def test_that_a_fix_at_lat_lon_zero_is_dropped():
+def test_a_fix_at_lat_lon_zero_is_dropped():
     cfg = TargetSourceConfig("global_position_int", system_id=2)
     m = as_received_from(mavlink2.MAVLink_global_position_int_message(0, 0, 0, 0, 0, 0, 0, 0, 0), 2, 1)
     assert decode_target(m, cfg) is None

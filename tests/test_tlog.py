@@ -59,7 +59,7 @@ def _read(path, types=None):
     return entries, stats
 
 
-def test_that_a_written_log_reads_back_whole_and_in_order(tmp_path):
+def test_a_written_log_reads_back_whole_and_in_order(tmp_path):
     records = _messages(300)
     entries, stats = _read(_write(tmp_path / "a.tlog", records))
     assert stats.records == 300 and stats.decoded == 300
@@ -69,7 +69,7 @@ def test_that_a_written_log_reads_back_whole_and_in_order(tmp_path):
     assert stats.duration_s == pytest.approx(2.99)
 
 
-def test_that_pymavlink_reads_the_same_log(tmp_path):
+def test_pymavlink_reads_the_same_log(tmp_path):
     path = _write(tmp_path / "a.tlog", _messages(60))
     ours, _ = _read(path)
     conn = mavutil.mavlink_connection(str(path), dialect="ardupilotmega")
@@ -80,13 +80,13 @@ def test_that_pymavlink_reads_the_same_log(tmp_path):
     assert [m._timestamp for m in theirs] == pytest.approx([e.timestamp_us / 1e6 for e in ours])
 
 
-def test_that_only_the_asked_types_are_decoded_but_all_are_checked(tmp_path):
+def test_only_the_asked_types_are_decoded_but_all_are_checked(tmp_path):
     entries, stats = _read(_write(tmp_path / "a.tlog", _messages(90)), {"HEARTBEAT"})
     assert len(entries) == 30 and all(e.message.get_type() == "HEARTBEAT" for e in entries)
     assert stats.records == 90
 
 
-def test_that_a_truncated_file_reads_up_to_the_cut(tmp_path):
+def test_a_truncated_file_reads_up_to_the_cut(tmp_path):
     path = _write(tmp_path / "a.tlog", _messages(100))
     data = path.read_bytes()
     path.write_bytes(data[:-7])
@@ -94,7 +94,7 @@ def test_that_a_truncated_file_reads_up_to_the_cut(tmp_path):
     assert len(entries) == 99 and stats.truncated == 1 and stats.bad_frames == 0
 
 
-def test_that_garbage_between_frames_is_skipped_and_counted(tmp_path):
+def test_garbage_between_frames_is_skipped_and_counted(tmp_path):
     records = _messages(100)
     path = tmp_path / "a.tlog"
     with TlogWriter(path) as w:
@@ -107,7 +107,7 @@ def test_that_garbage_between_frames_is_skipped_and_counted(tmp_path):
     assert stats.bad_frames == 2 and stats.skipped_bytes == 2 * (37 + 10)
 
 
-def test_that_a_frame_with_a_bad_crc_is_skipped_and_counted(tmp_path):
+def test_a_frame_with_a_bad_crc_is_skipped_and_counted(tmp_path):
     records = _messages(50)
     damaged = bytearray(records[20][1])
     damaged[-1] ^= 0xFF
@@ -117,7 +117,7 @@ def test_that_a_frame_with_a_bad_crc_is_skipped_and_counted(tmp_path):
     assert 20 * 20 not in [e.message.time_boot_ms for e in entries if e.message.get_type() != "HEARTBEAT"]
 
 
-def test_that_out_of_order_timestamps_are_kept_and_counted(tmp_path):
+def test_out_of_order_timestamps_are_kept_and_counted(tmp_path):
     records = _messages(30)
     records[10], records[11] = records[11], records[10]
     entries, stats = _read(_write(tmp_path / "a.tlog", records))
@@ -128,19 +128,19 @@ def test_that_out_of_order_timestamps_are_kept_and_counted(tmp_path):
     "content", [b"", b"hello, this is a text file\n" * 100, random.Random(7).randbytes(5000)],
     ids=["empty", "text", "random"],
 )
-def test_that_a_file_that_is_not_a_log_gets_one_clear_error(tmp_path, content):
+def test_a_file_that_is_not_a_log_gets_one_clear_error(tmp_path, content):
     path = tmp_path / "notes.tlog"
     path.write_bytes(content)
     with pytest.raises(LogFormatError, match="not a telemetry log"):
         read_tlog(path)
 
 
-def test_that_a_missing_file_is_reported():
+def test_a_missing_file_is_reported():
     with pytest.raises(LogFormatError, match="no such file"):
         read_tlog("/nonexistent/x.tlog")
 
 
-def test_that_the_writer_leaves_nothing_in_a_buffer(tmp_path):
+def test_the_writer_leaves_nothing_in_a_buffer(tmp_path):
     path = tmp_path / "live.tlog"
     w = TlogWriter(path)
     for t, frame in _messages(5):
@@ -250,7 +250,7 @@ def _write_frames(path, frames, t0_us=1_700_000_000_000_000, step_us=1000):
     return path
 
 
-def test_that_the_vectorised_crc_is_mavlinks_on_every_frame_of_the_golden_log():
+def test_the_vectorised_crc_is_mavlinks_on_every_frame_of_the_golden_log():
     data = GOLDEN_TLOG.read_bytes()
     index = scan_tlog(GOLDEN_TLOG)
     # About 2,500 records; a regenerated record varies by a few tens with the start-up timing.
@@ -267,7 +267,7 @@ def test_that_the_vectorised_crc_is_mavlinks_on_every_frame_of_the_golden_log():
     assert ours.tolist() == theirs == pymav == stored
 
 
-def test_that_the_vectorised_crc_agrees_with_fastcrc_on_random_ranges():
+def test_the_vectorised_crc_agrees_with_fastcrc_on_random_ranges():
     rng = random.Random(11)
     buf = rng.randbytes(5000)
     start = np.array([rng.randrange(0, 4700) for _ in range(3000)])
@@ -279,7 +279,7 @@ def test_that_the_vectorised_crc_agrees_with_fastcrc_on_random_ranges():
     assert len({(c, s % 2) for s, c in zip(start.tolist(), count.tolist())}) > 300  # many groups
 
 
-def test_that_the_vectorised_check_agrees_with_the_scalar_check_on_corrupted_frames():
+def test_the_vectorised_check_agrees_with_the_scalar_check_on_corrupted_frames():
     rng = random.Random(5)
     types = list(mavlink.mavlink_map.values())
     frames = []
@@ -313,7 +313,7 @@ def test_that_the_vectorised_check_agrees_with_the_scalar_check_on_corrupted_fra
     assert 600 < expected.count(False) < 1000  # the damage was seen (some flips hit unknown ids' bytes)
 
 
-def test_that_the_index_holds_every_record_with_its_fields(tmp_path):
+def test_the_index_holds_every_record_with_its_fields(tmp_path):
     rng = random.Random(2)
     frames = _many_types_log()
     frames.insert(7, _unknown_frame(rng, 9))
@@ -335,7 +335,7 @@ def test_that_the_index_holds_every_record_with_its_fields(tmp_path):
     assert scan_tlog(bytearray(path.read_bytes())).msgid.tolist() == ids
 
 
-def test_that_decoded_messages_are_those_pymavlink_decodes(tmp_path):
+def test_decoded_messages_are_those_pymavlink_decodes(tmp_path):
     frames = _many_types_log()
     path = _write_frames(tmp_path / "many.tlog", frames)
     stats = TlogStats()
@@ -356,7 +356,7 @@ def test_that_decoded_messages_are_those_pymavlink_decodes(tmp_path):
         _same_message(entry.message, msg)
 
 
-def test_that_every_message_type_of_the_dialect_decodes_as_pymavlink_decodes_it(tmp_path):
+def test_every_message_type_of_the_dialect_decodes_as_pymavlink_decodes_it(tmp_path):
     """Random payloads (NaNs and all), whole and truncated, MAVLink 1 and 2, of each type of the dialect."""
     rng = random.Random(17)
     frames = []
@@ -380,7 +380,7 @@ def test_that_every_message_type_of_the_dialect_decodes_as_pymavlink_decodes_it(
     assert all(GENERATED[i].vectorised for i in mavlink.mavlink_map)  # none fell back to pymavlink
 
 
-def test_that_a_type_failing_the_self_check_is_decoded_by_pymavlink(tmp_path):
+def test_a_type_failing_the_self_check_is_decoded_by_pymavlink(tmp_path):
     frames = _many_types_log()
     index = scan_tlog(_write_frames(tmp_path / "many.tlog", frames))
 
@@ -401,7 +401,7 @@ def test_that_a_type_failing_the_self_check_is_decoded_by_pymavlink(tmp_path):
             _same_message(entry.message, parser.decode(bytearray(frames[i])))
 
 
-def test_that_masks_select_records_by_type_and_by_source(tmp_path):
+def test_masks_select_records_by_type_and_by_source(tmp_path):
     frames = _many_types_log()
     index = scan_tlog(_write_frames(tmp_path / "many.tlog", frames))
     positions = index.of_types({"GLOBAL_POSITION_INT"})
@@ -426,14 +426,14 @@ def test_that_masks_select_records_by_type_and_by_source(tmp_path):
         index.messages(np.ones(3, bool))
 
 
-def test_that_a_non_log_is_refused_by_scan_tlog(tmp_path):
+def test_a_non_log_is_refused_by_scan_tlog(tmp_path):
     with pytest.raises(LogFormatError, match="not a telemetry log"):
         scan_tlog(b"hello, this is a text file\n" * 100)
     with pytest.raises(LogFormatError, match="no such file"):
         scan_tlog(tmp_path / "missing.tlog")
 
 
-def test_that_messages_are_made_lazily(tmp_path):
+def test_messages_are_made_lazily(tmp_path):
     frames = _many_types_log() * 20
     path = _write_frames(tmp_path / "long.tlog", frames)
     stats = TlogStats()
@@ -579,7 +579,7 @@ def _damaged_log(seed):
 
 
 @pytest.mark.parametrize("seed", range(40))
-def test_that_damage_is_found_and_counted_as_the_record_by_record_reader_did(tmp_path, seed):
+def test_damage_is_found_and_counted_as_the_record_by_record_reader_did(tmp_path, seed):
     data = _damaged_log(seed)
     path = tmp_path / "damaged.tlog"
     path.write_bytes(data)
@@ -596,7 +596,7 @@ def test_that_damage_is_found_and_counted_as_the_record_by_record_reader_did(tmp
         reference.stats.truncated, reference.stats.out_of_order, reference.stats.unknown_frames)
 
 
-def test_that_the_damage_seeds_cover_every_kind_of_damage():
+def test_the_damage_seeds_cover_every_kind_of_damage():
     keys = ("records", "bad_frames", "skipped_bytes", "truncated", "out_of_order", "unknown_frames")
     totals = dict.fromkeys(keys, 0)
     for seed in range(40):
@@ -608,7 +608,7 @@ def test_that_the_damage_seeds_cover_every_kind_of_damage():
                       "out_of_order": 6618, "unknown_frames": 1214}
 
 
-def test_that_damage_in_the_middle_of_a_long_sound_run_is_counted_exactly(tmp_path):
+def test_damage_in_the_middle_of_a_long_sound_run_is_counted_exactly(tmp_path):
     records = _messages(30000)
     damaged = {5000: "crc", 5001: "crc", 17000: "garbage", 29000: "crc"}
     out = []
@@ -630,7 +630,7 @@ def test_that_damage_in_the_middle_of_a_long_sound_run_is_counted_exactly(tmp_pa
     assert lost.isdisjoint(e.timestamp_us for e in entries)
 
 
-def test_that_a_frame_pymavlink_refuses_is_counted_and_left_out(tmp_path, monkeypatch):
+def test_a_frame_pymavlink_refuses_is_counted_and_left_out(tmp_path, monkeypatch):
     # Never seen on a CRC-checked frame; forced here on the types decoded by pymavlink frame by frame.
     frames = _many_types_log()
     path = _write_frames(tmp_path / "many.tlog", frames)

@@ -15,7 +15,7 @@ DATA = Path(__file__).resolve().parent / "data"
 LOGS = sorted(DATA.rglob("*.tlog"))
 
 
-def test_that_the_recorded_logs_are_found_with_the_types_they_hold():
+def test_the_recorded_logs_are_found_with_the_types_they_hold():
     assert {p.parent.name for p in LOGS} >= {"golden", "arducopter", "arduplane", "px4"}
     types = set()
     for path in LOGS:
@@ -25,7 +25,7 @@ def test_that_the_recorded_logs_are_found_with_the_types_they_hold():
 
 
 @pytest.mark.parametrize("path", LOGS, ids=lambda p: p.parent.name)
-def test_that_every_message_type_in_a_recorded_log_decodes_as_pymavlink_decodes_it(path):
+def test_every_message_type_in_a_recorded_log_decodes_as_pymavlink_decodes_it(path):
     index = scan_tlog(path)
     ids = sorted(set(index.msgid[index.known].tolist()))
     assert len(ids) >= 2
@@ -45,7 +45,7 @@ def test_that_every_message_type_in_a_recorded_log_decodes_as_pymavlink_decodes_
                 assert repr(getattr(a.message, name)) == repr(getattr(b.message, name))
 
 
-def test_that_same_message_tells_a_differing_field():
+def test_same_message_tells_a_differing_field():
     a = mavlink.MAVLink_heartbeat_message(2, 3, 217, 4, 4, 3)
     b = mavlink.MAVLink_heartbeat_message(2, 3, 217, 5, 4, 3)
     c = mavlink.MAVLink_attitude_message(1, 0.0, 0.1, 0.2, 0.0, 0.0, 0.0)

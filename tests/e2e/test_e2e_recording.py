@@ -59,7 +59,7 @@ def _csv_rows(path: Path) -> list[dict]:
     return list(csv.DictReader(io.StringIO(complete)))
 
 
-def test_that_sigkill_leaves_the_record_readable_to_within_the_last_second(tmp_path, capsys):
+def test_sigkill_leaves_the_record_readable_to_within_the_last_second(tmp_path, capsys):
     procs = Processes(tmp_path)
     try:
         record = _start(tmp_path, procs)
@@ -91,7 +91,7 @@ def test_that_sigkill_leaves_the_record_readable_to_within_the_last_second(tmp_p
     assert out["max_setpoint_rel_diff"] is not None and out["max_setpoint_rel_diff"] <= 1e-9
 
 
-def test_that_sigterm_closes_the_record_cleanly(tmp_path):
+def test_sigterm_closes_the_record_cleanly(tmp_path):
     procs = Processes(tmp_path)
     try:
         record = _start(tmp_path, procs)
