@@ -340,19 +340,19 @@ def _setpoints():
 
 
 def test_a_recomputed_setpoint_packs_as_its_sender_packed_it():
-    from companion.replay import _wire_payload
+    from companion.setpoint_compare import wire_payload
 
     sender = mavlink2.MAVLink(None, srcSystem=255, srcComponent=190)
     for message in _setpoints():
         frame = message.pack(sender)
         payload = bytes(frame[10:10 + frame[1]])  # MAVLink 2 strips the trailing zero bytes
-        full = _wire_payload(message)
+        full = wire_payload(message)
         assert len(full) == message.unpacker.size
         assert full[:len(payload)] == payload and not any(full[len(payload):]), message.get_type()
 
 
 def test_the_comparison_pairs_setpoints_and_measures_the_largest_difference():
-    from companion.replay import compare_setpoints
+    from companion.setpoint_compare import compare_setpoints
 
     sender, parser = mavlink2.MAVLink(None, srcSystem=255, srcComponent=190), mavlink2.MAVLink(None)
     recorded = [parser.decode(bytearray(m.pack(sender))) for m in _setpoints()]

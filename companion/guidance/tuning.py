@@ -60,6 +60,8 @@ known and measured modes leave only the target's maneuver to the term.
 
 Everything here is pure arithmetic on floats or numpy arrays (the sweep designs thousands of
 engagements at once); :func:`design` is the scalar entry point with its :class:`DesignReport`.
+Size: some 520 lines, one design procedure whose steps (margins, bandwidth, gains, twisting) share
+their array conventions; split, each part would only be read with the others.
 """
 
 from __future__ import annotations

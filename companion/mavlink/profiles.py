@@ -45,6 +45,9 @@ The ArduPlane bank for a lateral acceleration ``a`` is
 per ``g tan(bank)`` (1 for an ideal level coordinated turn; the stock
 ArduPlane SITL plane gets about 0.74, measured from its own bank angle and
 course rate).
+
+Size: some 520 lines, because this is the one module that owns every firmware's mode numbers and type
+masks; six small profile classes side by side are easier to check against the firmware than six files.
 """
 
 from __future__ import annotations
