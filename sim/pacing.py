@@ -86,6 +86,11 @@ class Lockstep:
                 self.waited_s += self.timeout_s
         return bool(self._waiting)
 
+    @property
+    def locked(self) -> bool:
+        """True while some link's peer answers positions: its answers, not the wall clock, pace time."""
+        return any(self._answers.values())
+
     def release_s(self) -> float | None:
         """Wall time at which the current wait times out (None when nothing is waited for)."""
         if not self._waiting:

@@ -100,3 +100,16 @@ def test_links_are_independent_and_a_lost_peer_is_forgotten():
 def test_the_timeout_must_be_positive():
     with pytest.raises(ValueError, match="timeout"):
         Lockstep(0.0)
+
+
+def test_locked_while_some_peer_answers_and_not_after_it_stops():
+    ls = Lockstep(0.25)
+    assert not ls.locked
+    ls.received("target", mavlink2.MAVLink_heartbeat_message(6, 8, 0, 0, 4, 3), wall_s=0.0)
+    assert not ls.locked, "a peer that only talks does not pace simulated time"
+    ls.received("vehicle", _setpoint(950), wall_s=0.0)
+    assert ls.locked
+    for k in range(MISSES_BEFORE_FREE):
+        ls.position_sent("vehicle", 1000 + 50 * k, wall_s=k)
+        ls.holding(k + 0.3)
+    assert not ls.locked, "three timeouts: the wall clock paces simulated time again"

@@ -80,6 +80,12 @@ def register(sub) -> None:
         metavar="S",
         help="with --lockstep: wall seconds one position is waited for (default 0.5)",
     )
+    p.add_argument(
+        "--lockstep-capped",
+        action="store_true",
+        help="with --lockstep: --speedup caps simulated time while the companion answers too (by default "
+        "it runs as fast as the answers come); for a companion on MAVSDK, or wall-clock traffic beside it",
+    )
     p.add_argument("-v", "--verbose", action="store_true", help="log events and a status line to stderr")
     p.add_argument(
         "--status-every",
@@ -107,6 +113,8 @@ def run(args) -> int:
         raise UserError(f"--status-every must be positive, got {args.status_every}")
     if args.lockstep_timeout is not None and not args.lockstep:
         raise UserError("--lockstep-timeout needs --lockstep")
+    if args.lockstep_capped and not args.lockstep:
+        raise UserError("--lockstep-capped needs --lockstep")
     if args.no_record and not args.out:
         raise UserError("--no-record needs --out")
     out = output_folder(args.out, "--out") if args.out else None
@@ -130,11 +138,13 @@ def run(args) -> int:
         log_dir=out if out is not None and not args.no_record else None,
         signing_key=key,
         lockstep_timeout_s=(args.lockstep_timeout or DEFAULT_TIMEOUT_S) if args.lockstep else None,
+        lockstep_capped=args.lockstep_capped,
     ) as ap:
         install_signal_handlers(ap)
         print(
             f"enclose fake-autopilot: {args.profile} on {', '.join(args.listen)}, scenario {scenario.name}, "
-            f"{ap.duration_s:g} s at x{args.speedup:g}" + (" (lockstep)" if args.lockstep else ""),
+            f"{ap.duration_s:g} s at x{args.speedup:g}" + (
+                (" (lockstep, capped)" if args.lockstep_capped else " (lockstep)") if args.lockstep else ""),
             file=sys.stderr,
             flush=True,
         )

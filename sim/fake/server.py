@@ -70,6 +70,14 @@ class FakeAutopilot:
     lockstep_timeout_s : float or None
         Lockstep pacing (:mod:`sim.pacing`): after a vehicle position, simulated time waits for the
         companion's setpoint, at most this long in wall time. None: free-running at ``speedup``.
+        While a peer answers, simulated time runs as fast as its answers come; ``speedup`` paces only
+        the free-running stretches.
+    lockstep_capped : bool
+        With lockstep: ``speedup`` caps simulated time while a peer answers too. For a peer whose
+        answers do not follow from reading the link in order (a companion on MAVSDK, whose telemetry
+        reaches it through MAVSDK's threads after a host-time delay), or traffic timed by the wall
+        clock beside it (hostile senders, forged positions): the cap bounds what such a delay costs
+        in simulated time.
     """
 
     def __init__(
@@ -89,6 +97,7 @@ class FakeAutopilot:
         log_dir: str | os.PathLike | None = None,
         signing_key: bytes | None = None,
         lockstep_timeout_s: float | None = None,
+        lockstep_capped: bool = False,
     ) -> None:
         self.profile = profile_for(profile, scenario)
         if not speedup > 0 or not math.isfinite(speedup):
@@ -107,6 +116,9 @@ class FakeAutopilot:
         if lockstep_timeout_s is not None and not (0 < lockstep_timeout_s <= 10.0):
             raise ConfigError(f"--lockstep-timeout must be in (0, 10] s, got {lockstep_timeout_s}")
         self.lockstep = Lockstep(lockstep_timeout_s) if lockstep_timeout_s is not None else None
+        if lockstep_capped and self.lockstep is None:
+            raise ConfigError("--lockstep-capped needs --lockstep")
+        self.lockstep_capped = lockstep_capped
         self.scenario = scenario
         self.speedup = float(speedup)
         self.duration_s = self.core.duration_s
@@ -218,6 +230,16 @@ class FakeAutopilot:
             flush=True,
         )
 
+    def _answer_paced(self) -> bool:
+        """Lockstep with a peer answering: simulated time runs as fast as the answers come, uncapped.
+
+        Every answer acts from the step after its position at any rate, so the cap would only add wall
+        time. It stays with ``lockstep_capped`` and with an external target, whose emitter runs its own
+        clock at ``speedup``.
+        """
+        return (self.lockstep is not None and self.lockstep.locked and not self.lockstep_capped
+                and self.started_wall is not None and self.core.target_mode != "external")
+
     def request_stop(self, reason: str = "stop requested") -> None:
         self._stop = True
         self._stop_reason = reason
@@ -256,6 +278,8 @@ class FakeAutopilot:
                 now = time.monotonic()
                 if self.started_wall is None:
                     timeout = 0.05
+                elif self._answer_paced() and not held:
+                    timeout = 0.0
                 else:
                     next_wall = self.started_wall + (core.step_index + 1) * core.dt / self.speedup
                     timeout = max(0.0, next_wall - now)
@@ -286,8 +310,13 @@ class FakeAutopilot:
                         # Lockstep: the time spent waiting is not made up by a burst of steps; simulated
                         # time resumes at speedup from here.
                         self.started_wall += behind
-                # catch up with the wall clock: the target step index is absolute, so no drift accumulates
-                due = int((time.monotonic() - self.started_wall) * self.speedup / core.dt)
+                answer_paced = self._answer_paced()
+                if answer_paced:
+                    due = n_steps  # up to the next position, which holds until its answer
+                else:
+                    # catch up with the wall clock: the target step index is absolute, so no drift
+                    # accumulates
+                    due = int((time.monotonic() - self.started_wall) * self.speedup / core.dt)
                 budget = 200  # at most this many steps before servicing the sockets again
                 while (not held and core.step_index < min(due, n_steps) and budget > 0
                        and not self._stop):
@@ -296,6 +325,9 @@ class FakeAutopilot:
                     if lockstep is not None and lockstep.holding(time.monotonic()):
                         held = True
                         break
+                if answer_paced:
+                    # Free running, should the answers stop, resumes at speedup from here.
+                    self.started_wall = time.monotonic() - core.step_index * core.dt / self.speedup
                 self._flush()
                 if self._csv is not None and time.monotonic() - self._csv_flushed >= TRUTH_FLUSH_WALL_S:
                     self._csv.flush()
