@@ -403,6 +403,10 @@ def run_probe(out_dir, *, faults: Faults = Faults(), hostile: tuple[dict, ...] =
             fake_args += ["--signing-key", fake_key]
         if lockstep:
             fake_args += ["--lockstep"]
+            if hostile or faults.jump_m or faults.flood or faults.delay_s:
+                # Hostile and forged traffic is timed by the wall clock x speedup: the rate stays capped
+                # so that it meets the engagement in the proportion it was set up for.
+                fake_args += ["--lockstep-capped"]
         for url in fake_listen_extra:
             fake_args += ["--listen", url]
         fake = start("fake", enclose + fake_args)

@@ -30,13 +30,13 @@ ENCLOSE = [sys.executable, "-m", "enclose"]
 SCENARIOS = ROOT / "configs" / "scenarios"
 COMPANION_CONFIGS = ROOT / "configs" / "companion"
 
-# The speedup of the lockstep runs, by the fake's profile: a cap, not a rate. Lockstep holds simulated
-# time until the setpoint answering each position arrives, so once the companion answers the loop flown
-# is the same at any cap and the run goes as fast as the two processes answer each other (x10 of wall
-# time on a loaded two-core host, where a 10x cap gave x6). Where the fake runs free (before the
-# companion answers, while it is silent) a host delay is cap times longer in vehicle time, and so is the
-# error of a stamp the proxy gives (the last vehicle time it saw). PX4 stays at 5x: at 20x on a loaded
-# host its first OFFBOARD request was refused and the proxy stamped the request 3.2 s after the
+# The speedup of the lockstep runs, by the fake's profile: the rate of the stretches the fake runs free
+# (before the companion answers, while it is silent), where a host delay is that many times longer in
+# vehicle time, and so is the error of a stamp the proxy gives (the last vehicle time it saw). While the
+# companion answers, lockstep holds simulated time until the setpoint answering each position arrives and
+# is otherwise uncapped: the loop flown is the same at any rate, and the run goes as fast as the two
+# processes answer each other (x25-35 of wall time on a two-core host). PX4 stays at 5x: at 20x on a
+# loaded host its first OFFBOARD request was refused and the proxy stamped the request 3.2 s after the
 # pre-OFFBOARD stream began, where the tests allow 2 s.
 LOCKSTEP_SPEEDUP = {"arducopter": 20.0, "arduplane": 20.0, "px4": 5.0}
 
@@ -231,13 +231,15 @@ def px4_fixed_wing_inputs(out: Path) -> tuple[Path, Path]:
 def run_engagement(profile: str, out_dir: Path, *, speedup: float = 10.0, scenario: Path | None = None,
                    companion_config: Path | None = None, external_target: bool = False,
                    extra_run_args: tuple[str, ...] = (), fake_args_extra: tuple[str, ...] = (),
-                   wall_timeout_s: float = 120.0, lockstep: bool = True,
+                   wall_timeout_s: float = 120.0, lockstep: bool = True, capped: bool = False,
                    own_target_link: bool = False) -> RunResult:
     """One closed-loop engagement; returns the fake's report, what passed the proxy and the companion CSV.
 
     ``lockstep`` (the default): the fake autopilot holds simulated time after each vehicle position until
     the companion's setpoint arrives (``enclose fake-autopilot --lockstep``, docs/fake-autopilot.md), so
     the loop flown is the same on a busy machine as on an idle one; the wall time is then not fixed.
+    ``capped``: ``speedup`` caps the lockstep stretches too (``--lockstep-capped``), for a companion whose
+    answers do not follow its reading of the link in order (MAVSDK's telemetry threads).
     ``own_target_link``: the companion reads the fake's internal target from a second link of the fake
     (``--target-connect``), as the mavsdk backend needs.
     """
@@ -258,7 +260,7 @@ def run_engagement(profile: str, out_dir: Path, *, speedup: float = 10.0, scenar
             fake_args += ["--listen", f"tcpin:127.0.0.1:{target_port}"]
             extra_run_args = ("--target-connect", f"tcp:127.0.0.1:{target_port}", *extra_run_args)
         if lockstep:
-            fake_args += ["--lockstep"]
+            fake_args += ["--lockstep"] + (["--lockstep-capped"] if capped else [])
         fake_args += list(fake_args_extra)
         fake = procs.start("fake", fake_args)
         _wait_for_port(vehicle_port, 10.0)

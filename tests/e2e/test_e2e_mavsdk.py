@@ -4,7 +4,10 @@ MAVSDK owns the vehicle link (through the harness's recording proxy, so every fr
 the companion reads the fake's internal target from a second link of the fake. Lockstep as in the other
 end-to-end tests: MAVSDK stamps its setpoints with its own clock, which is later than the vehicle's, so
 any setpoint answers the position waited for (MAVSDK's re-sends too: they come only while the companion
-is silent, at 20 Hz of wall time).
+is silent, at 20 Hz of wall time). The flight mode and the vehicle time reach the companion through
+MAVSDK's own threads, a host-time delay after the frames that carry them; the tests of the companion's
+answer to a mode change or to its own silence therefore cap the lockstep at the PX4 speedup
+(``capped=True``), which bounds that delay in vehicle time; the others run uncapped.
 """
 
 from __future__ import annotations
@@ -115,7 +118,7 @@ def test_mavsdk_stream_stops_at_a_pilot_mode_change(e2e_out):
     out = e2e_out("e2e-px4-mavsdk-pilot")
     scenario = scenario_with_faults(SCENARIOS / "px4-maneuvering.toml", out,
                                     'pilot_mode_s = [[30.0, "POSCTL"]]', duration_s=45.0)
-    result = _run(out, scenario=scenario)
+    result = _run(out, scenario=scenario, capped=True)
     modes = heartbeat_modes(result.capture)
     left = next(t for t, m in modes if t >= 29.9 and m != OFFBOARD)
     assert left < 30.2 and not [t for t, m in modes if t > left and m == OFFBOARD]
@@ -136,7 +139,7 @@ def test_mavsdk_stream_ends_on_stale_data_and_guidance_resumes(e2e_out):
     out = e2e_out("e2e-px4-mavsdk-stale")
     scenario = scenario_with_faults(SCENARIOS / "px4-maneuvering.toml", out,
                                     "target_dropout_s = [40.0, 45.0]", duration_s=75.0)
-    result = _run(out, scenario=scenario)
+    result = _run(out, scenario=scenario, capped=True)
     limit_s, timeout_s = 1.0, 1.0  # [stale] limit_s; COM_OF_LOSS_T (Px4Profile.setpoint_timeout_s)
     sps = _setpoints(result)
     fresh = [s.vehicle_t_s for s in _fresh(sps) if s.vehicle_t_s is not None]
