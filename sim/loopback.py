@@ -59,7 +59,8 @@ def stop_processes(procs, files=()) -> None:
 def record_engagement(record_dir: Path, duration_s: float, speedup: float, *,
                       log_dir: Path | None = None, profile: str = "arducopter",
                       scenario: Path | None = None, companion_config: Path | None = None,
-                      truth_dir: Path | None = None, lockstep: bool = False) -> Path:
+                      truth_dir: Path | None = None, lockstep: bool = False,
+                      lockstep_capped: bool = False) -> Path:
     """Record one engagement: the fake autopilot and ``enclose run --engage`` on loopback.
 
     The fake (``profile``, default ArduCopter) flies ``scenario`` (default its maneuvering-target
@@ -69,7 +70,9 @@ def record_engagement(record_dir: Path, duration_s: float, speedup: float, *,
     too (``fake-PROFILE.tlog``, ``truth.csv``) and writes its report as ``report.json``. Standard error
     of both goes to ``fake.err`` and ``companion.err`` in ``log_dir`` if given, else nowhere. Returns
     the companion's telemetry log. Both processes are killed if anything goes wrong. ``lockstep`` runs the
-    fake with ``--lockstep`` (docs/fake-autopilot.md), so a busy host does not change what is recorded.
+    fake with ``--lockstep`` (docs/fake-autopilot.md), so a busy host does not change what is recorded;
+    ``lockstep_capped`` adds ``--lockstep-capped``, for a recording whose record times must follow the
+    vehicle's clock at ``speedup`` (uncapped, the steps between two positions go out in one burst).
     """
     record_dir.mkdir(parents=True, exist_ok=True)
     port = free_port()
@@ -94,7 +97,8 @@ def record_engagement(record_dir: Path, duration_s: float, speedup: float, *,
         fake = subprocess.Popen(enclose + [
             "fake-autopilot", str(scenario), "--profile", profile, "--listen", f"tcpin:127.0.0.1:{port}",
             "--speedup", f"{speedup:g}", "--sim-seconds", f"{duration_s:g}",
-            *extra, *(["--lockstep"] if lockstep else [])],
+            *extra, *(["--lockstep"] if lockstep else []),
+            *(["--lockstep-capped"] if lockstep and lockstep_capped else [])],
             cwd=ROOT, env=env, stdout=subprocess.DEVNULL, stderr=stderr("fake"), start_new_session=True)
         procs.append(fake)
         if not wait_tcp_listening(port, 10.0):

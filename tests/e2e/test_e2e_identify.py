@@ -12,6 +12,12 @@ identified delay within 20 % (plus one 10 ms integration step) and lag + delay w
 model's; gain within 5 %. PX4 has no single lag parameter (a PID velocity loop against drag): its
 reference is the model's own response to a known excitation, fitted without any log, and the
 identified gain and lag must be within 20 % of it.
+
+``enclose identify`` places each setpoint on the vehicle's clock by its record time, interpolated between
+the record times of the positions around it, as in a real telemetry log. The fake therefore runs its
+lockstep capped at the profile's speedup (``--lockstep-capped``): uncapped, the steps between two
+positions go out in one burst and a setpoint's record time no longer tells when in the interval it came
+(measured: the plane's bank delay identified as 0.136 s of its 0.2 s).
 """
 
 from __future__ import annotations
@@ -38,7 +44,7 @@ DURATION_S = {"arduplane": 90.0, "arducopter": 70.0, "px4": 70.0}
 def _identify(profile: str, tmp_path: Path) -> tuple[dict, object]:
     scenario = ROOT / "configs" / "scenarios" / f"sitl-{profile}-recorded.toml"
     record_engagement(tmp_path / "record", DURATION_S[profile], LOCKSTEP_SPEEDUP[profile], profile=profile,
-                      scenario=scenario, lockstep=True,
+                      scenario=scenario, lockstep=True, lockstep_capped=True,
                       companion_config=ROOT / "tests" / "data" / "sitl" / profile / "config.toml",
                       truth_dir=tmp_path / "fake")
     log = tmp_path / "fake" / f"fake-{profile}.tlog"
