@@ -40,6 +40,19 @@ COMPANION_CONFIGS = ROOT / "configs" / "companion"
 # pre-OFFBOARD stream began, where the tests allow 2 s.
 LOCKSTEP_SPEEDUP = {"arducopter": 20.0, "arduplane": 20.0, "px4": 5.0}
 
+# Stated bounds (ground truth, lockstep, 20 Hz control). Measured values are in docs/companion.md;
+# test_e2e_engagement.py holds each profile to them, the other modules borrow the ArduCopter ones.
+# The RMS window starts at t = 20 s of the clock, which starts before ArduCopter's start-up trap (GUIDED
+# is lost at 4 s and taken back at 5 s) and the copter's climb from hover to 8 m/s; in some runs the
+# end of the approach transient (the steady turn is carried by the twisting integral w, which builds at
+# alpha2 = 0.3 m/s^2 per s) still falls in the window: typical 0.15-0.3 m, worst seen 0.65 m.
+BOUNDS = {
+    "arducopter": {"settle_time_s": 40.0, "rho_rms_m": 1.0},
+    "arduplane": {"settle_time_s": 45.0, "rho_rms_m": 0.6},
+    "px4": {"settle_time_s": 40.0, "rho_rms_m": 0.6},
+}
+CONTROL_PERIOD_S = 0.05  # the companion configs' 20 Hz law
+
 
 @dataclass
 class Seen:
@@ -349,3 +362,10 @@ def heartbeat_modes(capture: Capture) -> list[tuple[float, int]]:
     return [(s.vehicle_t_s, s.message.custom_mode) for s in capture.from_vehicle
             if s.message.get_type() == "HEARTBEAT" and s.message.get_srcSystem() == 1
             and s.message.get_srcComponent() == 1 and s.vehicle_t_s is not None]
+
+
+def answer_stamp(seen) -> float | None:
+    """Vehicle time a companion message answers: its own time_boot_ms if it has one (setpoints carry the
+    time of the position update they were computed from), else the last vehicle time seen by the proxy."""
+    t = getattr(seen.message, "time_boot_ms", None)
+    return t * 1e-3 if isinstance(t, int) and t > 0 else seen.vehicle_t_s

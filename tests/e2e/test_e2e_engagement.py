@@ -8,7 +8,10 @@ Each profile flies its maneuvering-target scenario in lockstep (caps: harness.LO
 * the sign test: whenever the companion commands a left (a_P > 0) or right turn, the vehicle's course
   turns that way;
 * PX4's OFFBOARD entry order (stream first, then the mode request);
-* mode handling on a pilot mode change, and the stale-target behaviour (both ArduCopter).
+* ArduCopter with its target from a separate `enclose target` process.
+
+Mode changes and stale data are in test_e2e_faults.py, the other encodings and target sources in
+test_e2e_encodings.py (modules apart so that the two test workers share them).
 
 Figures and logs go to $ENCLOSE_E2E_OUT (if set) or to pytest's temporary directory.
 """
@@ -20,27 +23,16 @@ import math
 import numpy as np
 import pytest
 from harness import (
+    BOUNDS,
+    CONTROL_PERIOD_S,
     LOCKSTEP_SPEEDUP,
-    SCENARIOS,
+    answer_stamp,
     heartbeat_modes,
     run_engagement,
-    scenario_with_faults,
-    statustexts,
 )
 
-# Stated bounds (ground truth, lockstep, 20 Hz control). Measured values are in docs/companion.md.
-# The RMS window starts at t = 20 s of the clock, which starts before ArduCopter's start-up trap (GUIDED
-# is lost at 4 s and taken back at 5 s) and the copter's climb from hover to 8 m/s; in some runs the
-# end of the approach transient (the steady turn is carried by the twisting integral w, which builds at
-# alpha2 = 0.3 m/s^2 per s) still falls in the window: typical 0.15-0.3 m, worst seen 0.65 m.
-BOUNDS = {
-    "arducopter": {"settle_time_s": 40.0, "rho_rms_m": 1.0},
-    "arduplane": {"settle_time_s": 45.0, "rho_rms_m": 0.6},
-    "px4": {"settle_time_s": 40.0, "rho_rms_m": 0.6},
-}
 GUIDED = {"arducopter": lambda m: m == 4, "arduplane": lambda m: m == 15,
           "px4": lambda m: (m >> 16) & 0xFF == 6}
-CONTROL_PERIOD_S = 0.05
 SPEED = {"arducopter": 8.0, "arduplane": 22.0, "px4": 8.0}
 
 
@@ -149,13 +141,6 @@ def test_a_commanded_left_turn_is_flown_as_a_left_turn(engagement):
         assert right[1] / right[0] > 0.85, f"{profile}: right turns flown right in {right[1]}/{right[0]}"
 
 
-def _stamp(seen) -> float | None:
-    """Vehicle time a companion message answers: its own time_boot_ms if it has one (setpoints carry the
-    time of the position update they were computed from), else the last vehicle time seen by the proxy."""
-    t = getattr(seen.message, "time_boot_ms", None)
-    return t * 1e-3 if isinstance(t, int) and t > 0 else seen.vehicle_t_s
-
-
 def _mode_at(modes, t):
     """(custom_mode of the last HEARTBEAT at or before t, time that mode began)."""
     current, since = None, None
@@ -176,11 +161,11 @@ def test_no_guidance_setpoint_outside_the_guided_mode(engagement):
     guidance = {"arducopter": "SET_POSITION_TARGET_LOCAL_NED", "px4": "SET_POSITION_TARGET_LOCAL_NED",
                 "arduplane": "COMMAND_INT"}[profile]
     first_guided = next(t for t, m in modes if is_guided(m))
-    request = next(_stamp(s) for s in result.capture.to_vehicle
+    request = next(answer_stamp(s) for s in result.capture.to_vehicle
                    if s.message.get_type() == "COMMAND_LONG" and s.message.command == 176)
     checked = 0
     for s in result.capture.to_vehicle:
-        t = _stamp(s)
+        t = answer_stamp(s)
         if s.message.get_type() != guidance or t is None:
             continue
         if profile == "px4" and t <= first_guided:
@@ -201,8 +186,8 @@ def test_px4_offboard_entry_streams_before_the_mode_request(engagement):
     requests = [s.vehicle_t_s for s in sent if s.message.get_type() == "COMMAND_LONG"
                 and s.message.command == 176 and s.message.param2 == 6]
     assert requests
-    stream = [_stamp(s) for s in sent if s.message.get_type() == "SET_POSITION_TARGET_LOCAL_NED"
-              and _stamp(s) < requests[0]]
+    stream = [answer_stamp(s) for s in sent if s.message.get_type() == "SET_POSITION_TARGET_LOCAL_NED"
+              and answer_stamp(s) < requests[0]]
     assert stream, "OFFBOARD requested without a setpoint stream"
     span = requests[0] - stream[0]
     assert span >= 1.0, f"stream only {span:.2f} s before the request"
@@ -230,153 +215,3 @@ def test_arducopter_with_the_target_from_a_separate_enclose_target_process(e2e_o
           f"RMS {report['rho_rms_m']:.3f} m; companion's view RMS after 40 s {rms_seen:.3f} m")
     assert rms_seen < 0.5 and max(seen) < 1.5
     assert report["rho_rms_m"] < 2.0
-
-
-# ----------------------------------------------------------------------------------------------------
-# Faults (ArduCopter): a pilot mode change, and a target dropout
-# ----------------------------------------------------------------------------------------------------
-
-def test_passive_within_one_control_period_after_a_pilot_mode_change(e2e_out):
-    out = e2e_out("e2e-pilot-mode")
-    scenario = scenario_with_faults(SCENARIOS / "arducopter-maneuvering.toml", out,
-                                    'pilot_mode_s = [[30.0, "LOITER"], [40.0, "GUIDED"]]', duration_s=55.0)
-    result = run_engagement("arducopter", out, scenario=scenario, speedup=LOCKSTEP_SPEEDUP["arducopter"])
-    sps = [_stamp(s) for s in result.capture.to_vehicle
-           if s.message.get_type() == "SET_POSITION_TARGET_LOCAL_NED"]
-    modes = heartbeat_modes(result.capture)
-    left = next(t for t, m in modes if t >= 29.9 and m == 5)
-    back = next(t for t, m in modes if t >= left and m == 4)
-    late = [t for t in sps if 30.0 + CONTROL_PERIOD_S + 0.011 < t < back]
-    assert not late, f"setpoints after the pilot took over at 30 s (LOITER seen {left:.2f} s): {late[:5]}"
-    assert any(t > back for t in sps), "no guidance after the pilot selected GUIDED again"
-    texts = [text for _, text in statustexts(result.capture)]
-    assert any("pilot selected LOITER" in text for text in texts), texts
-    # the companion did not fight the pilot: no GUIDED request while in LOITER
-    requests = [s.vehicle_t_s for s in result.capture.to_vehicle
-                if s.message.get_type() == "COMMAND_LONG" and s.message.command == 176]
-    assert not [t for t in requests if left <= t < back]
-
-
-def test_stale_target_stops_setpoints_reports_and_recovers(e2e_out):
-    out = e2e_out("e2e-stale-target")
-    scenario = scenario_with_faults(SCENARIOS / "arducopter-maneuvering.toml", out,
-                                    "target_dropout_s = [40.0, 45.0]", duration_s=80.0)
-    # 10x, not the lockstep cap: the fake runs free while the target is stale, and the report's bound
-    # below has one vehicle period (0.05 s) for the proxy's stamp of the STATUSTEXT.
-    result = run_engagement("arducopter", out, scenario=scenario, speedup=10.0)
-    target_fixes = [s.vehicle_t_s for s in result.capture.from_vehicle
-                    if s.message.get_type() == "GLOBAL_POSITION_INT" and s.message.get_srcSystem() == 2
-                    and s.vehicle_t_s is not None]
-    gaps = [(b - a, a, b) for a, b in zip(target_fixes, target_fixes[1:], strict=False)]
-    gap, last_before, first_after = max(gaps)
-    assert 4.0 < gap < 6.0 and 38.0 < last_before < 41.0, \
-        f"dropout not as configured: {gap:.2f} s from {last_before}"
-    sps = [_stamp(s) for s in result.capture.to_vehicle
-           if s.message.get_type() == "SET_POSITION_TARGET_LOCAL_NED"]
-    limit = 1.0
-    in_gap = [t for t in sps if last_before + limit + CONTROL_PERIOD_S + 0.011 < t < first_after]
-    assert not in_gap, f"setpoints while the target was stale (last fix {last_before:.2f} s): {in_gap[:5]}"
-    assert any(last_before < t <= last_before + limit + CONTROL_PERIOD_S + 0.011 for t in sps)
-    assert any(t > first_after for t in sps), "guidance did not resume"
-    texts = statustexts(result.capture)
-    stale = [t for t, text in texts if "target stale" in text]
-    # Reported at the first update older than the limit; the capture stamps it with the vehicle time it
-    # last saw, one vehicle period (0.05 s) of resolution. 1e-9: the bound is met with equality in floats.
-    report_bound = last_before + limit + CONTROL_PERIOD_S + 0.05 + 1e-9
-    assert stale and last_before + limit - 0.1 <= stale[0] <= report_bound
-    assert any("resumes" in text for _, text in texts)
-    late = [abs(r["rho_m"]) for r in result.csv_rows if r["t_s"] >= 65.0]
-    assert late and max(late) < 1.0, f"not re-converged: max |rho| after 65 s = {max(late):.2f} m"
-
-
-# ----------------------------------------------------------------------------------------------------
-# The other encodings and target sources
-# ----------------------------------------------------------------------------------------------------
-
-def test_arduplane_turn_rate_mode_banks_the_right_way_and_encloses(e2e_out):
-    """SET_ATTITUDE_TARGET (coordinated-turn bank, quaternion yaw 0): left = left bank; it encloses."""
-    from harness import COMPANION_CONFIGS, config_variant
-
-    out = e2e_out("e2e-arduplane-turn-rate")
-    config = config_variant(COMPANION_CONFIGS / "fake-arduplane.toml", out,
-                            {"control_mode": 'control_mode = "turn_rate"'})
-    scenario = scenario_with_faults(SCENARIOS / "arduplane-maneuvering.toml", out, "", duration_s=70.0)
-    result = run_engagement("arduplane", out, scenario=scenario, companion_config=config,
-                            speedup=LOCKSTEP_SPEEDUP["arduplane"])
-    sent = [s.message for s in result.capture.to_vehicle if s.message.get_type() == "SET_ATTITUDE_TARGET"]
-    assert len(sent) > 500 and {m.type_mask for m in sent} == {7}
-    for m in sent:
-        w, x, y, z = m.q
-        yaw = math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
-        assert abs(yaw) < 1e-6 and 0.0 <= m.thrust <= 1.0
-    rows = {int(round(r["t_s"] * 1000)): r for r in result.csv_rows}
-    for m in sent:
-        r = rows.get(m.time_boot_ms)
-        if r is not None and abs(r["a_P_m_s2"]) > 0.3:
-            roll = math.atan2(2 * (m.q[0] * m.q[1] + m.q[2] * m.q[3]), 1 - 2 * (m.q[1] ** 2 + m.q[2] ** 2))
-            assert roll * r["a_P_m_s2"] < 0  # left turn (a_P > 0) = negative NED roll
-    print(f"\narduplane turn_rate: report {result.report}")
-    # A functional test of the encoding; the precision bounds are on the heading-mode run above. Loose,
-    # because at 10x a 150 ms host stall on a loaded machine holds one bank command for 1.5 s.
-    assert result.report["rho_rms_m"] < 1.5
-
-
-@pytest.mark.parametrize("source", ["adsb", "follow_target"])
-def test_px4_with_an_adsb_or_follow_target_source_encloses(source, e2e_out):
-    from harness import COMPANION_CONFIGS, config_variant
-
-    from sim.scenario import load_scenario
-
-    out = e2e_out(f"e2e-px4-{source}")
-    icao = load_scenario(SCENARIOS / "px4-maneuvering.toml").target.icao
-    config = config_variant(COMPANION_CONFIGS / "fake-px4.toml", out, {
-        "kind": f'kind = "{source}"\nicao_address = {icao}', })
-    scenario = scenario_with_faults(SCENARIOS / "px4-maneuvering.toml", out, "", duration_s=60.0)
-    result = run_engagement("px4", out, scenario=scenario, companion_config=config,
-                            fake_args_extra=("--target-as", source), speedup=LOCKSTEP_SPEEDUP["px4"])
-    kinds = {s.message.get_type() for s in result.capture.from_vehicle}
-    assert ("ADSB_VEHICLE" if source == "adsb" else "FOLLOW_TARGET") in kinds
-    report = result.report
-    print(f"\npx4 with {source}: settle {report['settle_time_s']}, RMS {report['rho_rms_m']:.3f} m")
-    assert result.report["settle_time_s"] is not None and result.report["rho_rms_m"] < 0.6
-
-
-def test_arducopter_heading_mode_is_accepted_and_encloses(e2e_out):
-    """Heading mode (type_mask 2055: velocity + acceleration + yaw): ArduCopter echoes it and flies it."""
-    from harness import COMPANION_CONFIGS, config_variant
-
-    out = e2e_out("e2e-arducopter-heading")
-    config = config_variant(COMPANION_CONFIGS / "fake-arducopter.toml", out,
-                            {"control_mode": 'control_mode = "heading"'})
-    scenario = scenario_with_faults(SCENARIOS / "arducopter-maneuvering.toml", out, "", duration_s=60.0)
-    result = run_engagement("arducopter", out, scenario=scenario, companion_config=config,
-                            speedup=LOCKSTEP_SPEEDUP["arducopter"])
-    sps = [s.message for s in result.capture.to_vehicle
-           if s.message.get_type() == "SET_POSITION_TARGET_LOCAL_NED"]
-    assert len(sps) > 500 and {m.type_mask for m in sps} == {2055}
-    for m in sps:  # the nose points along the commanded velocity (NED yaw of the course)
-        assert abs(math.remainder(math.atan2(m.vy, m.vx) - m.yaw, 2 * math.pi)) < 1e-5
-    echoes = [s for s in result.capture.from_vehicle if s.message.get_type() == "POSITION_TARGET_LOCAL_NED"]
-    assert len(echoes) >= 0.9 * len(sps)
-    print(f"\narducopter heading mode: {result.report}")
-    assert result.report["settle_time_s"] is not None
-    assert result.report["rho_rms_m"] < BOUNDS["arducopter"]["rho_rms_m"]
-
-
-def test_px4_fixed_wing_attitude_encoding_encloses(e2e_out):
-    """PX4 fixed wing (the fake's px4 profile on the plane scenario): SET_ATTITUDE_TARGET bank + thrust,
-    streamed before OFFBOARD is requested."""
-    from harness import px4_fixed_wing_inputs
-
-    out = e2e_out("e2e-px4-fixed-wing")
-    config, scenario = px4_fixed_wing_inputs(out)
-    result = run_engagement("px4", out, scenario=scenario, companion_config=config,
-                            speedup=LOCKSTEP_SPEEDUP["px4"])
-    sent = result.capture.to_vehicle
-    att = [s for s in sent if s.message.get_type() == "SET_ATTITUDE_TARGET"]
-    assert len(att) > 500 and {s.message.type_mask for s in att} == {7}
-    request = next(_stamp(s) for s in sent if s.message.get_type() == "COMMAND_LONG"
-                   and s.message.command == 176 and s.message.param2 == 6)
-    assert request - _stamp(att[0]) >= 1.0  # stream first
-    print(f"\npx4 fixed wing: {result.report}")
-    assert result.report["settle_time_s"] is not None and result.report["rho_rms_m"] < 0.6

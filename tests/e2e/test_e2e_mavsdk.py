@@ -17,6 +17,8 @@ from pathlib import Path
 
 import pytest
 from harness import (
+    BOUNDS,
+    CONTROL_PERIOD_S,
     LOCKSTEP_SPEEDUP,
     SCENARIOS,
     heartbeat_modes,
@@ -32,7 +34,6 @@ pytestmark = pytest.mark.skipif(mavsdk_available() is not None, reason=str(mavsd
 
 BACKEND = ("--backend", "mavsdk")
 OFFBOARD = 6 << 16
-CONTROL_PERIOD_S = 0.05
 
 
 def _run(out: Path, **kwargs):
@@ -63,9 +64,10 @@ def engagement(e2e_out):
 def test_mavsdk_backend_converges_on_the_ground_truth(engagement):
     report = engagement.report
     print(f"\npx4 via mavsdk: settle {report['settle_time_s']} s, RMS |rho| {report['rho_rms_m']:.3f} m")
-    # The bounds of the pymavlink PX4 test (test_e2e_engagement.BOUNDS["px4"]).
-    assert report["settle_time_s"] is not None and report["settle_time_s"] < 40.0
-    assert report["rho_rms_m"] < 0.6
+    # The bounds of the pymavlink PX4 test.
+    bounds = BOUNDS["px4"]
+    assert report["settle_time_s"] is not None and report["settle_time_s"] < bounds["settle_time_s"]
+    assert report["rho_rms_m"] < bounds["rho_rms_m"]
     assert "backend mavsdk" in engagement.companion_log
     assert "autopilot system 1 discovered" in engagement.companion_log
 
