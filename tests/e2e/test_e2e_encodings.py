@@ -2,7 +2,7 @@
 ArduCopter's heading mode, PX4 fixed wing's attitude offboard, PX4 with an ADS-B or FOLLOW_TARGET source.
 
 Each is flown in lockstep and checked for the messages the firmware accepts and for enclosing the target
-on the ground truth. Figures and logs go to $ENCLOSE_E2E_OUT (if set) or to pytest's temporary directory.
+on the ground truth. Logs go to $ENCLOSE_E2E_OUT (if set) or to pytest's temporary directory.
 """
 
 from __future__ import annotations

@@ -13,12 +13,14 @@ Each profile flies its maneuvering-target scenario in lockstep (caps: harness.LO
 Mode changes and stale data are in test_e2e_faults.py, the other encodings and target sources in
 test_e2e_encodings.py (modules apart so that the two test workers share them).
 
-Figures and logs go to $ENCLOSE_E2E_OUT (if set) or to pytest's temporary directory.
+Logs go to $ENCLOSE_E2E_OUT (if set; then with the figures of each profile's engagement) or to pytest's
+temporary directory.
 """
 
 from __future__ import annotations
 
 import math
+import os
 
 import numpy as np
 import pytest
@@ -41,7 +43,9 @@ def engagement(request, e2e_out):
     profile = request.param
     out = e2e_out(f"e2e-{profile}")
     result = run_engagement(profile, out, speedup=LOCKSTEP_SPEEDUP[profile])
-    if result.csv_rows:
+    # The figures are for a look afterwards, so only where they are kept; companion.plots has tests of its
+    # own (test_replay, test_cli_sim), and drawing them costs about 2 s a profile.
+    if result.csv_rows and os.environ.get("ENCLOSE_E2E_OUT"):
         from companion.observers import by_symbol
         from companion.plots import plot_engagement
 

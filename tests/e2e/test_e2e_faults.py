@@ -2,7 +2,7 @@
 
 Asserted: the companion is passive within one control period of the pilot taking the mode, does not fight
 the pilot, and resumes when GUIDED comes back; on a stale target its setpoints stop within the stale limit,
-the report goes out, and guidance resumes and re-converges. Figures and logs go to $ENCLOSE_E2E_OUT (if set)
+the report goes out, and guidance resumes and re-converges. Logs go to $ENCLOSE_E2E_OUT (if set)
 or to pytest's temporary directory.
 """
 
