@@ -21,13 +21,23 @@ CASES = ROOT / "configs" / "cases"
 E2E = Path(__file__).resolve().parent / "e2e"
 
 
+# Fixtures computed once and shared by several tests: an engagement flown (e2e), the recordings of
+# test_fidelity, the paper's cases run, the fuzz configs, the Dask cluster. With ``--dist loadgroup``
+# (pyproject's addopts) the tests that share one run on one worker, so it is computed once; every other
+# test goes to whichever worker is free.
+SHARED_FIXTURES = frozenset({"engagement", "recording", "paper_runs", "config_dir", "dask_client"})
+
+
 def pytest_collection_modifyitems(config, items):
-    # Every test under tests/e2e/ starts separate processes and flies an engagement of tens of simulated
-    # seconds: e2e and slow by where it lives, so that no file there can forget the marks.
     for item in items:
+        # Every test under tests/e2e/ starts separate processes and flies an engagement of tens of
+        # simulated seconds: e2e and slow by where it lives, so that no file there can forget the marks.
         if E2E in item.path.parents:
             item.add_marker(pytest.mark.e2e)
             item.add_marker(pytest.mark.slow)
+        shared = SHARED_FIXTURES.intersection(item.fixturenames)
+        if shared:
+            item.add_marker(pytest.mark.xdist_group(f"{item.module.__name__}:{min(shared)}"))
 
 
 @pytest.fixture(scope="session")
