@@ -39,6 +39,9 @@ __all__ = ["DistributedUnavailable", "SchedulerError", "connect", "chunk_bounds"
 # Largest chunk: the batch simulator's own pass size (sim.batch.CHUNK), past which a task only
 # takes longer to lose.
 MAX_CHUNK = 5000
+# Seconds the client waits for a scheduler to answer: enough for one across a slow network, or a local
+# cluster starting on a loaded machine.
+CONNECT_TIMEOUT_S = 10.0
 # Chunks per worker and law: enough that a slow or lost worker leaves little to wait for.
 CHUNKS_PER_WORKER = 4
 
@@ -62,7 +65,8 @@ def _import_distributed():
 
 
 @contextlib.contextmanager
-def connect(address: str, *, workers: int | None = None, timeout_s: float = 10.0) -> Iterator[Any]:
+def connect(address: str, *, workers: int | None = None,
+            timeout_s: float = CONNECT_TIMEOUT_S) -> Iterator[Any]:
     """A ``distributed.Client`` for ``address``, or on a new local cluster for ``"local"``.
 
     The local cluster listens on 127.0.0.1 only, with ``workers`` single-threaded worker processes

@@ -7,7 +7,9 @@ import importlib.util
 import json
 import os
 import signal
+import socket
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -50,9 +52,18 @@ def test_without_distributed_the_scheduler_option_is_one_clear_error(monkeypatch
     assert "needs the optional 'distributed' package" in err and "Traceback" not in err
 
 
-def test_chunk_and_workers_need_a_scheduler(capsys):
-    assert main(["sweep", str(SWEEPS / "default.toml"), "--n", "2", "--chunk", "1"]) == 2
-    assert "--chunk and --workers need --scheduler" in capsys.readouterr().err
+@pytest.mark.parametrize("option", [["--chunk", "1"], ["--workers", "1"], ["--scheduler-timeout", "1"]])
+def test_chunk_workers_and_the_timeout_need_a_scheduler(capsys, option):
+    assert main(["sweep", str(SWEEPS / "default.toml"), "--n", "2", *option]) == 2
+    assert "--chunk, --workers and --scheduler-timeout need --scheduler" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("seconds", ["0", "-1", "nan", "inf"])
+def test_the_scheduler_timeout_is_a_positive_number_of_seconds(capsys, seconds):
+    assert main(["sweep", str(SWEEPS / "default.toml"), "--n", "2", "--scheduler", "local",
+                 f"--scheduler-timeout={seconds}"]) == 2
+    err = capsys.readouterr().err
+    assert "--scheduler-timeout must be a positive number of seconds" in err and "Traceback" not in err
 
 
 needs_dask = pytest.mark.skipif(importlib.util.find_spec("distributed") is None,
@@ -135,15 +146,17 @@ def test_the_command_line_on_a_local_cluster_prints_the_single_process_json(dask
     assert (out / "runs.csv").read_text().count("\n") == 6 and (out / "scatter_outcomes.png").stat().st_size
 
 
-@pytest.mark.slow
 @needs_dask
-def test_an_unreachable_scheduler_is_one_clear_error(capsys):
-    import socket
-
+def test_an_unreachable_scheduler_is_one_clear_error_after_the_timeout(capsys):
     with socket.socket() as s:  # a port nobody listens on
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
+    start = time.monotonic()
     assert main(["sweep", str(SWEEPS / "default.toml"), "--n", "2", "--scheduler",
-                 f"tcp://127.0.0.1:{port}"]) == 2
+                 f"tcp://127.0.0.1:{port}", "--scheduler-timeout", "0.5"]) == 2
+    waited_s = time.monotonic() - start
     err = capsys.readouterr().err
     assert "cannot reach the Dask scheduler" in err and "Traceback" not in err
+    # The client kept trying for the time it was given before it gave up (a lower bound only: a busy
+    # machine may take longer to give up, never less).
+    assert waited_s >= 0.5, waited_s

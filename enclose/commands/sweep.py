@@ -52,6 +52,8 @@ def register(sub) -> None:
                    help="worker processes of --scheduler local (default: one per core)")
     p.add_argument("--chunk", type=int, metavar="N",
                    help="engagements per task with --scheduler (default: about four tasks per worker, law)")
+    p.add_argument("--scheduler-timeout", type=float, metavar="S",
+                   help="seconds to wait for the scheduler of --scheduler to answer (default 10)")
     p.set_defaults(func=run)
 
 
@@ -197,8 +199,12 @@ def _check_args(args) -> None:
         raise UserError(f"--chunk must be at least 1, got {args.chunk}")
     if args.workers is not None and args.workers < 1:
         raise UserError(f"--workers must be at least 1, got {args.workers}")
-    if args.scheduler is None and (args.chunk is not None or args.workers is not None):
-        raise UserError("--chunk and --workers need --scheduler")
+    wait_s = args.scheduler_timeout
+    if wait_s is not None and not (wait_s > 0 and math.isfinite(wait_s)):
+        raise UserError(f"--scheduler-timeout must be a positive number of seconds, got {wait_s}")
+    if args.scheduler is None and (args.chunk is not None or args.workers is not None
+                                   or args.scheduler_timeout is not None):
+        raise UserError("--chunk, --workers and --scheduler-timeout need --scheduler")
     if args.workers is not None and args.scheduler != "local":
         raise UserError("--workers sets the size of --scheduler local; a remote cluster has its own workers")
 
@@ -224,7 +230,9 @@ def sweep_runner(args, label: str):
     from sim.distributed import DistributedUnavailable, SchedulerError, connect, run_sweeps_distributed
 
     try:
-        with connect(args.scheduler, workers=args.workers) as client:
+        # Unset, connect's own default (sim.distributed.CONNECT_TIMEOUT_S).
+        timeout = {} if args.scheduler_timeout is None else {"timeout_s": args.scheduler_timeout}
+        with connect(args.scheduler, workers=args.workers, **timeout) as client:
             yield lambda sweeps, n, seed, laws: run_sweeps_distributed(
                 sweeps, n, seed, laws, client, chunk=args.chunk, progress=ProgressBar(label))
     except (DistributedUnavailable, SchedulerError) as exc:
