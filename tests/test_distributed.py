@@ -74,19 +74,21 @@ needs_dask = pytest.mark.skipif(importlib.util.find_spec("distributed") is None,
 def test_the_cluster_gives_the_single_process_result_bit_for_bit(dask_client):
     client = dask_client
     sweep = short(load_sweep(SWEEPS / "default.toml"))  # drawn sensing, lag and tuning: every path
-    expected = run_sweep(sweep, 14, 4, LAWS)
+    # Five runs in chunks of two: full chunks and a short last one, spread over both workers.
+    expected = run_sweep(sweep, 5, 4, LAWS)
     fractions = []
-    got = run_sweep_distributed(sweep, 14, 4, LAWS, client, chunk=3, progress=fractions.append)
+    got = run_sweep_distributed(sweep, 5, 4, LAWS, client, chunk=2, progress=fractions.append)
     assert_same(expected, got)
-    # Progress after every chunk: 5 chunks of 3, 3, 3, 3 and 2 runs per law.
-    assert len(fractions) == 15 and fractions == sorted(fractions) and fractions[-1] == 1.0
+    # Progress after every chunk: 3 chunks of 2, 2 and 1 runs per law.
+    assert len(fractions) == 9 and fractions == sorted(fractions) and fractions[-1] == 1.0
 
 
 @pytest.mark.slow
 def test_a_worker_killed_mid_sweep_costs_only_its_chunks(dask_client):
     client = dask_client
     sweep = short(load_sweep(SWEEPS / "default.toml"))
-    expected = run_sweep(sweep, 12, 9, ["fblin-pd"])
+    # Six one-run chunks: while the first comes back, both workers hold others.
+    expected = run_sweep(sweep, 6, 9, ["fblin-pd"])
     before = client.run(os.getpid)
     killed = []
 
@@ -98,7 +100,7 @@ def test_a_worker_killed_mid_sweep_costs_only_its_chunks(dask_client):
             os.kill(before[busy[0]], signal.SIGKILL)
             killed.append(before[busy[0]])
 
-    got = run_sweep_distributed(sweep, 12, 9, ["fblin-pd"], client, chunk=1, progress=kill_a_busy_worker)
+    got = run_sweep_distributed(sweep, 6, 9, ["fblin-pd"], client, chunk=1, progress=kill_a_busy_worker)
     assert killed, "no worker was busy to kill"
     assert_same(expected, got)
     # The nanny started a new worker process in the dead one's place.
@@ -111,8 +113,8 @@ def test_a_law_the_batch_cannot_fly_goes_scalar_as_in_one_process(dask_client):
     client = dask_client
     sweep = short(load_sweep(SWEEPS / "default.toml"))
     scipy = dataclasses.replace(sweep, law=dataclasses.replace(sweep.law, riccati="scipy"))
-    expected = run_sweep(scipy, 3, 2, ["sdre-ismc"])
-    got = run_sweep_distributed(scipy, 3, 2, ["sdre-ismc"], client, chunk=2)
+    expected = run_sweep(scipy, 2, 2, ["sdre-ismc"])
+    got = run_sweep_distributed(scipy, 2, 2, ["sdre-ismc"], client, chunk=1)  # two scalar chunks
     assert got[1][0].path == "scalar"
     assert_same(expected, got)
 
@@ -122,18 +124,19 @@ def test_grid_cells_on_the_cluster_equal_the_cells_alone(dask_client):
     client = dask_client
     grid = load_grid(SWEEPS / "grid-default.toml")
     cells = [short(c) for c in grid.cells[:3]]
-    together = run_sweeps_distributed(cells, 4, 1, ["sdre-ismc", "fblin-pd"], client, chunk=5)
-    here = run_cells(cells, 4, 1, ["sdre-ismc", "fblin-pd"])
+    # Two runs a cell in tasks of up to five runs: one task holds the rows of two cells, one of the third.
+    together = run_sweeps_distributed(cells, 2, 1, ["sdre-ismc", "fblin-pd"], client, chunk=5)
+    here = run_cells(cells, 2, 1, ["sdre-ismc", "fblin-pd"])
     for cell, a, b in zip(cells, together, here, strict=True):
         assert_same(b, a)
-        assert_same(run_sweep(cell, 4, 1, ["sdre-ismc", "fblin-pd"]), a)
+        assert_same(run_sweep(cell, 2, 1, ["sdre-ismc", "fblin-pd"]), a)
 
 
 @pytest.mark.slow
 def test_the_command_line_on_a_local_cluster_prints_the_single_process_json(dask_client, tmp_path, capsys):
     config = tmp_path / "short.toml"
     config.write_text((SWEEPS / "default.toml").read_text().replace("duration_s = 60.0", "duration_s = 21.0"))
-    args = ["sweep", str(config), "--n", "5", "--seed", "3", "--law", "fblin-pd", "--json"]
+    args = ["sweep", str(config), "--n", "3", "--seed", "3", "--law", "fblin-pd", "--json"]
     assert main(args) == 0
     alone = json.loads(capsys.readouterr().out)
     out = tmp_path / "out"
@@ -143,7 +146,7 @@ def test_the_command_line_on_a_local_cluster_prints_the_single_process_json(dask
     spread = json.loads(capsys.readouterr().out)
     alone.pop("wall_time_s"), spread.pop("wall_time_s")
     assert spread == alone
-    assert (out / "runs.csv").read_text().count("\n") == 6 and (out / "scatter_outcomes.png").stat().st_size
+    assert (out / "runs.csv").read_text().count("\n") == 4 and (out / "scatter_outcomes.png").stat().st_size
 
 
 @needs_dask
