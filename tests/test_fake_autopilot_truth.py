@@ -15,6 +15,7 @@ import socket
 import subprocess
 import threading
 import time
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -175,7 +176,7 @@ def test_external_truth_follows_hand_made_target_messages(tmp_path):
         scenario,
         [f"tcpin:127.0.0.1:{tcp_port}", f"udpin:127.0.0.1:{udp_port}"],
         speedup=10.0,
-        duration_s=30.0,
+        duration_s=20.0,  # 7 s of dead reckoning after the last message
         target="external",
         wait_for_client=False,
         log_dir=tmp_path,
@@ -359,13 +360,18 @@ def test_log_dir_records_the_tlog_and_the_truth(tmp_path):
 
 
 def test_log_dir_survives_sigkill_and_closes_on_sigterm(tmp_path):
-    """SIGKILL loses at most about the last wall second of truth; SIGTERM closes both files cleanly."""
-    for sig in (signal.SIGKILL, signal.SIGTERM):
-        logs = tmp_path / sig.name
+    """SIGKILL loses at most about the last wall second of truth; SIGTERM closes both files cleanly.
+
+    The two recordings run side by side, each in its own process, folder and port, each watched by its
+    own thread and client as if alone.
+    """
+
+    def record(sig: signal.Signals) -> tuple[float, int | None]:
         port = free_port()
         proc = start(
             ["fake-autopilot", str(SCENARIOS["px4"]), "--profile", "px4",
-             "--listen", f"tcpin:127.0.0.1:{port}", "--speedup", "10", "--no-wait", "--out", str(logs)]
+             "--listen", f"tcpin:127.0.0.1:{port}", "--speedup", "10", "--no-wait",
+             "--out", str(tmp_path / sig.name)]
         )
         try:
             c = Client(f"tcp:127.0.0.1:{port}", deadline_s=10.0)
@@ -375,9 +381,15 @@ def test_log_dir_survives_sigkill_and_closes_on_sigterm(tmp_path):
             finally:
                 c.close()
             os.killpg(proc.pid, sig)
-            rc = proc.wait(timeout=10)
+            return seen_s, proc.wait(timeout=10)
         finally:
             stop_group(proc, signal.SIGKILL)
+
+    sigs = (signal.SIGKILL, signal.SIGTERM)
+    with ThreadPoolExecutor(len(sigs)) as pool:
+        outcomes = dict(zip(sigs, pool.map(record, sigs), strict=True))
+    for sig, (seen_s, rc) in outcomes.items():
+        logs = tmp_path / sig.name
         cols = read_truth(logs / "truth.csv")
         # flushed at least every half wall second: no more than a wall second (10 s simulated) lost
         assert cols["t_s"][-1] >= seen_s - 10.0, (cols["t_s"][-1], seen_s)
