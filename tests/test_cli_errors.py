@@ -1,7 +1,8 @@
 """Every user mistake on the command line ends in one line naming it and exit status 2, never a traceback.
 
-The rows of the original error table run as real processes (what a user sees); the systematic sweep of
-every subcommand with a bad path or value runs in-process through :func:`enclose.cli.main`.
+Two rows of the original error table run as real processes (what a user sees: the executable's exit
+status and stderr); the rest of the table and the systematic sweep of every subcommand with a bad path or
+value run in-process through :func:`enclose.cli.main`, which the executable only calls.
 """
 
 from __future__ import annotations
@@ -70,20 +71,11 @@ def _one_line(stderr: str, code: int, *names: str) -> str:
 # The table: real processes
 # ----------------------------------------------------------------------------------------------------
 
+# Two rows as the real executable: a config file and an output folder refused by the process a user
+# starts (the interpreter's own exit status and stderr); the table's other rows run in-process below.
 TABLE = [
     (["run", "{latin1}"], ["{latin1}", "UTF-8"]),
-    (["run", "{folder}"], ["{folder}", "folder"]),
-    (["run", str(COPTER), "--no-record", "--connect", "udpout:no-such-host.invalid:24000"],
-     ["no-such-host.invalid", "resolve"]),
-    (["run", str(COPTER), "--no-record", "--connect", "/dev/null"], ["/dev/null", "serial"]),
-    (["run", str(COPTER), "--no-record", "--connect", "udpin:127.0.0.1:9", "--latency",
-      "{folder}"], ["--latency", "folder"]),
     (["replay", str(GOLDEN), "--out", "{plain}"], ["--out", "not a folder"]),
-    (["run", "{missing}"], ["{missing}", "no such"]),
-    (["run", "{bad_toml}"], ["{bad_toml}", "TOML"]),
-    (["run", "{rd_tiny}"], ["constant_m", ">= 1", "<= 100000 m"]),
-    (["run", "{rd_huge}"], ["constant_m", ">= 1", "<= 100000 m"]),
-    (["run", "{escape}"], ["folder", "../../../x"]),
 ]
 
 
@@ -102,6 +94,18 @@ def test_each_mistake_of_the_table_is_one_line_and_exit_2(files, tmp_path, argv,
 # ----------------------------------------------------------------------------------------------------
 
 CASES = [
+    # run: the rows of the original table
+    (["run", "{folder}"], ["{folder}", "folder"]),
+    (["run", str(COPTER), "--no-record", "--connect", "udpout:no-such-host.invalid:24000"],
+     ["no-such-host.invalid", "resolve"]),
+    (["run", str(COPTER), "--no-record", "--connect", "/dev/null"], ["/dev/null", "serial"]),
+    (["run", str(COPTER), "--no-record", "--connect", "udpin:127.0.0.1:9", "--latency",
+      "{folder}"], ["--latency", "folder"]),
+    (["run", "{missing}"], ["{missing}", "no such"]),
+    (["run", "{bad_toml}"], ["{bad_toml}", "TOML"]),
+    (["run", "{rd_tiny}"], ["constant_m", ">= 1", "<= 100000 m"]),
+    (["run", "{rd_huge}"], ["constant_m", ">= 1", "<= 100000 m"]),
+    (["run", "{escape}"], ["folder", "../../../x"]),
     # run
     (["run", "{rate0}"], ["position_rate_hz", "> 0", "<= 100 Hz"]),
     (["run", "{rate_high}"], ["position_rate_hz", "<= 100 Hz"]),
