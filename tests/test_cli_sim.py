@@ -1,4 +1,5 @@
-"""The command line: `enclose sim` and `enclose bench` as a user runs them."""
+"""The command line: `enclose sim` and `enclose bench` as a user runs them (the JSON through the executable,
+the rest in-process through :func:`enclose.cli.main`)."""
 
 from __future__ import annotations
 
@@ -10,6 +11,7 @@ import sys
 
 import pytest
 
+from enclose.cli import main
 from enclose.commands import bench
 from sim.cases import load_case
 
@@ -34,12 +36,13 @@ def test_sim_json_prints_exactly_the_documented_keys(case_path):
     assert metrics["wall_time_s"] > 0
 
 
-def test_sim_writes_the_series_and_three_figures(case_path, tmp_path):
+def test_sim_writes_the_series_and_three_figures(case_path, tmp_path, capsys):
     csv_path, plot_dir = tmp_path / "case3.csv", tmp_path / "figs"
-    out = enclose("sim", str(case_path(3)), "--sim-seconds", "2", "--dt", "0.002",
-                  "--csv", str(csv_path), "--out", str(plot_dir))
-    assert out.returncode == 0, out.stderr
-    assert "settle_time_s" in out.stdout and "dt 0.002 s" in out.stdout
+    code = main(["sim", str(case_path(3)), "--sim-seconds", "2", "--dt", "0.002",
+                 "--csv", str(csv_path), "--out", str(plot_dir)])
+    out = capsys.readouterr()
+    assert code == 0, out.err
+    assert "settle_time_s" in out.out and "dt 0.002 s" in out.out
     with csv_path.open() as fh:
         rows = list(csv.DictReader(fh))
     assert len(rows) == 1001 and float(rows[1]["t"]) == pytest.approx(0.002)
@@ -50,24 +53,25 @@ def test_sim_writes_the_series_and_three_figures(case_path, tmp_path):
     assert all((plot_dir / p).stat().st_size > 10_000 for p in pngs)
 
 
-def test_a_bad_config_is_one_line_and_exit_code_2(tmp_path):
+# The refusals are about the message: in-process (tests/test_cli_errors.py runs the executable's own).
+def test_a_bad_config_is_one_line_and_exit_code_2(tmp_path, capsys):
     bad = tmp_path / "bad.toml"
     bad.write_text("[engagement]\npursuer_speed_m_s = 40\n")
-    out = enclose("sim", str(bad))
-    assert out.returncode == 2
-    assert "Traceback" not in out.stderr
-    assert out.stderr.strip().count("\n") == 0
-    assert "missing required key" in out.stderr
+    assert main(["sim", str(bad)]) == 2
+    err = capsys.readouterr().err
+    assert "Traceback" not in err
+    assert err.strip().count("\n") == 0
+    assert "missing required key" in err
 
 
-def test_a_bad_override_is_refused(case_path):
-    out = enclose("sim", str(case_path(1)), "--dt", "-1")
-    assert out.returncode == 2 and "--dt must be positive" in out.stderr
+def test_a_bad_override_is_refused(case_path, capsys):
+    assert main(["sim", str(case_path(1)), "--dt", "-1"]) == 2
+    assert "--dt must be positive" in capsys.readouterr().err
 
 
-def test_bench_refuses_too_few_steps():
-    out = enclose("bench", "--steps", "100")
-    assert out.returncode == 2 and "at least 10000" in out.stderr
+def test_bench_refuses_too_few_steps(capsys):
+    assert main(["bench", "--steps", "100"]) == 2
+    assert "at least 10000" in capsys.readouterr().err
 
 
 def test_both_backends_agree_along_the_benchmark_trajectory(case_path):
