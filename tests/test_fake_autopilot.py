@@ -730,42 +730,20 @@ def test_cli_sigterm_exits_cleanly(tmp_path):
             proc.wait(5)
 
 
-def test_bad_scenario_is_a_one_line_error(tmp_path):
+def test_bad_scenario_is_a_one_line_error(tmp_path, capsys):
+    """About the message, so in-process (tests/test_cli_errors.py runs the executable's own refusals)."""
+    from enclose.cli import main
+
     path = tmp_path / "bad.toml"
     path.write_text(SCENARIOS["arducopter"].read_text().replace("velocity_lag_s =", "velocity_lag ="))
-    proc = subprocess.run(
-        ENCLOSE
-        + [
-            "fake-autopilot",
-            "--profile",
-            "arducopter",
-            "--listen",
-            f"tcpin:127.0.0.1:{free_port()}",
-            str(path),
-        ],
-        cwd=ROOT,
-        capture_output=True,
-        text=True,
-        timeout=20,
-    )
-    assert proc.returncode == 2
-    assert "velocity_lag" in proc.stderr and "Traceback" not in proc.stderr
-    proc = subprocess.run(
-        ENCLOSE
-        + [
-            "fake-autopilot",
-            "--profile",
-            "arduplane",
-            "--listen",
-            f"tcpin:127.0.0.1:{free_port()}",
-            str(SCENARIOS["arducopter"]),
-        ],
-        cwd=ROOT,
-        capture_output=True,
-        text=True,
-        timeout=20,
-    )
-    assert proc.returncode == 2 and "copter" in proc.stderr
+    code = main(["fake-autopilot", "--profile", "arducopter", "--listen", f"tcpin:127.0.0.1:{free_port()}",
+                 str(path)])
+    err = capsys.readouterr().err
+    assert code == 2
+    assert "velocity_lag" in err and "Traceback" not in err
+    code = main(["fake-autopilot", "--profile", "arduplane", "--listen", f"tcpin:127.0.0.1:{free_port()}",
+                 str(SCENARIOS["arducopter"])])
+    assert code == 2 and "copter" in capsys.readouterr().err
 
 
 def test_plane_attitude_quaternion_yaw_crosses_the_controls():
