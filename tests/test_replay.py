@@ -311,16 +311,13 @@ def test_a_dataflash_log_without_target_says_so(capsys, tmp_path):
     assert any("no ADSB records" in n for n in out["notes"])
 
 
-def test_a_file_that_is_not_a_log_is_refused_before_any_config_is_needed(tmp_path):
-    import subprocess
-    import sys
-
-    junk = tmp_path / "notes.tlog"
+def test_a_file_that_is_not_a_log_is_refused_before_any_config_is_needed(capsys, tmp_path):
+    junk = tmp_path / "notes.tlog"  # no config.toml beside it, and none given
     junk.write_bytes(b"not a log\n" * 300)
-    out = subprocess.run([sys.executable, "-m", "enclose", "replay", str(junk)],
-                         capture_output=True, text=True, timeout=60)
-    assert out.returncode == 2 and "not a telemetry log" in out.stderr
-    assert out.stderr.strip().count("\n") == 0
+    rc = main(["replay", str(junk)])
+    err = capsys.readouterr().err
+    assert rc == 2 and "not a telemetry log" in err
+    assert err.strip().count("\n") == 0
 
 
 # ----------------------------------------------------------------------------------------------------
