@@ -74,10 +74,11 @@ needs_dask = pytest.mark.skipif(importlib.util.find_spec("distributed") is None,
 def test_the_cluster_gives_the_single_process_result_bit_for_bit(dask_client):
     client = dask_client
     sweep = short(load_sweep(SWEEPS / "default.toml"))  # drawn sensing, lag and tuning: every path
-    # Five runs in chunks of two: full chunks and a short last one, spread over both workers.
-    expected = run_sweep(sweep, 5, 4, LAWS)
+    # Five runs in chunks of two: full chunks and a short last one, spread over both workers. Seed 7
+    # draws a slow target with a strong maneuver among them (the batch's direct-rotation path).
+    expected = run_sweep(sweep, 5, 7, LAWS)
     fractions = []
-    got = run_sweep_distributed(sweep, 5, 4, LAWS, client, chunk=2, progress=fractions.append)
+    got = run_sweep_distributed(sweep, 5, 7, LAWS, client, chunk=2, progress=fractions.append)
     assert_same(expected, got)
     # Progress after every chunk: 3 chunks of 2, 2 and 1 runs per law.
     assert len(fractions) == 9 and fractions == sorted(fractions) and fractions[-1] == 1.0
