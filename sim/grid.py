@@ -13,7 +13,6 @@ from __future__ import annotations
 import copy
 import itertools
 import math
-import os
 import time
 import tomllib
 from collections.abc import Callable
@@ -122,7 +121,7 @@ def run_cells(sweeps: list[SweepConfig], n: int, seed: int, laws: list[str], *, 
     """
     from companion.guidance.tuning import design_arrays
     from sim.distributed import run_segments
-    from sim.sweep import LawRuns, draw_table
+    from sim.sweep import LawRuns, default_workers, draw_table
     from sim.sweep_tuning import design_inputs
 
     tables = []
@@ -130,7 +129,7 @@ def run_cells(sweeps: list[SweepConfig], n: int, seed: int, laws: list[str], *, 
         drawn = draw_table(sweep, n, seed)
         designed = design_arrays(design_inputs(sweep, drawn), sweep.tune.goals) if sweep.tune else None
         tables.append((drawn, designed))
-    workers = workers if workers is not None else max(1, min(os.cpu_count() or 1, n * len(sweeps)))
+    workers = workers if workers is not None else default_workers(n * len(sweeps))
     runs: list[list] = [[] for _ in sweeps]
     for k, name in enumerate(laws):
         start = time.perf_counter()

@@ -58,7 +58,8 @@ from sim.sweep_shapes import ShapeDraw, draw_shapes, parse_shape_draw, shape_of_
 from sim.sweep_tuning import TuneConfig, design_inputs, feasible_radius, parse_tune, tuned_params
 
 __all__ = ["SweepConfig", "FailureCriteria", "load_sweep", "parse_sweep", "draw_cases", "draw_table",
-           "build_cases", "slice_table", "run_sweep", "summarise", "SUMMARY_KEYS", "LawRuns"]
+           "build_cases", "slice_table", "run_sweep", "default_workers", "summarise", "SUMMARY_KEYS",
+           "LawRuns"]
 
 Range = tuple[float, float]
 
@@ -404,6 +405,20 @@ def _run_law(name: str, sweep: SweepConfig, cases: list[CaseConfig], workers: in
     return LawRuns(name, metrics, failed, path, time.perf_counter() - start)
 
 
+# Engagements a process must have for a second one to pay. A batch's cost is a per-step overhead of
+# the law and the integrator that does not depend on its size plus a share per engagement, and every
+# process pays the overhead again: a 21 s paper-scale fblin-pd sweep took 1.3 s of CPU for 6 runs
+# and 2.4 s for 600 (one process), so splitting fewer than a few hundred runs only repeats the
+# overhead (and the pool's start) on another core.
+MIN_RUNS_PER_WORKER = 500
+
+
+def default_workers(n_runs: int) -> int:
+    """Processes for ``n_runs`` engagements on this machine: one per MIN_RUNS_PER_WORKER, at most a
+    core each."""
+    return max(1, min(os.cpu_count() or 1, n_runs // MIN_RUNS_PER_WORKER))
+
+
 def run_sweep(sweep: SweepConfig, n: int, seed: int, laws: list[str], *, workers: int | None = None,
               progress: Callable[[float], None] | None = None) -> tuple[dict[str, np.ndarray], list[LawRuns]]:
     """Draw ``n`` engagements with ``seed`` and fly each law over all of them."""
@@ -416,7 +431,7 @@ def run_sweep(sweep: SweepConfig, n: int, seed: int, laws: list[str], *, workers
         from companion.guidance.tuning import design_arrays
 
         designed = design_arrays(design_inputs(sweep, drawn), sweep.tune.goals)
-    workers = workers if workers is not None else max(1, min(os.cpu_count() or 1, n))
+    workers = workers if workers is not None else default_workers(n)
     out = []
     for k, name in enumerate(laws):
         sub = None if progress is None else (lambda f, k=k: progress((k + f) / len(laws)))

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import csv
 import json
+import os
 from pathlib import Path
 
 import pytest
@@ -123,3 +124,13 @@ def test_a_law_without_a_vectorised_path_runs_through_the_scalar_simulator(tmp_p
     fast = run_json(capsys, config, "--n", 2, "--seed", 5, "--law", "sdre-ismc")
     for key in ("rho_rms_m_p50", "rho_rms_m_p95", "saturated_fraction_mean"):
         assert slow["sdre-ismc"][key] == pytest.approx(fast["sdre-ismc"][key], rel=1e-6), key
+
+
+def test_a_small_sweep_stays_in_one_process():
+    # A second process repeats the batch's per-step overhead: it pays only for hundreds of runs.
+    from sim.sweep import MIN_RUNS_PER_WORKER, default_workers
+
+    assert default_workers(1) == default_workers(6) == default_workers(MIN_RUNS_PER_WORKER - 1) == 1
+    cores = os.cpu_count() or 1
+    assert default_workers(2 * MIN_RUNS_PER_WORKER) == min(2, cores)
+    assert default_workers(10**6) == cores
