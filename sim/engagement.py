@@ -33,7 +33,7 @@ import numpy as np
 from companion.guidance.kinematics import PlanarState, relative_state
 from companion.guidance.law import EnclosingLaw
 from companion.guidance.protocol import GuidanceLaw
-from companion.guidance.reference import Reference, SumOfSinusoids
+from companion.guidance.reference import Reference
 from companion.metrics import Metrics, compute_metrics
 from sim.cases import CaseConfig
 from sim.sensing import FirstOrderLag, Sensor
@@ -91,25 +91,35 @@ def initial_states(case: CaseConfig) -> tuple[PlanarState, PlanarState]:
     return pursuer, target
 
 
-def _derivative(state: list[float], t: float, a_p: float, v_p: float, v_t: float,
-                maneuver: SumOfSinusoids) -> list[float]:
-    gp, gt = state[2], state[5]
-    turn_t = maneuver.value(t) / v_t if v_t > 0.0 else 0.0
+def _rk4(state: list[float], h: float, a_stages: tuple[float, float, float],
+         turn_rates: tuple[float, float, float], v_p: float, v_t: float) -> list[float]:
+    """One classical RK4 step of the two unicycles.
+
+    ``a_stages``: the applied a_P at t, t + h/2 and t + h (one value thrice when it does not lag);
+    ``turn_rates``: the target's at the same instants. The stage derivatives depend on the headings
+    alone, so only the headings are advanced between stages.
+    """
+    x_p, y_p, g_p, x_t, y_t, g_t = state
+    a0, a_mid, a_end = a_stages
+    w1, w2, w4 = a0 / v_p, a_mid / v_p, a_end / v_p
+    r1, r2, r4 = turn_rates
+    hh = 0.5 * h
+    g_p2, g_t2 = g_p + hh * w1, g_t + hh * r1
+    g_p3, g_t3 = g_p + hh * w2, g_t + hh * r2
+    g_p4, g_t4 = g_p + h * w2, g_t + h * r2
+    h6 = h / 6.0
     return [
-        v_p * math.cos(gp), v_p * math.sin(gp), a_p / v_p,
-        v_t * math.cos(gt), v_t * math.sin(gt), turn_t,
+        x_p + h6 * (v_p * math.cos(g_p) + 2.0 * (v_p * math.cos(g_p2)) + 2.0 * (v_p * math.cos(g_p3))
+                    + v_p * math.cos(g_p4)),
+        y_p + h6 * (v_p * math.sin(g_p) + 2.0 * (v_p * math.sin(g_p2)) + 2.0 * (v_p * math.sin(g_p3))
+                    + v_p * math.sin(g_p4)),
+        g_p + h6 * (w1 + 2.0 * w2 + 2.0 * w2 + w4),
+        x_t + h6 * (v_t * math.cos(g_t) + 2.0 * (v_t * math.cos(g_t2)) + 2.0 * (v_t * math.cos(g_t3))
+                    + v_t * math.cos(g_t4)),
+        y_t + h6 * (v_t * math.sin(g_t) + 2.0 * (v_t * math.sin(g_t2)) + 2.0 * (v_t * math.sin(g_t3))
+                    + v_t * math.sin(g_t4)),
+        g_t + h6 * (r1 + 2.0 * r2 + 2.0 * r2 + r4),
     ]
-
-
-def _rk4(state: list[float], t: float, h: float, a_p: float, v_p: float, v_t: float,
-         maneuver: SumOfSinusoids, a_stages: tuple[float, float, float] | None = None) -> list[float]:
-    # a_stages: the applied a_P at t, t + h/2 and t + h when it lags the command.
-    a0, a_mid, a_end = (a_p, a_p, a_p) if a_stages is None else a_stages
-    k1 = _derivative(state, t, a0, v_p, v_t, maneuver)
-    k2 = _derivative([s + 0.5 * h * k for s, k in zip(state, k1)], t + 0.5 * h, a_mid, v_p, v_t, maneuver)
-    k3 = _derivative([s + 0.5 * h * k for s, k in zip(state, k2)], t + 0.5 * h, a_mid, v_p, v_t, maneuver)
-    k4 = _derivative([s + h * k for s, k in zip(state, k3)], t + h, a_end, v_p, v_t, maneuver)
-    return [s + h / 6.0 * (a + 2.0 * b + 2.0 * c + d) for s, a, b, c, d in zip(state, k1, k2, k3, k4)]
 
 
 def simulate(
@@ -146,6 +156,9 @@ def simulate(
     sensor = None if sensing.ideal_measurement else Sensor(sensing, period)
     lag = FirstOrderLag(sensing.response_lag_s, h) if sensing.response_lag_s > 0.0 else None
 
+    def target_turn_rate(t: float) -> float:
+        return maneuver.value(t) / v_t if v_t > 0.0 else 0.0
+
     state = [pursuer.x_m, pursuer.y_m, pursuer.heading_rad, target.x_m, target.y_m, target.heading_rad]
     rows: list[tuple] = []
     report_every = max(1, n_control // 100)
@@ -157,7 +170,8 @@ def simulate(
         rel = relative_state(p_state, t_state)
         # A shape needs the bearing and the target's course and turn rate (a circle ignores them); the
         # law samples it at what it measures, the record at the truth.
-        turn_rate = maneuver.value(t) / v_t if v_t > 0.0 else 0.0
+        a_t = maneuver.value(t)
+        turn_rate = a_t / v_t if v_t > 0.0 else 0.0
         ref = reference.sample(t, rel, state[5], turn_rate)
         if sensor is None:
             measured, ref_law = rel, ref
@@ -171,15 +185,23 @@ def simulate(
             t, state[0], state[1], state[2], state[3], state[4], state[5],
             rel.range_m, ref.r_d_m, rel.range_m - ref.r_d_m, rel.range_rate_m_s - ref.r_d_dot_m_s,
             rel.look_angle_rad,
-            rel.los_rate_rad_s, maneuver.value(t),
+            rel.los_rate_rad_s, a_t,
             cmd.lateral_accel_m_s2, cmd.nominal_accel_m_s2, cmd.robust_accel_m_s2, cmd.sliding_surface_m_s,
             cmd.twisting_integral_m_s2, cmd.saturated, cmd.singular, cmd.entry,
         ))
         if k == n_control:
             break
+        a_p = cmd.lateral_accel_m_s2
+        # The turn rate at the end of a step is the next step's first when the two instants are the
+        # same float (the first step's, the law's).
+        known_time, known_rate = t, turn_rate
         for _ in range(per_control):
-            stages = None if lag is None else lag.stages(cmd.lateral_accel_m_s2)
-            state = _rk4(state, step_index * h, h, cmd.lateral_accel_m_s2, v_p, v_t, maneuver, stages)
+            t_step = step_index * h
+            r1 = known_rate if t_step == known_time else target_turn_rate(t_step)
+            known_time = t_step + h
+            known_rate = target_turn_rate(known_time)
+            stages = (a_p, a_p, a_p) if lag is None else lag.stages(a_p)
+            state = _rk4(state, h, stages, (r1, target_turn_rate(t_step + 0.5 * h), known_rate), v_p, v_t)
             step_index += 1
         if progress is not None and k % report_every == 0:
             progress(k / n_control)
