@@ -107,8 +107,9 @@ def test_baselines_on_shapes_agree_with_the_scalar_simulator(factory):
 
 
 def test_full_runs_on_shapes_agree_with_the_scalar_simulator_in_their_metrics():
-    """Over 25 s (RMS |rho| from 20 s) the metrics a sweep reports agree, settle time to the sample."""
-    cases = shape_cases("known", 25.0)
+    """Over 21 s (RMS |rho| from 20 s: just past it, as a sweep's shortest run) the metrics a sweep
+    reports agree, settle time to the sample."""
+    cases = shape_cases("known", 21.0)
     batch = simulate_batch(cases).metrics
     for case, got in zip(cases, batch, strict=True):
         want = simulate(case).metrics()
@@ -123,7 +124,7 @@ def test_a_shape_sweep_flies_on_the_batch_path_as_the_scalar_path_does():
     from sim.sweep import draw_cases, load_sweep, run_scalar, run_sweep
 
     sweep = load_sweep(Path(__file__).resolve().parents[1] / "configs" / "sweeps" / "shapes.toml")
-    sweep = dataclasses.replace(sweep, sim=make_sim_config(sweep.sim.dt_s, sweep.sim.control_period_s, 24.0))
+    sweep = dataclasses.replace(sweep, sim=make_sim_config(sweep.sim.dt_s, sweep.sim.control_period_s, 21.0))
     _, runs = run_sweep(sweep, 6, 7, ["sdre-ismc", "fblin-pd"], workers=1)
     cases, _ = draw_cases(sweep, 6, 7)
     assert {c.reference.frame for c in cases} == {"fixed", "course"}

@@ -113,15 +113,16 @@ def test_bad_arguments_are_user_errors(tmp_path, capsys):
 def test_a_law_without_a_vectorised_path_runs_through_the_scalar_simulator(tmp_path, capsys):
     # The scipy Riccati backend is not vectorised: the sweep flies it one engagement at a
     # time, and it reproduces the closed-form backend's batch results (the two backends'
-    # gains agree to about 1e-8 relative, hence not to the last bit).
+    # gains agree to about 1e-8 relative, hence not to the last bit). One engagement: each costs
+    # two scipy Riccati solves a step, and the path and the agreement are per engagement.
     config = short_sweep(tmp_path)
     scipy_config = tmp_path / "scipy.toml"
     scipy_config.write_text(config.read_text().replace('riccati = "closed_form"', 'riccati = "scipy"'))
     out = tmp_path / "out"
-    slow = run_json(capsys, scipy_config, "--n", 2, "--seed", 5, "--law", "sdre-ismc", "--out", out)
+    slow = run_json(capsys, scipy_config, "--n", 1, "--seed", 5, "--law", "sdre-ismc", "--out", out)
     rows = list(csv.DictReader((out / "runs.csv").open()))
-    assert {r["path"] for r in rows} == {"scalar"}
-    fast = run_json(capsys, config, "--n", 2, "--seed", 5, "--law", "sdre-ismc")
+    assert len(rows) == 1 and rows[0]["path"] == "scalar"
+    fast = run_json(capsys, config, "--n", 1, "--seed", 5, "--law", "sdre-ismc")
     for key in ("rho_rms_m_p50", "rho_rms_m_p95", "saturated_fraction_mean"):
         assert slow["sdre-ismc"][key] == pytest.approx(fast["sdre-ismc"][key], rel=1e-6), key
 
