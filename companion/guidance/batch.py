@@ -125,10 +125,11 @@ class BatchCommand:
 
 
 def _check_finite(rel: BatchRelativeState, ref: BatchReference) -> None:
-    # One pass for the common case: the sum is finite only if every term is.
-    total = (np.sum(rel.range_m) + np.sum(rel.range_rate_m_s) + np.sum(rel.los_rate_rad_s)
-             + np.sum(rel.sin_sigma) + np.sum(ref.r_d_m) + np.sum(ref.r_d_dot_m_s)
-             + np.sum(ref.r_d_ddot_m_s2))
+    # One pass for the common case: the sum is finite only if every term is. (np.add.reduce, not
+    # np.sum: the same sum of a float or an array of shape (N,) without the wrapper, every step.)
+    add = np.add.reduce
+    total = (add(rel.range_m) + add(rel.range_rate_m_s) + add(rel.los_rate_rad_s) + add(rel.sin_sigma)
+             + add(ref.r_d_m) + add(ref.r_d_dot_m_s) + add(ref.r_d_ddot_m_s2))
     if np.isfinite(total):
         return
     ok = (np.isfinite(rel.range_m) & np.isfinite(rel.range_rate_m_s) & np.isfinite(rel.los_rate_rad_s)
@@ -287,8 +288,12 @@ class BatchEnclosingLaw:
         thetadot = rel.los_rate_rad_s
         abs_s = np.abs(s_true)
         was = self._in_entry
-        leave = was & (abs_s > p.entry_exit_abs_sin)
         enter = ~was & (abs_s < p.entry_enter_abs_sin)
+        if not (was.any() or self._blending.any() or enter.any()):
+            # No engagement in the phase, blending out of it or entering it (most steps of most runs):
+            # every mask below is false, the state stays as it is and the law's command passes.
+            return a_law, law_saturated, was
+        leave = was & (abs_s > p.entry_exit_abs_sin)
         in_entry = (was & ~leave) | enter
         blending = (self._blending & ~enter) | leave
         start = np.where(leave, self._last_a, self._blend_start)

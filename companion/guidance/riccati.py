@@ -132,6 +132,11 @@ def _closed_form_gain_entries(sqrt: Callable, a, s, c, lam, q1, q2, r) -> tuple:
     return k, root, p12, p22, p23
 
 
+def _is_array(x: float | np.ndarray) -> bool:
+    """``np.ndim(x) > 0`` for a float or an array, without its wrapper's cost."""
+    return isinstance(x, np.ndarray) and x.ndim > 0
+
+
 def closed_form_gains_batch(
     a: np.ndarray, s: np.ndarray, c: np.ndarray, lam: float, q1: float | np.ndarray,
     q2: float | np.ndarray, r: float | np.ndarray
@@ -152,13 +157,14 @@ def closed_form_gains_batch(
     a = np.asarray(a, dtype=float)
     s = np.asarray(s, dtype=float)
     c = np.asarray(c, dtype=float)
-    # One pass for the common case: the sum is finite only if every term is.
-    if not (np.isfinite(np.sum(a) + np.sum(s) + np.sum(c)) and np.all(s != 0.0) and np.all(a >= 0.0)):
+    # One pass for the common case: the sum is finite only if every term is. (Array methods: this runs
+    # twice a step of the batch law, on a few elements, where numpy's function wrappers cost more.)
+    if not (np.isfinite(a.sum() + s.sum() + c.sum()) and (s != 0.0).all() and (a >= 0.0).all()):
         bad = ~(np.isfinite(a) & np.isfinite(s) & np.isfinite(c) & (s != 0.0) & (a >= 0.0))
         i = int(np.flatnonzero(bad.ravel())[0]) if np.any(bad) else 0
         _check_inputs(float(a.ravel()[i]), float(s.ravel()[i]), float(c.ravel()[i]), lam,
                       *(float(np.broadcast_to(w, a.shape).ravel()[i]) for w in (q1, q2, r)))
-    if np.ndim(q1) or np.ndim(q2) or np.ndim(r):
+    if _is_array(q1) or _is_array(q2) or _is_array(r):
         # Weights per element (a sweep tunes every engagement): check them all at once.
         if not (lam > 0.0 and np.all(np.asarray(q1) > 0.0) and np.all(np.asarray(q2) >= 0.0)
                 and np.all(np.asarray(r) > 0.0)):
