@@ -12,24 +12,29 @@ import math
 import pytest
 from harness import (
     BOUNDS,
+    COMPANION_CONFIGS,
     LOCKSTEP_SPEEDUP,
     SCENARIOS,
     answer_stamp,
+    config_variant,
     run_engagement,
     scenario_with_faults,
 )
 
 
+def _fly_control_mode(out, profile: str, control_mode: str, duration_s: float):
+    """The profile's maneuvering scenario, ``duration_s`` long, with its companion config in another
+    ``control_mode``."""
+    config = config_variant(COMPANION_CONFIGS / f"fake-{profile}.toml", out,
+                            {"control_mode": f'control_mode = "{control_mode}"'})
+    scenario = scenario_with_faults(SCENARIOS / f"{profile}-maneuvering.toml", out, "", duration_s=duration_s)
+    return run_engagement(profile, out, scenario=scenario, companion_config=config,
+                          speedup=LOCKSTEP_SPEEDUP[profile])
+
+
 def test_arduplane_turn_rate_mode_banks_the_right_way_and_encloses(e2e_out):
     """SET_ATTITUDE_TARGET (coordinated-turn bank, quaternion yaw 0): left = left bank; it encloses."""
-    from harness import COMPANION_CONFIGS, config_variant
-
-    out = e2e_out("e2e-arduplane-turn-rate")
-    config = config_variant(COMPANION_CONFIGS / "fake-arduplane.toml", out,
-                            {"control_mode": 'control_mode = "turn_rate"'})
-    scenario = scenario_with_faults(SCENARIOS / "arduplane-maneuvering.toml", out, "", duration_s=70.0)
-    result = run_engagement("arduplane", out, scenario=scenario, companion_config=config,
-                            speedup=LOCKSTEP_SPEEDUP["arduplane"])
+    result = _fly_control_mode(e2e_out("e2e-arduplane-turn-rate"), "arduplane", "turn_rate", 70.0)
     sent = [s.message for s in result.capture.to_vehicle if s.message.get_type() == "SET_ATTITUDE_TARGET"]
     assert len(sent) > 500 and {m.type_mask for m in sent} == {7}
     for m in sent:
@@ -43,15 +48,14 @@ def test_arduplane_turn_rate_mode_banks_the_right_way_and_encloses(e2e_out):
             roll = math.atan2(2 * (m.q[0] * m.q[1] + m.q[2] * m.q[3]), 1 - 2 * (m.q[1] ** 2 + m.q[2] ** 2))
             assert roll * r["a_P_m_s2"] < 0  # left turn (a_P > 0) = negative NED roll
     print(f"\narduplane turn_rate: report {result.report}")
-    # A functional test of the encoding; the precision bounds are on the heading-mode run above. Loose,
+    # A functional test of the encoding; the precision bounds are on the heading-mode run of
+    # test_e2e_engagement.py. Loose,
     # because at 10x a 150 ms host stall on a loaded machine holds one bank command for 1.5 s.
     assert result.report["rho_rms_m"] < 1.5
 
 
 @pytest.mark.parametrize("source", ["adsb", "follow_target"])
 def test_px4_with_an_adsb_or_follow_target_source_encloses(source, e2e_out):
-    from harness import COMPANION_CONFIGS, config_variant
-
     from sim.scenario import load_scenario
 
     out = e2e_out(f"e2e-px4-{source}")
@@ -70,14 +74,7 @@ def test_px4_with_an_adsb_or_follow_target_source_encloses(source, e2e_out):
 
 def test_arducopter_heading_mode_is_accepted_and_encloses(e2e_out):
     """Heading mode (type_mask 2055: velocity + acceleration + yaw): ArduCopter echoes it and flies it."""
-    from harness import COMPANION_CONFIGS, config_variant
-
-    out = e2e_out("e2e-arducopter-heading")
-    config = config_variant(COMPANION_CONFIGS / "fake-arducopter.toml", out,
-                            {"control_mode": 'control_mode = "heading"'})
-    scenario = scenario_with_faults(SCENARIOS / "arducopter-maneuvering.toml", out, "", duration_s=60.0)
-    result = run_engagement("arducopter", out, scenario=scenario, companion_config=config,
-                            speedup=LOCKSTEP_SPEEDUP["arducopter"])
+    result = _fly_control_mode(e2e_out("e2e-arducopter-heading"), "arducopter", "heading", 60.0)
     sps = [s.message for s in result.capture.to_vehicle
            if s.message.get_type() == "SET_POSITION_TARGET_LOCAL_NED"]
     assert len(sps) > 500 and {m.type_mask for m in sps} == {2055}
