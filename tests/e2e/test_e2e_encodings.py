@@ -49,8 +49,8 @@ def test_arduplane_turn_rate_mode_banks_the_right_way_and_encloses(e2e_out):
             assert roll * r["a_P_m_s2"] < 0  # left turn (a_P > 0) = negative NED roll
     print(f"\narduplane turn_rate: report {result.report}")
     # A functional test of the encoding; the precision bounds are on the heading-mode run of
-    # test_e2e_engagement.py. Loose,
-    # because at 10x a 150 ms host stall on a loaded machine holds one bank command for 1.5 s.
+    # test_e2e_engagement.py. Loose, because where the fake runs free a 150 ms host stall on a loaded
+    # machine holds one bank command for seconds of simulated time.
     assert result.report["rho_rms_m"] < 1.5
 
 
