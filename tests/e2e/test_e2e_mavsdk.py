@@ -4,10 +4,12 @@ MAVSDK owns the vehicle link (through the harness's recording proxy, so every fr
 the companion reads the fake's internal target from a second link of the fake. Lockstep as in the other
 end-to-end tests: MAVSDK stamps its setpoints with its own clock, which is later than the vehicle's, so
 any setpoint answers the position waited for (MAVSDK's re-sends too: they come only while the companion
-is silent, at 20 Hz of wall time). The flight mode and the vehicle time reach the companion through
-MAVSDK's own threads, a host-time delay after the frames that carry them; the tests of the companion's
-answer to a mode change or to its own silence therefore cap the lockstep at the PX4 speedup
-(``capped=True``), which bounds that delay in vehicle time; the others run uncapped.
+is silent, at 20 Hz of wall time). The positions, the flight mode and the vehicle time reach the
+companion through MAVSDK's own threads, a host-time delay after the frames that carry them, so an answer
+does not follow the fake's last position as it does with the pymavlink edge: every run here keeps the
+PX4 speedup as a cap in lockstep too (``capped=True``, ``--lockstep-capped``), which bounds that delay in
+vehicle time. (Uncapped, one fixed-wing run in four on a loaded host never settled, and a pilot's
+POSCTL was answered with four more setpoints.)
 """
 
 from __future__ import annotations
@@ -38,7 +40,7 @@ OFFBOARD = 6 << 16
 
 def _run(out: Path, **kwargs):
     return run_engagement("px4", out, speedup=LOCKSTEP_SPEEDUP["px4"], extra_run_args=BACKEND,
-                          own_target_link=True, **kwargs)
+                          own_target_link=True, capped=True, **kwargs)
 
 
 def _setpoints(result):
@@ -120,7 +122,7 @@ def test_mavsdk_stream_stops_at_a_pilot_mode_change(e2e_out):
     out = e2e_out("e2e-px4-mavsdk-pilot")
     scenario = scenario_with_faults(SCENARIOS / "px4-maneuvering.toml", out,
                                     'pilot_mode_s = [[30.0, "POSCTL"]]', duration_s=45.0)
-    result = _run(out, scenario=scenario, capped=True)
+    result = _run(out, scenario=scenario)
     modes = heartbeat_modes(result.capture)
     left = next(t for t, m in modes if t >= 29.9 and m != OFFBOARD)
     assert left < 30.2 and not [t for t, m in modes if t > left and m == OFFBOARD]
@@ -141,7 +143,7 @@ def test_mavsdk_stream_ends_on_stale_data_and_guidance_resumes(e2e_out):
     out = e2e_out("e2e-px4-mavsdk-stale")
     scenario = scenario_with_faults(SCENARIOS / "px4-maneuvering.toml", out,
                                     "target_dropout_s = [40.0, 45.0]", duration_s=75.0)
-    result = _run(out, scenario=scenario, capped=True)
+    result = _run(out, scenario=scenario)
     limit_s, timeout_s = 1.0, 1.0  # [stale] limit_s; COM_OF_LOSS_T (Px4Profile.setpoint_timeout_s)
     sps = _setpoints(result)
     fresh = [s.vehicle_t_s for s in _fresh(sps) if s.vehicle_t_s is not None]
