@@ -467,8 +467,9 @@ def _carry(g_new: np.ndarray, c4: np.ndarray, s4: np.ndarray, remainder: np.ndar
     the heading's cosine and sine are computed directly.
     """
     out_c, out_s = _rotate_tiny(c4, s4, remainder)
-    large = np.flatnonzero(np.abs(remainder) > 1e-4)
-    if large.size:
+    beyond = np.abs(remainder) > 1e-4
+    if beyond.any():
+        large = np.flatnonzero(beyond)
         out_c[large] = np.cos(g_new[large])
         out_s[large] = np.sin(g_new[large])
     return out_c, out_s

@@ -56,6 +56,9 @@ class SinusoidBank:
                 self.omega[i][~live] = freqs[0] if freqs.size else 0.0
             self.uniform.append(freqs.size <= 1)
         self.bound = np.abs(self.constant) + np.sum(np.hypot(self.sin, self.cos), axis=0)
+        # Constant across calls: the zero start of the derivatives' sums and each term's w^2.
+        self._zeros = np.zeros_like(self.constant)
+        self._omega_sq = [w * w for w in self.omega]
 
     def _trig(self, i: int, t: float) -> tuple:
         if self.uniform[i]:
@@ -72,14 +75,14 @@ class SinusoidBank:
         return out
 
     def derivatives(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        v, d1, d2 = self.constant, np.zeros_like(self.constant), np.zeros_like(self.constant)
+        v, d1, d2 = self.constant, self._zeros, self._zeros
         for i in range(self.omega.shape[0]):
             w = self.omega[i]
             sn, cs = self._trig(i, t)
             a, b = self.sin[i], self.cos[i]
             v = v + (a * sn + b * cs)
             d1 = d1 + w * (a * cs - b * sn)
-            d2 = d2 - w * w * (a * sn + b * cs)
+            d2 = d2 - self._omega_sq[i] * (a * sn + b * cs)
         return v, d1, d2
 
 
@@ -109,9 +112,13 @@ class BatchReferences:
         self.shapes = bool(shape_rows)
         if not self.shapes:
             return
-        self.rows = np.array(shape_rows)
+        self.rows = _as_index(shape_rows, len(references))
+        self.all_rows = len(shape_rows) == len(references)
         shapes = [references[i] for i in shape_rows]
         self.course = np.array([s.frame == "course" for s in shapes])
+        # The frame of every row, when they share one: then one branch of each np.where is taken.
+        self.frame = shapes[0].frame if len({s.frame for s in shapes}) == 1 else None
+        self.all_conic = all(isinstance(s.profile, SuperellipseProfile) for s in shapes)
         self.cos_psi0 = np.array([math.cos(s.orientation_rad) for s in shapes])
         self.sin_psi0 = np.array([math.sin(s.orientation_rad) for s in shapes])
         conic = [j for j, s in enumerate(shapes) if isinstance(s.profile, SuperellipseProfile)]
@@ -138,22 +145,50 @@ class BatchReferences:
         ct, st = rel.cos_theta[i], rel.sin_theta[i]
         ca, sa = rel.cos_aspect[i], rel.sin_aspect[i]
         # phi = theta + pi - psi_0 (fixed) or pi - psi_0 - (gamma_T - theta) (course), by its cosine and sine.
-        cos_phi = np.where(self.course, -(cp * ca - sp * sa), -(ct * cp + st * sp))
-        sin_phi = np.where(self.course, sp * ca + cp * sa, -(st * cp - ct * sp))
-        turn = np.broadcast_to(np.asarray(target_turn_rate_rad_s, dtype=float), rel.range_m.shape)[i]
-        phidot = thetadot - np.where(self.course, turn, 0.0)
-        f, f1, f2 = np.empty_like(r), np.empty_like(r), np.empty_like(r)
-        if self.conic.size:
-            j = self.conic
-            f[j], f1[j], f2[j] = superellipse_arrays(*self.conic_axes, cos_phi[j], sin_phi[j])
-        for profile, j in self.splines:
-            f[j], f1[j], f2[j] = profile.evaluate_array(np.arctan2(sin_phi[j], cos_phi[j]))
+        # Rows sharing one frame compute only its branch (the values np.where would select).
+        if self.frame == "course":
+            cos_phi, sin_phi = -(cp * ca - sp * sa), sp * ca + cp * sa
+        elif self.frame == "fixed":
+            cos_phi, sin_phi = -(ct * cp + st * sp), -(st * cp - ct * sp)
+        else:
+            cos_phi = np.where(self.course, -(cp * ca - sp * sa), -(ct * cp + st * sp))
+            sin_phi = np.where(self.course, sp * ca + cp * sa, -(st * cp - ct * sp))
+        if isinstance(target_turn_rate_rad_s, np.ndarray):
+            turn = target_turn_rate_rad_s[i]
+        else:
+            turn = float(target_turn_rate_rad_s)
+        if self.frame == "course":
+            phidot = thetadot - turn
+        elif self.frame == "fixed":
+            phidot = thetadot - 0.0
+        else:
+            phidot = thetadot - np.where(self.course, turn, 0.0)
+        if self.all_conic:
+            f, f1, f2 = superellipse_arrays(*self.conic_axes, cos_phi, sin_phi)
+        else:
+            f, f1, f2 = np.empty_like(r), np.empty_like(r), np.empty_like(r)
+            if self.conic.size:
+                j = self.conic
+                f[j], f1[j], f2[j] = superellipse_arrays(*self.conic_axes, cos_phi[j], sin_phi[j])
+            for profile, j in self.splines:
+                f[j], f1[j], f2[j] = profile.evaluate_array(np.arctan2(sin_phi[j], cos_phi[j]))
         r_phi = k * f1
         phiddot_known = -2.0 * rdot * thetadot / r  # [shape_thetaddot] without a_P, a_T
+        shape_r = k * f
+        shape_r1 = k1 * f + r_phi * phidot
+        shape_r2 = k2 * f + 2.0 * k1 * f1 * phidot + k * f2 * phidot * phidot + r_phi * phiddot_known
+        shape_slope = r_phi / r
+        if self.all_rows:
+            return BatchReference(shape_r, shape_r1, shape_r2, shape_slope)
         out_r, out_r1, out_r2 = r_d.copy(), r_d1.copy(), r_d2.copy()
-        out_r[i] = k * f
-        out_r1[i] = k1 * f + r_phi * phidot
-        out_r2[i] = k2 * f + 2.0 * k1 * f1 * phidot + k * f2 * phidot * phidot + r_phi * phiddot_known
+        out_r[i], out_r1[i], out_r2[i] = shape_r, shape_r1, shape_r2
         slope = np.zeros_like(r_d)
-        slope[i] = r_phi / r
+        slope[i] = shape_slope
         return BatchReference(out_r, out_r1, out_r2, slope)
+
+
+def _as_index(rows: list[int], n: int) -> slice | np.ndarray:
+    """The rows as a slice when they are consecutive (a view, no gather per use), else an index array."""
+    if rows == list(range(rows[0], rows[-1] + 1)):
+        return slice(rows[0], rows[-1] + 1)
+    return np.array(rows)

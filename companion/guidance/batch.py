@@ -166,6 +166,9 @@ class BatchEnclosingLaw:
             )
         self.params = params
         self.n = n
+        # Read-only constants of every step (c = 0 outside the known-curvature mode, no entry flags).
+        self._zeros = np.zeros(n)
+        self._no_entry = np.zeros(n, dtype=bool)
         self.reset()
 
     def reset(self) -> None:
@@ -222,10 +225,10 @@ class BatchEnclosingLaw:
             c = g / eta
             drift = a * rho + c * eta
         elif p.curvature == "measured":
-            c = np.zeros(self.n)
+            c = self._zeros
             drift = a * rho + g
         else:
-            c = np.zeros(self.n)
+            c = self._zeros
             drift = a * rho + 0.0 * eta
 
         if self._started:
@@ -258,7 +261,7 @@ class BatchEnclosingLaw:
         limit = p.a_max_m_s2
         saturated = np.abs(total) > limit
         a_p = np.minimum(np.maximum(total, -limit), limit)
-        entry = np.zeros(self.n, dtype=bool)
+        entry = self._no_entry
         if p.entry_mode == "hysteresis":
             # The nominal's radial acceleration at the hand-over look angle (EnclosingLaw._radial_wish).
             try:

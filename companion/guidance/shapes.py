@@ -113,6 +113,10 @@ def superellipse_arrays(a: np.ndarray, b: np.ndarray, n: np.ndarray, c: np.ndarr
     """
     ac, as_ = np.abs(c), np.abs(s)
     ellipse_rows = n == 2.0
+    if ellipse_rows.all():
+        # Every row an ellipse (the common batch): the branch np.where would pick, alone.
+        p, q = 1.0 / (b * b), 1.0 / (a * a)
+        return _superellipse_range(n, c, s, p, q, c * c * q + s * s * p)
     with np.errstate(divide="ignore", invalid="ignore"):
         p = np.where(ellipse_rows, 1.0 / (b * b), as_ ** (n - 2.0) / b**n)
         q = np.where(ellipse_rows, 1.0 / (a * a), ac ** (n - 2.0) / a**n)
@@ -165,7 +169,9 @@ class SplineProfile:
         """:meth:`evaluate` at an array of bearings: the same wrap, piece and Horner sums per element."""
         u = self._phi0 + np.fmod(phi_rad - self._phi0, _TWO_PI)
         u = np.where(u < self._phi0, u + _TWO_PI, u)
-        i = np.clip(np.searchsorted(self._break_array, u, side="right") - 1, 0, len(self._coeffs) - 1)
+        # The array method and minimum/maximum: np.clip's wrappers cost more than the work on a few rows.
+        i = np.minimum(np.maximum(self._break_array.searchsorted(u, side="right") - 1, 0),
+                       len(self._coeffs) - 1)
         c3, c2, c1, c0 = self._coeff_array[:, i]
         x = u - self._break_array[i]
         return ((c3 * x + c2) * x + c1) * x + c0, (3.0 * c3 * x + 2.0 * c2) * x + c1, 6.0 * c3 * x + 2.0 * c2
