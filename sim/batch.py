@@ -414,9 +414,18 @@ def _run_in_order(cases: list[CaseConfig], params: Sequence[Any] | None, law_pro
             else:
                 d3, c3, s3 = d2, c2, s2
             c4, s4 = pursuer_rot.double(gp, cgp, sgp, d3, sin_d, cos_d)
-            xp = xp + h6 * (vp * cgp + 2.0 * (vp * c2) + 2.0 * (vp * c3) + vp * c4)
-            yp = yp + h6 * (vp * sgp + 2.0 * (vp * s2) + 2.0 * (vp * s3) + vp * s4)
-            gp_new = gp + h6 * (w1 + 2.0 * w2 + 2.0 * w2 + w4)
+            # The sums of RK4 in their order; a term that equals another (stages 2 and 3 without lag,
+            # the twice-used w2) is computed once and added twice.
+            if any_lag:
+                vc2, vc3 = 2.0 * (vp * c2), 2.0 * (vp * c3)
+                vs2, vs3 = 2.0 * (vp * s2), 2.0 * (vp * s3)
+            else:
+                vc2 = vc3 = 2.0 * (vp * c2)
+                vs2 = vs3 = 2.0 * (vp * s2)
+            xp = xp + h6 * (vp * cgp + vc2 + vc3 + vp * c4)
+            yp = yp + h6 * (vp * sgp + vs2 + vs3 + vp * s4)
+            w2_twice = 2.0 * w2
+            gp_new = gp + h6 * (w1 + w2_twice + w2_twice + w4)
             if all_lagged:
                 # The step turns by the stage-4 angle h w2 plus a small remainder.
                 cgp, sgp = _carry(gp_new, c4, s4, (gp_new - gp) - 2.0 * d3)
@@ -444,7 +453,8 @@ def _run_in_order(cases: list[CaseConfig], params: Sequence[Any] | None, law_pro
                 cc, sc = target_rot.double(gt, cgt, sgt, db, sin_b, cos_b)
                 xt = xt + h6 * (vt * cgt + 2.0 * (vt * ca) + 2.0 * (vt * cb) + vt * cc)
                 yt = yt + h6 * (vt * sgt + 2.0 * (vt * sa) + 2.0 * (vt * sb) + vt * sc)
-                gt_new = gt + h6 * (t1 + 2.0 * t2 + 2.0 * t2 + t3)
+                t2_twice = 2.0 * t2
+                gt_new = gt + h6 * (t1 + t2_twice + t2_twice + t3)
                 cgt, sgt = _carry(gt_new, cc, sc, (gt_new - gt) - 2.0 * db)
                 gt = gt_new
             step_index += 1

@@ -78,7 +78,7 @@ class BatchRelativeState:
         dx = tx - px
         dy = ty - py
         r = np.sqrt(dx * dx + dy * dy)
-        if not np.all(r > 0.0):
+        if not (r > 0.0).all():
             i = int(np.flatnonzero(~(r > 0.0))[0])
             raise GuidanceError(f"engagement {i}: range must be positive, got {r[i]!r} m")
         ct = dx / r
@@ -242,8 +242,11 @@ class BatchEnclosingLaw:
                 increment = p.l1 * ((rho - rho0) - integral_rhodot) + increment
             s_new = s_prev + increment
             hold = (saturated0 | frozen0) if p.anti_windup == "freeze" else frozen0
-            self._w = np.where(hold, self._w, w_new)
-            self._s_surface = np.where(hold, s_prev, s_new)
+            if hold.any():
+                self._w = np.where(hold, self._w, w_new)
+                self._s_surface = np.where(hold, s_prev, s_new)
+            else:  # no engagement held: the values np.where would select
+                self._w, self._s_surface = w_new, s_new
         self._started = True
 
         try:
