@@ -368,7 +368,8 @@ def _run_in_order(cases: list[CaseConfig], params: Sequence[Any] | None, law_pro
         rel = BatchRelativeState.from_cartesian(xp, yp, cgp, sgp, vp, xt, yt, cgt, sgt, vt)
         # A shape is sampled at the true state for the metrics, at the measured one for the law (as
         # sim.engagement.simulate does); a circle depends on the time only.
-        turn_now = turn_rate(t) if reference.shapes else 0.0
+        # The last step's T3 is the turn rate now when its instant is the same float.
+        turn_now = (t3_prev if t3_time == t else turn_rate(t)) if reference.shapes else 0.0
         ref = reference.sample(t, rel, turn_now)
         measured = rel if sensor is None else _measured(sensor, k, rel, xp, yp, cgp, sgp, vp, xt, yt,
                                                         cgt, sgt, vt)
