@@ -78,7 +78,7 @@ class BatchRelativeState:
         dx = tx - px
         dy = ty - py
         r = np.sqrt(dx * dx + dy * dy)
-        if not np.all(r > 0.0):
+        if not (r > 0.0).all():
             i = int(np.flatnonzero(~(r > 0.0))[0])
             raise GuidanceError(f"engagement {i}: range must be positive, got {r[i]!r} m")
         ct = dx / r
@@ -166,6 +166,9 @@ class BatchEnclosingLaw:
             )
         self.params = params
         self.n = n
+        # Read-only constants of every step (c = 0 outside the known-curvature mode, no entry flags).
+        self._zeros = np.zeros(n)
+        self._no_entry = np.zeros(n, dtype=bool)
         self.reset()
 
     def reset(self) -> None:
@@ -222,10 +225,10 @@ class BatchEnclosingLaw:
             c = g / eta
             drift = a * rho + c * eta
         elif p.curvature == "measured":
-            c = np.zeros(self.n)
+            c = self._zeros
             drift = a * rho + g
         else:
-            c = np.zeros(self.n)
+            c = self._zeros
             drift = a * rho + 0.0 * eta
 
         if self._started:
@@ -239,8 +242,11 @@ class BatchEnclosingLaw:
                 increment = p.l1 * ((rho - rho0) - integral_rhodot) + increment
             s_new = s_prev + increment
             hold = (saturated0 | frozen0) if p.anti_windup == "freeze" else frozen0
-            self._w = np.where(hold, self._w, w_new)
-            self._s_surface = np.where(hold, s_prev, s_new)
+            if hold.any():
+                self._w = np.where(hold, self._w, w_new)
+                self._s_surface = np.where(hold, s_prev, s_new)
+            else:  # no engagement held: the values np.where would select
+                self._w, self._s_surface = w_new, s_new
         self._started = True
 
         try:
@@ -258,7 +264,7 @@ class BatchEnclosingLaw:
         limit = p.a_max_m_s2
         saturated = np.abs(total) > limit
         a_p = np.minimum(np.maximum(total, -limit), limit)
-        entry = np.zeros(self.n, dtype=bool)
+        entry = self._no_entry
         if p.entry_mode == "hysteresis":
             # The nominal's radial acceleration at the hand-over look angle (EnclosingLaw._radial_wish).
             try:
