@@ -14,7 +14,7 @@ from companion.guidance.baselines import FeedbackLinearisingRangeLaw, LyapunovVe
 from companion.guidance.batch import BatchRelativeState
 from companion.guidance.kinematics import PlanarState, relative_state
 from companion.guidance.law import EnclosingLaw
-from companion.guidance.reference import SinusoidTerm, SumOfSinusoids
+from companion.guidance.reference import Reference, SinusoidTerm, SumOfSinusoids
 from companion.guidance.shapes import ShapeReference, ellipse, racetrack, spline_through, superellipse
 from sim.batch import simulate_batch
 from sim.batch_reference import BatchReferences
@@ -54,33 +54,56 @@ def assert_agree(cases, law_factory):
     test_batch.assert_agree(cases, law_factory, STATE_TOL, ACCEL_TOL)
 
 
-def test_batch_references_equal_the_scalar_samples():
-    """Every kind and frame, a time scale, against ShapeReference.sample at random states."""
-    scale = SumOfSinusoids(1.0, (SinusoidTerm(0.3, 0.1, 0.05),))
-    refs = [ShapeReference(ellipse(120.0, 60.0), "fixed", 0.4),
-            ShapeReference(ellipse(90.0, 70.0), "course", -1.1, scale),
-            ShapeReference(superellipse(100.0, 70.0, 4.0), "fixed", 0.2, scale),
-            ShapeReference(racetrack(120.0, 60.0, 30.0), "course", 0.7),
-            ShapeReference(spline_through(KIDNEY), "fixed", 0.0)]
+SCALE = SumOfSinusoids(1.0, (SinusoidTerm(0.3, 0.1, 0.05),))
+SHAPES = [ShapeReference(ellipse(120.0, 60.0), "fixed", 0.4),
+          ShapeReference(ellipse(90.0, 70.0), "course", -1.1, SCALE),
+          ShapeReference(superellipse(100.0, 70.0, 4.0), "fixed", 0.2, SCALE),
+          ShapeReference(racetrack(120.0, 60.0, 30.0), "course", 0.7),
+          ShapeReference(spline_through(KIDNEY), "fixed", 0.0)]
+
+
+def assert_samples_equal(rows, n: int = 200, scalar_turn: bool = False) -> None:
+    """BatchReferences(rows).sample against each row's own sample at random states (shape rows)."""
     rng = np.random.default_rng(1)
-    n = 200
-    rows = [refs[i % len(refs)] for i in range(n)]
     p = [PlanarState(*rng.uniform(-300, 300, 2), 40.0, rng.uniform(-math.pi, math.pi)) for _ in range(n)]
     q = [PlanarState(*rng.uniform(-50, 50, 2), rng.uniform(0.0, 15.0), rng.uniform(-math.pi, math.pi))
          for _ in range(n)]
-    turn = rng.uniform(-0.2, 0.2, n)
+    turn = np.full(n, 0.07) if scalar_turn else rng.uniform(-0.2, 0.2, n)
     rel = BatchRelativeState.from_cartesian(
         np.array([s.x_m for s in p]), np.array([s.y_m for s in p]), np.cos([s.heading_rad for s in p]),
         np.sin([s.heading_rad for s in p]), np.array([s.speed_m_s for s in p]),
         np.array([s.x_m for s in q]), np.array([s.y_m for s in q]), np.cos([s.heading_rad for s in q]),
         np.sin([s.heading_rad for s in q]), np.array([s.speed_m_s for s in q]))
-    got = BatchReferences(rows).sample(2.5, rel, turn)
+    got = BatchReferences(rows).sample(2.5, rel, 0.07 if scalar_turn else turn)
     for i in range(n):
+        if not isinstance(rows[i], ShapeReference):
+            continue
         want = rows[i].sample(2.5, relative_state(p[i], q[i]), q[i].heading_rad, turn[i])
         assert got.r_d_m[i] == pytest.approx(want.r_d_m, rel=1e-12)
         assert got.r_d_dot_m_s[i] == pytest.approx(want.r_d_dot_m_s, rel=1e-9, abs=1e-9)
         assert got.r_d_ddot_m_s2[i] == pytest.approx(want.r_d_ddot_m_s2, rel=1e-9, abs=1e-9)
         assert got.slope_ratio[i] == pytest.approx(math.tan(want.look_offset_rad), rel=1e-9, abs=1e-12)
+
+
+def test_batch_references_equal_the_scalar_samples():
+    """Every kind and both frames in one batch, a time scale, against ShapeReference.sample."""
+    assert_samples_equal([SHAPES[i % len(SHAPES)] for i in range(200)])
+
+
+@pytest.mark.parametrize("frame", ["fixed", "course"])
+def test_a_batch_of_one_frame_samples_as_the_scalar_references_do(frame):
+    """The batch computes only the frame its rows share; a scalar turn rate is taken for every row."""
+    shapes = [dataclasses.replace(ref, frame=frame) for ref in SHAPES]
+    assert_samples_equal([shapes[i % len(shapes)] for i in range(60)], n=60)
+    assert_samples_equal([shapes[i % len(shapes)] for i in range(60)], n=60, scalar_turn=True)
+
+
+def test_shape_rows_between_circles_and_time_scales_of_several_frequencies():
+    """Shape rows that are not consecutive (gathered), and scale signals whose frequencies differ."""
+    other = SumOfSinusoids(1.0, (SinusoidTerm(0.2, 0.35, 0.0),))
+    shapes = SHAPES + [ShapeReference(ellipse(100.0, 80.0), "course", 0.3, other)]
+    circle = Reference.constant(150.0)
+    assert_samples_equal([shapes[i % len(shapes)] if i % 3 else circle for i in range(60)], n=60)
 
 
 @pytest.mark.parametrize("curvature", ["known", "unknown"])
