@@ -109,17 +109,18 @@ def _rk4(state: list[float], h: float, a_stages: tuple[float, float, float],
     g_p4, g_t4 = g_p + h * w2, g_t + h * r2
     h6 = h / 6.0
     return [
-        x_p + h6 * (v_p * math.cos(g_p) + 2.0 * (v_p * math.cos(g_p2)) + 2.0 * (v_p * math.cos(g_p3))
-                    + v_p * math.cos(g_p4)),
-        y_p + h6 * (v_p * math.sin(g_p) + 2.0 * (v_p * math.sin(g_p2)) + 2.0 * (v_p * math.sin(g_p3))
-                    + v_p * math.sin(g_p4)),
+        _rk4_sum(x_p, h6, v_p, math.cos, g_p, g_p2, g_p3, g_p4),
+        _rk4_sum(y_p, h6, v_p, math.sin, g_p, g_p2, g_p3, g_p4),
         g_p + h6 * (w1 + 2.0 * w2 + 2.0 * w2 + w4),
-        x_t + h6 * (v_t * math.cos(g_t) + 2.0 * (v_t * math.cos(g_t2)) + 2.0 * (v_t * math.cos(g_t3))
-                    + v_t * math.cos(g_t4)),
-        y_t + h6 * (v_t * math.sin(g_t) + 2.0 * (v_t * math.sin(g_t2)) + 2.0 * (v_t * math.sin(g_t3))
-                    + v_t * math.sin(g_t4)),
+        _rk4_sum(x_t, h6, v_t, math.cos, g_t, g_t2, g_t3, g_t4),
+        _rk4_sum(y_t, h6, v_t, math.sin, g_t, g_t2, g_t3, g_t4),
         g_t + h6 * (r1 + 2.0 * r2 + 2.0 * r2 + r4),
     ]
+
+
+def _rk4_sum(x: float, h6: float, v: float, trig, g1: float, g2: float, g3: float, g4: float) -> float:
+    """A position's RK4 update from the headings of the four stages (speed v, cos or sin)."""
+    return x + h6 * (v * trig(g1) + 2.0 * (v * trig(g2)) + 2.0 * (v * trig(g3)) + v * trig(g4))
 
 
 def simulate(
