@@ -87,7 +87,9 @@ class RecordingProxy:
 
     def _pump(self, src: socket.socket, dst: socket.socket, from_vehicle: bool) -> None:
         # Forward at once and keep the raw bytes; decoding waits until the run is over so the proxy
-        # takes no CPU from the processes under test.
+        # takes no CPU from the processes under test. The host time is taken before forwarding: stamped
+        # after, a thread kept from the GIL on a busy host could stamp a position later than the answer
+        # the other direction's thread has already seen to it.
         while not self._stop.is_set():
             try:
                 data = src.recv(65536)
@@ -95,11 +97,12 @@ class RecordingProxy:
                 break
             if not data:
                 break
+            host_s = time.monotonic()
             try:
                 dst.sendall(data)
             except OSError:
                 break
-            self._raw.append((time.monotonic(), from_vehicle, data))
+            self._raw.append((host_s, from_vehicle, data))
         for s in (src, dst):
             try:
                 s.shutdown(socket.SHUT_RDWR)

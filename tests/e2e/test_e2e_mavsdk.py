@@ -147,12 +147,20 @@ def test_mavsdk_stream_ends_on_stale_data_and_guidance_resumes(e2e_out):
     limit_s, timeout_s = 1.0, 1.0  # [stale] limit_s; COM_OF_LOSS_T (Px4Profile.setpoint_timeout_s)
     sps = _setpoints(result)
     fresh = [s.vehicle_t_s for s in _fresh(sps) if s.vehicle_t_s is not None]
-    last = max(t for t in fresh if t < 45.0)
+    # A setpoint carries the vehicle time of the position it answers. The target's return at 45 s
+    # reaches the companion on its own link, the positions through MAVSDK's threads a host delay later,
+    # so the first answer on the returned target may carry the time of a position before 45 s (one
+    # period seen on a loaded host). 1 s of vehicle time is 0.2 s of wall time at the 5x cap.
+    returned_s = 45.0 - 1.0
+    last = max(t for t in fresh if t < returned_s)
     # The companion's own setpoints stop within the stale limit of the last target fix (before 40 s).
     assert 40.0 < last <= 40.0 + limit_s + CONTROL_PERIOD_S + 0.011
+    # It never steps on a stale target: every guidance row ran on a fix within the limit.
+    ages = [r["target_age_s"] for r in result.csv_rows]
+    assert ages and max(ages) <= limit_s + CONTROL_PERIOD_S, f"stepped on a stale target: {max(ages):.3f} s"
     # MAVSDK re-sends the last setpoint until the companion has been silent for COM_OF_LOSS_T of vehicle
     # time, then ends the stream and asks for Hold: what PX4 itself does when a pymavlink stream stops.
-    stream = [s.vehicle_t_s for s in sps if s.vehicle_t_s is not None and last < s.vehicle_t_s < 45.0]
+    stream = [s.vehicle_t_s for s in sps if s.vehicle_t_s is not None and last < s.vehicle_t_s < returned_s]
     assert not stream or max(stream) <= last + timeout_s + 2 * CONTROL_PERIOD_S + 0.011
     modes = heartbeat_modes(result.capture)
     hold = [t for t, m in modes if last < t < 46.0 and m != OFFBOARD]
