@@ -1,4 +1,4 @@
-"""Shared fixtures (config paths, one Dask cluster), the e2e and slow marks of tests/e2e/, one BLAS thread."""
+"""Shared fixtures (config paths), the e2e and slow marks of tests/e2e/, one BLAS thread."""
 
 from __future__ import annotations
 
@@ -46,16 +46,3 @@ def case_path():
         return CASES / f"case{n}.toml"
 
     return _path
-
-
-@pytest.fixture(scope="session")
-def dask_client():
-    """A ``distributed.Client`` on one local cluster for the whole session: two single-threaded worker
-    processes behind nannies, on 127.0.0.1 only, started as ``enclose sweep --scheduler local`` starts
-    its own (sim.distributed.connect) and closed, workers and all, at the end of the session."""
-    pytest.importorskip("distributed", reason="the optional 'distributed' extra is not installed")
-    from sim.distributed import connect
-
-    with connect("local", workers=2, timeout_s=60.0) as client:
-        client.wait_for_workers(2, timeout=60)
-        yield client

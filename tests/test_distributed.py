@@ -66,6 +66,20 @@ def test_the_scheduler_timeout_is_a_positive_number_of_seconds(capsys, seconds):
     assert "--scheduler-timeout must be a positive number of seconds" in err and "Traceback" not in err
 
 
+@pytest.fixture(scope="module")
+def dask_client():
+    """A ``distributed.Client`` on one local cluster for this module: two single-threaded worker
+    processes behind nannies, on 127.0.0.1 only, started as ``enclose sweep --scheduler local`` starts
+    its own (sim.distributed.connect). Closed, workers and all, after the module's last test: idle, the
+    five processes of a cluster take about a seventh of a core between them."""
+    pytest.importorskip("distributed", reason="the optional 'distributed' extra is not installed")
+    from sim.distributed import connect
+
+    with connect("local", workers=2, timeout_s=60.0) as client:
+        client.wait_for_workers(2, timeout=60)
+        yield client
+
+
 needs_dask = pytest.mark.skipif(importlib.util.find_spec("distributed") is None,
                                 reason="the optional 'distributed' extra is not installed")
 
@@ -74,14 +88,15 @@ needs_dask = pytest.mark.skipif(importlib.util.find_spec("distributed") is None,
 def test_the_cluster_gives_the_single_process_result_bit_for_bit(dask_client):
     client = dask_client
     sweep = short(load_sweep(SWEEPS / "default.toml"))  # drawn sensing, lag and tuning: every path
-    # Five runs in chunks of two: full chunks and a short last one, spread over both workers. Seed 7
-    # draws a slow target with a strong maneuver among them (the batch's direct-rotation path).
-    expected = run_sweep(sweep, 5, 7, LAWS)
+    # Three runs in chunks of two: a full chunk and a short last one per law, six tasks spread over both
+    # workers. Seed 16 draws as its second run a slow target with a strong maneuver (the batch's
+    # direct-rotation path), beside one without it in the full chunk.
+    expected = run_sweep(sweep, 3, 16, LAWS)
     fractions = []
-    got = run_sweep_distributed(sweep, 5, 7, LAWS, client, chunk=2, progress=fractions.append)
+    got = run_sweep_distributed(sweep, 3, 16, LAWS, client, chunk=2, progress=fractions.append)
     assert_same(expected, got)
-    # Progress after every chunk: 3 chunks of 2, 2 and 1 runs per law.
-    assert len(fractions) == 9 and fractions == sorted(fractions) and fractions[-1] == 1.0
+    # Progress after every chunk: 2 chunks of 2 and 1 runs per law.
+    assert len(fractions) == 6 and fractions == sorted(fractions) and fractions[-1] == 1.0
 
 
 @pytest.mark.slow
@@ -126,11 +141,12 @@ def test_grid_cells_on_the_cluster_equal_the_cells_alone(dask_client):
     grid = load_grid(SWEEPS / "grid-default.toml")
     cells = [short(c) for c in grid.cells[:3]]
     # Two runs a cell in tasks of up to five runs: one task holds the rows of two cells, one of the third.
+    # The cells flown together in one process equal each cell alone (test_grid); here the tasks that mix
+    # cells on the cluster equal them.
     together = run_sweeps_distributed(cells, 2, 1, ["sdre-ismc", "fblin-pd"], client, chunk=5)
     here = run_cells(cells, 2, 1, ["sdre-ismc", "fblin-pd"])
-    for cell, a, b in zip(cells, together, here, strict=True):
+    for a, b in zip(together, here, strict=True):
         assert_same(b, a)
-        assert_same(run_sweep(cell, 2, 1, ["sdre-ismc", "fblin-pd"]), a)
 
 
 @pytest.mark.slow
