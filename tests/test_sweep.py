@@ -17,9 +17,9 @@ ROOT = Path(__file__).resolve().parents[1]
 DEFAULT = ROOT / "configs" / "sweeps" / "paper-scale.toml"
 
 
-def short_sweep(tmp_path: Path, extra: str = "", duration: float = 21.0) -> Path:
-    """The paper-scale sweep, shortened to just over the 20 s steady-state window."""
-    text = DEFAULT.read_text().replace("duration_s = 60.0", f"duration_s = {duration}")
+def short_sweep(tmp_path: Path, extra: str = "", duration: float = 21.0, base: Path = DEFAULT) -> Path:
+    """A sweep (the paper-scale one unless told), shortened to just over the 20 s steady-state window."""
+    text = base.read_text().replace("duration_s = 60.0", f"duration_s = {duration}")
     path = tmp_path / "short.toml"
     path.write_text(text + extra)
     return path
@@ -41,12 +41,12 @@ def test_json_has_one_summary_per_law_and_the_same_seed_gives_the_same_numbers(t
         assert 0.0 <= first[name]["failure_rate"] <= 1.0
         assert first[name]["rho_rms_m_p50"] > 0.0
     assert first["wall_time_s"] > 0.0
-    second = run_json(capsys, config, "--n", 6, "--seed", 3)
-    first.pop("wall_time_s"), second.pop("wall_time_s")
-    assert first == second
-    other = run_json(capsys, config, "--n", 6, "--seed", 4)
-    other.pop("wall_time_s")
-    assert other != first
+    # The same seed gives the same numbers, with one law selected as with all three (a law's runs do
+    # not depend on which others fly); another seed gives others.
+    second = run_json(capsys, config, "--n", 6, "--seed", 3, "--law", "sdre-ismc")
+    assert set(second) == {"sdre-ismc", "wall_time_s"} and second["sdre-ismc"] == first["sdre-ismc"]
+    other = run_json(capsys, config, "--n", 6, "--seed", 4, "--law", "fblin-pd")
+    assert other["fblin-pd"] != first["fblin-pd"]
 
 
 @pytest.mark.slow
@@ -113,9 +113,10 @@ def test_bad_arguments_are_user_errors(tmp_path, capsys):
 def test_a_law_without_a_vectorised_path_runs_through_the_scalar_simulator(tmp_path, capsys):
     # The scipy Riccati backend is not vectorised: the sweep flies it one engagement at a
     # time, and it reproduces the closed-form backend's batch results (the two backends'
-    # gains agree to about 1e-8 relative, hence not to the last bit). One engagement: each costs
-    # two scipy Riccati solves a step, and the path and the agreement are per engagement.
-    config = short_sweep(tmp_path)
+    # gains agree to about 1e-8 relative, hence not to the last bit). One engagement of the default
+    # sweep (a 20 Hz law): each step costs two scipy Riccati solves, and the path and the agreement are
+    # per engagement.
+    config = short_sweep(tmp_path, base=ROOT / "configs" / "sweeps" / "default.toml")
     scipy_config = tmp_path / "scipy.toml"
     scipy_config.write_text(config.read_text().replace('riccati = "closed_form"', 'riccati = "scipy"'))
     out = tmp_path / "out"
