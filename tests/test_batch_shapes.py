@@ -130,9 +130,10 @@ def test_baselines_on_shapes_agree_with_the_scalar_simulator(factory):
 
 
 def test_full_runs_on_shapes_agree_with_the_scalar_simulator_in_their_metrics():
-    """Over 21 s (RMS |rho| from 20 s: just past it, as a sweep's shortest run) the metrics a sweep
-    reports agree, settle time to the sample."""
-    cases = shape_cases("known", 21.0)
+    """Over 21 s (RMS |rho| from 20 s: just past it, as a sweep's shortest run) at the shape sweep's
+    2 ms step (configs/sweeps/shapes.toml), the metrics a sweep reports agree, settle time to the sample."""
+    cases = [dataclasses.replace(case, sim=make_sim_config(0.002, 0.002, 21.0))
+             for case in shape_cases("known", 21.0)]
     batch = simulate_batch(cases).metrics
     for case, got in zip(cases, batch, strict=True):
         want = simulate(case).metrics()

@@ -107,8 +107,8 @@ def test_a_bad_grid_names_the_key(tmp_path, capsys, grid, message):
 
 @pytest.mark.slow
 def test_a_grid_over_the_sim_step_is_refused_only_when_invalid(tmp_path):
-    grid = load_grid(grid_file(tmp_path, '"sim.duration_s" = [21.0, 25.0]\n'))
-    assert [c.sim.duration_s for c in grid.cells] == [21.0, 25.0]
+    grid = load_grid(grid_file(tmp_path, '"sim.duration_s" = [21.0, 22.0]\n'))
+    assert [c.sim.duration_s for c in grid.cells] == [21.0, 22.0]
     # Cells of different durations cannot share a batch; each flies alone and still gives its result.
     together = run_cells(list(grid.cells), 2, 1, ["fblin-pd"])
     for cell, (_, runs) in zip(grid.cells, together, strict=True):
