@@ -206,9 +206,11 @@ def test_arducopter_with_the_target_from_a_separate_enclose_target_process(e2e_o
     The ground truth is the fake's own copy of the scenario's target, which the emitter reproduces only as
     well as it follows the autopilot's clock; the bound on the truth is therefore looser than with the
     fake's internal target, and the companion's own view (what it was given) is checked as tightly.
+    The fake and the emitter both keep the copter's lockstep speedup as a cap (the emitter runs its own
+    clock at it).
     """
     out = e2e_out("e2e-arducopter-external-target")
-    result = run_engagement("arducopter", out, external_target=True)
+    result = run_engagement("arducopter", out, speedup=LOCKSTEP_SPEEDUP["arducopter"], external_target=True)
     from_target = [s for s in result.capture.from_vehicle
                    if s.message.get_type() == "GLOBAL_POSITION_INT" and s.message.get_srcSystem() == 2]
     assert len(from_target) > 500, "the target's messages were not forwarded to the companion's link"

@@ -60,7 +60,11 @@ def _fresh(setpoints):
 
 @pytest.fixture(scope="module")
 def engagement(e2e_out):
-    return _run(e2e_out("e2e-px4-mavsdk"))
+    # 60 s of the PX4 scenario, as the ADS-B and FOLLOW_TARGET runs: past the 40 s settle bound, with
+    # 40 s of the RMS window.
+    out = e2e_out("e2e-px4-mavsdk")
+    return _run(out, scenario=scenario_with_faults(SCENARIOS / "px4-maneuvering.toml", out, "",
+                                                   duration_s=60.0))
 
 
 def test_mavsdk_backend_converges_on_the_ground_truth(engagement):
@@ -111,7 +115,7 @@ def test_px4_receives_velocity_ned_and_yaw_from_mavsdk_at_the_law_rate(engagemen
 
 def test_replay_of_a_mavsdk_engagement_reproduces_its_setpoints(engagement):
     replayed = engagement.replay
-    assert replayed["setpoints_recorded"] > 1500
+    assert replayed["setpoints_recorded"] > 1000  # 20 Hz for most of the 60 s
     assert replayed["setpoints_matched"] == replayed["setpoints_recorded"]
     assert replayed["max_setpoint_rel_diff"] == 0.0
 
@@ -142,7 +146,7 @@ def test_mavsdk_stream_stops_at_a_pilot_mode_change(e2e_out):
 def test_mavsdk_stream_ends_on_stale_data_and_guidance_resumes(e2e_out):
     out = e2e_out("e2e-px4-mavsdk-stale")
     scenario = scenario_with_faults(SCENARIOS / "px4-maneuvering.toml", out,
-                                    "target_dropout_s = [40.0, 45.0]", duration_s=75.0)
+                                    "target_dropout_s = [40.0, 45.0]", duration_s=60.0)
     result = _run(out, scenario=scenario)
     limit_s, timeout_s = 1.0, 1.0  # [stale] limit_s; COM_OF_LOSS_T (Px4Profile.setpoint_timeout_s)
     sps = _setpoints(result)
@@ -168,8 +172,8 @@ def test_mavsdk_stream_ends_on_stale_data_and_guidance_resumes(e2e_out):
     assert any(t > 46.0 for t in fresh), "guidance did not resume"
     assert any(t > 46.0 and m == OFFBOARD for t, m in modes), "OFFBOARD not taken back"
     assert any("MAVSDK offboard stopped" in line for line in result.companion_log.splitlines())
-    rows = [abs(r["rho_m"]) for r in result.csv_rows if r["t_s"] >= 65.0]
-    assert rows and max(rows) < 1.0, f"not re-converged: max |rho| after 65 s = {max(rows):.2f} m"
+    rows = [abs(r["rho_m"]) for r in result.csv_rows if r["t_s"] >= 55.0]
+    assert rows and max(rows) < 1.0, f"not re-converged: max |rho| after 55 s = {max(rows):.2f} m"
 
 
 def test_px4_fixed_wing_attitude_through_mavsdk_offboard_encloses(e2e_out):
