@@ -357,7 +357,8 @@ def run_scalar(law: Any, cases: list[CaseConfig], params: list[Any] | None = Non
     """Fly ``cases`` one at a time with the scalar simulator: the path for what the batch cannot fly.
 
     ``params`` (one per case, a tuned sweep's) rebuild ``law`` for each run; a run the law cannot act
-    on gives None (the sweep counts it as failed).
+    on (a :class:`GuidanceError`) gives None (the sweep counts it as failed). Any other error is a bug and
+    propagates.
     """
     from sim.engagement import simulate
 
@@ -368,7 +369,7 @@ def run_scalar(law: Any, cases: list[CaseConfig], params: list[Any] | None = Non
         law.reset()
         try:
             metrics.append(simulate(case, law=law).metrics())
-        except (GuidanceError, ValueError):
+        except GuidanceError:
             metrics.append(None)
         if progress is not None:
             progress((i + 1) / len(cases))

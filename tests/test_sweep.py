@@ -136,3 +136,26 @@ def test_a_small_sweep_stays_in_one_process():
     cores = os.cpu_count() or 1
     assert default_workers(2 * MIN_RUNS_PER_WORKER) == min(2, cores)
     assert default_workers(10**6) == cores
+
+
+class _FailingLaw:
+    """A law that raises ``error`` at its first step."""
+
+    def __init__(self, error: Exception) -> None:
+        self.error = error
+
+    def reset(self) -> None:
+        pass
+
+    def step(self, dt_s, rel, ref):
+        raise self.error
+
+
+def test_the_scalar_path_counts_a_guidance_error_as_a_failed_run_and_lets_a_bug_through():
+    from companion.guidance.errors import GuidanceError
+    from sim.sweep import run_scalar
+
+    cases, _ = draw_cases(load_sweep(DEFAULT), 2, seed=0)
+    assert run_scalar(_FailingLaw(GuidanceError("no solution")), cases) == [None, None]
+    with pytest.raises(ValueError, match="a bug"):
+        run_scalar(_FailingLaw(ValueError("a bug")), cases)
