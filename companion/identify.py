@@ -39,8 +39,6 @@ import math
 from dataclasses import asdict, dataclass
 
 import numpy as np
-from scipy.optimize import minimize
-from scipy.signal import lfilter
 
 from companion.mavlink import profiles, units
 from companion.tlog import TlogIndex
@@ -95,6 +93,10 @@ def _lag(u: np.ndarray, lag_s: float, dt_s: float) -> np.ndarray:
     """First-order lag, exact for a piecewise-constant input, started at rest on ``u[0]``."""
     if lag_s <= 0.0:
         return u
+    # Imported where used: scipy.signal takes half a second to import, and most importers of this
+    # module only read logs with it (sim.fidelity, the tests).
+    from scipy.signal import lfilter
+
     a = 1.0 - math.exp(-dt_s / lag_s)
     return lfilter([a], [1.0, a - 1.0], u, zi=[(1.0 - a) * u[0]])[0]
 
@@ -160,6 +162,8 @@ def fit_response(t_s: np.ndarray, command: np.ndarray, response: np.ndarray, *, 
     def objective(p: np.ndarray) -> float:
         lag, delay, lag2 = abs(p[0]), min(abs(p[1]), max_delay_s), abs(p[2]) if order == 2 else 0.0
         return score(lag, delay, lag2)[1]
+
+    from scipy.optimize import minimize  # as lfilter in _lag
 
     res = minimize(objective, np.array(best[1:]), method="Nelder-Mead",
                    options={"xatol": 1e-3, "fatol": 1e-6, "maxiter": 400})

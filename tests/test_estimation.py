@@ -8,7 +8,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from scipy import stats
 
 from companion.config import ConfigError, Table, parse_estimator
 from companion.guidance.estimation import (
@@ -117,6 +116,8 @@ def test_the_default_gate_keeps_a_target_weaving_at_2_m_s2_at_every_rate():
 
 
 def test_the_chi_square_quantile_matches_scipy():
+    from scipy import stats  # the oracle; imported here, not by every worker collecting the suite
+
     for p in (0.5, 0.99, 0.9999, 0.999999):
         for dof in (2, 4, 6):
             assert chi2_quantile(p, dof) == pytest.approx(stats.chi2.ppf(p, dof), rel=1e-9)
