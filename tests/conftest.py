@@ -38,6 +38,26 @@ def pytest_collection_modifyitems(config, items):
         shared = SHARED_FIXTURES.intersection(item.fixturenames)
         if shared:
             item.add_marker(pytest.mark.xdist_group(f"{item.module.__name__}:{min(shared)}"))
+    if hasattr(config, "workerinput"):  # a pytest-xdist worker: the controller deals tests in this order
+        items[:] = _spread([i for i in items if E2E in i.path.parents],
+                           [i for i in items if E2E not in i.path.parents])
+
+
+def _spread(spaced: list, rest: list) -> list:
+    """``rest`` in its order with ``spaced`` dealt evenly among it.
+
+    Collected in file order, the end-to-end tests would all come first: the workers would then wait on
+    simulated time together while the numeric tests queue behind them. Spread out, each of them runs
+    beside CPU-bound work. (Tests that share a fixture are one xdist_group, dealt as a unit wherever
+    its first test lands, so no fixture is computed twice.)
+    """
+    out, j = [], 0
+    for i, item in enumerate(rest):
+        while j < len(spaced) and j * len(rest) <= i * len(spaced):
+            out.append(spaced[j])
+            j += 1
+        out.append(item)
+    return out + spaced[j:]
 
 
 @pytest.fixture(scope="session")
