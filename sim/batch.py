@@ -48,6 +48,7 @@ from companion.guidance.law import EnclosingLaw
 from companion.guidance.protocol import GuidanceLaw
 from companion.metrics import Metrics, MetricsAccumulator
 from sim.batch_reference import BatchReferences, SinusoidBank
+from sim.batch_rk4 import Kinematics, Rotator, rk4_step
 from sim.cases import CaseConfig
 from sim.engagement import initial_states
 from sim.sensing import BatchSensor, delay_steps
@@ -61,11 +62,6 @@ RECORDED = ("t", "pursuer_x", "pursuer_y", "pursuer_heading", "target_x", "targe
 # Steps between exact recomputations of the headings' cosines and sines.
 RESYNC_STEPS = 16
 
-# Largest |delta| (rad) for which the degree-7/8 Taylor polynomials of sin and
-# cos are exact to double precision: the first omitted terms, d^9/9! and
-# d^10/10!, are below 2e-21, far under the last bit of sin d and cos d.
-_SMALL_ANGLE = 0.02
-
 # Engagements per numpy pass: larger arrays spill the caches and make every
 # temporary an allocation that the C library returns to the system.
 CHUNK = 5000
@@ -77,54 +73,6 @@ class BatchResult:
 
     metrics: list[Metrics]
     series: dict[str, np.ndarray] | None = None
-
-
-def _sincos_small(d: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """``sin d`` and ``cos d`` for ``|d| <= 0.02`` by Taylor polynomials (Horner in ``d^2``)."""
-    d2 = d * d
-    s = d + d * (d2 * (-1.0 / 6.0 + d2 * (1.0 / 120.0 + d2 * (-1.0 / 5040.0))))
-    c = 1.0 + d2 * (-0.5 + d2 * (1.0 / 24.0 + d2 * (-1.0 / 720.0 + d2 * (1.0 / 40320.0))))
-    return s, c
-
-
-def _rotate_tiny(cg: np.ndarray, sg: np.ndarray, e: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Rotation by ``|e| <= 1e-4``: ``sin e = e - e^3/6``, ``cos e = 1 - e^2/2`` (next terms < 1e-20)."""
-    e2 = e * e
-    s = e - e * e2 * (1.0 / 6.0)
-    c = 1.0 - 0.5 * e2
-    return cg * c - sg * s, sg * c + cg * s
-
-
-class _Rotator:
-    """``cos`` and ``sin`` of ``gamma + delta`` from those of ``gamma``, per engagement.
-
-    Engagements whose half-step angle can exceed the polynomial's range (a
-    slow target with a strong maneuver turns fast) get ``cos``/``sin`` directly;
-    only those few are recomputed, by index.
-    """
-
-    def __init__(self, bound_half_delta: np.ndarray) -> None:
-        self.direct = np.flatnonzero(bound_half_delta > _SMALL_ANGLE)
-
-    def _fix(self, out_c: np.ndarray, out_s: np.ndarray, g: np.ndarray, angle_offset: np.ndarray):
-        if self.direct.size:
-            i = self.direct
-            angle = g[i] + angle_offset[i]
-            out_c[i] = np.cos(angle)
-            out_s[i] = np.sin(angle)
-        return out_c, out_s
-
-    def half(self, g: np.ndarray, cg: np.ndarray, sg: np.ndarray, d: np.ndarray):
-        s, c = _sincos_small(d)
-        out_c, out_s = self._fix(cg * c - sg * s, sg * c + cg * s, g, d)
-        return out_c, out_s, s, c
-
-    def double(self, g: np.ndarray, cg: np.ndarray, sg: np.ndarray, d: np.ndarray, s: np.ndarray,
-               c: np.ndarray):
-        """Rotation by ``2 d`` given ``sin d``, ``cos d`` (``h w = 2 (h/2) w`` exactly in floating point)."""
-        s2 = 2.0 * s * c
-        c2 = 1.0 - 2.0 * s * s
-        return self._fix(cg * c2 - sg * s2, sg * c2 + cg * s2, g, 2.0 * d)
 
 
 def _check_common(cases: Sequence[CaseConfig]) -> None:
@@ -312,7 +260,6 @@ def _run_in_order(cases: list[CaseConfig], params: Sequence[Any] | None, law_pro
     duration = sim.duration_s if duration_s is None else duration_s
     n_control = int(math.floor(duration / period + 1e-9))
     hh = 0.5 * h
-    h6 = h / 6.0
 
     starts = [initial_states(c) for c in cases]
     xp = np.array([p.x_m for p, _ in starts])
@@ -333,8 +280,8 @@ def _run_in_order(cases: list[CaseConfig], params: Sequence[Any] | None, law_pro
     law = _batch_law(law_proto, params, n)
     law.reset()
     a_max = law.params.a_max_m_s2
-    pursuer_rot = _Rotator(hh * a_max / vp)
-    target_rot = _Rotator(np.where(moving, hh * maneuver.bound / vt_safe, 0.0))
+    pursuer_bound = hh * a_max / vp
+    target_bound = np.where(moving, hh * maneuver.bound / vt_safe, 0.0)
 
     sensings = [c.sensing for c in cases]
     sensor = BatchSensor(sensings, period) if any(not s.ideal_measurement for s in sensings) else None
@@ -359,12 +306,28 @@ def _run_in_order(cases: list[CaseConfig], params: Sequence[Any] | None, law_pro
             return maneuver.value(t) / vt
         return np.where(moving, maneuver.value(t) / vt_safe, 0.0)
 
+    # While a target moves, the pursuers' and the targets' kinematic states are stacked in arrays of
+    # 2N rows (pursuers first): one numpy call per operation then serves both vehicles, and each
+    # row's arithmetic is the same elementwise, so the numbers are those of separate arrays.
+    if any_moving:
+        state = Kinematics(*(np.concatenate(pair) for pair in ((xp, xt), (yp, yt), (gp, gt))),
+                           None, None, np.concatenate((vp, vt)))
+        rot = Rotator(np.concatenate((pursuer_bound, target_bound)))
+        # The targets' turn rate varies over a step, so their rows always take the carried heading.
+        carried = True if all_lagged else np.concatenate((lagged, np.ones(n, dtype=bool)))
+    else:
+        state = Kinematics(xp, yp, gp, None, None, vp)
+        rot = Rotator(pursuer_bound)
+        carried = True if all_lagged else (lagged if any_lag else None)
+        cgt, sgt = np.cos(gt), np.sin(gt)
+    state.cg, state.sg = np.cos(state.g), np.sin(state.g)
     t3_time, t3_prev = None, None
     step_index = 0
-    cgp, sgp = np.cos(gp), np.sin(gp)
-    cgt, sgt = np.cos(gt), np.sin(gt)
     for k in range(n_control + 1):
         t = step_index * h
+        xp, yp, gp, cgp, sgp = (a[:n] for a in (state.x, state.y, state.g, state.cg, state.sg))
+        if any_moving:
+            xt, yt, gt, cgt, sgt = (a[n:] for a in (state.x, state.y, state.g, state.cg, state.sg))
         rel = BatchRelativeState.from_cartesian(xp, yp, cgp, sgp, vp, xt, yt, cgt, sgt, vt)
         # A shape is sampled at the true state for the metrics, at the measured one for the law (as
         # sim.engagement.simulate does); a circle depends on the time only.
@@ -407,38 +370,6 @@ def _run_in_order(cases: list[CaseConfig], params: Sequence[Any] | None, law_pro
                 w4 = a_end / vp
             else:
                 w2 = w4 = w1
-            d2 = hh * w1
-            c2, s2, sin_d, cos_d = pursuer_rot.half(gp, cgp, sgp, d2)
-            if any_lag:
-                d3 = hh * w2
-                c3, s3, sin_d, cos_d = pursuer_rot.half(gp, cgp, sgp, d3)
-            else:
-                d3, c3, s3 = d2, c2, s2
-            c4, s4 = pursuer_rot.double(gp, cgp, sgp, d3, sin_d, cos_d)
-            # The sums of RK4 in their order; a term that equals another (stages 2 and 3 without lag,
-            # the twice-used w2) is computed once and added twice.
-            if any_lag:
-                vc2, vc3 = 2.0 * (vp * c2), 2.0 * (vp * c3)
-                vs2, vs3 = 2.0 * (vp * s2), 2.0 * (vp * s3)
-            else:
-                vc2 = vc3 = 2.0 * (vp * c2)
-                vs2 = vs3 = 2.0 * (vp * s2)
-            xp = xp + h6 * (vp * cgp + vc2 + vc3 + vp * c4)
-            yp = yp + h6 * (vp * sgp + vs2 + vs3 + vp * s4)
-            w2_twice = 2.0 * w2
-            gp_new = gp + h6 * (w1 + w2_twice + w2_twice + w4)
-            if all_lagged:
-                # The step turns by the stage-4 angle h w2 plus a small remainder.
-                cgp, sgp = _carry(gp_new, c4, s4, (gp_new - gp) - 2.0 * d3)
-            elif any_lag:
-                # As above where lagged, as below where not: an engagement's numbers do not depend
-                # on the others of its batch.
-                carried_c, carried_s = _carry(gp_new, c4, s4, (gp_new - gp) - 2.0 * d3)
-                cgp, sgp = np.where(lagged, carried_c, c4), np.where(lagged, carried_s, s4)
-            else:
-                # Without lag the step turns by h w, the stage-4 rotation, to rounding.
-                cgp, sgp = c4, s4
-            gp = gp_new
             if any_moving:
                 # Target: turn rates T1 (t), T2 (t + h/2, twice), T3 (t + h).
                 # T3 of one step is T1 of the next when the two instants are the same float.
@@ -447,43 +378,18 @@ def _run_in_order(cases: list[CaseConfig], params: Sequence[Any] | None, law_pro
                 t3_time = ts + h
                 t3 = turn_rate(t3_time)
                 t3_prev = t3
-                da = hh * t1
-                db = hh * t2
-                ca, sa, _, _ = target_rot.half(gt, cgt, sgt, da)
-                cb, sb, sin_b, cos_b = target_rot.half(gt, cgt, sgt, db)
-                cc, sc = target_rot.double(gt, cgt, sgt, db, sin_b, cos_b)
-                xt = xt + h6 * (vt * cgt + 2.0 * (vt * ca) + 2.0 * (vt * cb) + vt * cc)
-                yt = yt + h6 * (vt * sgt + 2.0 * (vt * sa) + 2.0 * (vt * sb) + vt * sc)
-                t2_twice = 2.0 * t2
-                gt_new = gt + h6 * (t1 + t2_twice + t2_twice + t3)
-                cgt, sgt = _carry(gt_new, cc, sc, (gt_new - gt) - 2.0 * db)
-                gt = gt_new
+                w1, w2, w4 = np.concatenate((w1, t1)), np.concatenate((w2, t2)), np.concatenate((w4, t3))
+            # With neither lag nor a moving target the rate is constant over the step: stage 3 is stage 2.
+            state = rk4_step(state, h, w1, w2, w4, rot, carried, same_mid=not (any_lag or any_moving))
             step_index += 1
             if step_index % RESYNC_STEPS == 0:
-                cgp, sgp = np.cos(gp), np.sin(gp)
-                cgt, sgt = np.cos(gt), np.sin(gt)
+                state.cg, state.sg = np.cos(state.g), np.sin(state.g)
         if progress is not None and k % report_every == 0:
             progress(k / n_control)
     if progress is not None:
         progress(1.0)
     series = {k: np.stack(v) for k, v in rows.items()} if record else None
     return BatchResult(acc.finish(), series)
-
-
-def _carry(g_new: np.ndarray, c4: np.ndarray, s4: np.ndarray, remainder: np.ndarray):
-    """Cosine and sine of the new heading from the stage-4 rotation and the small remainder.
-
-    The remainder ``h/6 (w1 - 2 w2 + w4)`` is a second difference of the turn
-    rate over one step, orders of magnitude below 1e-4 rad; where it is not,
-    the heading's cosine and sine are computed directly.
-    """
-    out_c, out_s = _rotate_tiny(c4, s4, remainder)
-    beyond = np.abs(remainder) > 1e-4
-    if beyond.any():
-        large = np.flatnonzero(beyond)
-        out_c[large] = np.cos(g_new[large])
-        out_s[large] = np.sin(g_new[large])
-    return out_c, out_s
 
 
 def _measured(sensor: BatchSensor, k: int, rel: BatchRelativeState, xp, yp, cgp, sgp, vp, xt, yt, cgt, sgt,

@@ -1,0 +1,140 @@
+"""One RK4 step of constant-speed unicycles on arrays, for :mod:`sim.batch`.
+
+The stage headings ``gamma + delta`` are rotations of ``(cos gamma, sin gamma)`` by Taylor
+polynomials of ``delta``, exact to double precision for ``|delta| <= 0.02``; an engagement whose
+turn-rate bound exceeds that gets ``cos`` and ``sin`` directly. The heading's own cosine and sine
+are carried to the next step by the stage-4 rotation, corrected by the step's small remainder.
+
+:func:`rk4_step` takes the rows of any vehicles (the batch stacks the pursuers' and the targets'):
+every row's arithmetic is elementwise, so a row's numbers do not depend on the array it sits in.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+# Largest |delta| (rad) for which the degree-7/8 Taylor polynomials of sin and
+# cos are exact to double precision: the first omitted terms, d^9/9! and
+# d^10/10!, are below 2e-21, far under the last bit of sin d and cos d.
+SMALL_ANGLE = 0.02
+
+
+def _sincos_small(d: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``sin d`` and ``cos d`` for ``|d| <= 0.02`` by Taylor polynomials (Horner in ``d^2``)."""
+    d2 = d * d
+    s = d + d * (d2 * (-1.0 / 6.0 + d2 * (1.0 / 120.0 + d2 * (-1.0 / 5040.0))))
+    c = 1.0 + d2 * (-0.5 + d2 * (1.0 / 24.0 + d2 * (-1.0 / 720.0 + d2 * (1.0 / 40320.0))))
+    return s, c
+
+
+def _rotate_tiny(cg: np.ndarray, sg: np.ndarray, e: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Rotation by ``|e| <= 1e-4``: ``sin e = e - e^3/6``, ``cos e = 1 - e^2/2`` (next terms < 1e-20)."""
+    e2 = e * e
+    s = e - e * e2 * (1.0 / 6.0)
+    c = 1.0 - 0.5 * e2
+    return cg * c - sg * s, sg * c + cg * s
+
+
+class Rotator:
+    """``cos`` and ``sin`` of ``gamma + delta`` from those of ``gamma``, per row.
+
+    Rows whose half-step angle can exceed the polynomial's range (a slow target with a strong
+    maneuver turns fast) get ``cos``/``sin`` directly; only those few are recomputed, by index.
+    """
+
+    def __init__(self, bound_half_delta: np.ndarray) -> None:
+        self.direct = np.flatnonzero(bound_half_delta > SMALL_ANGLE)
+
+    def _fix(self, out_c: np.ndarray, out_s: np.ndarray, g: np.ndarray, angle_offset: np.ndarray):
+        if self.direct.size:
+            i = self.direct
+            angle = g[i] + angle_offset[i]
+            out_c[i] = np.cos(angle)
+            out_s[i] = np.sin(angle)
+        return out_c, out_s
+
+    def half(self, g: np.ndarray, cg: np.ndarray, sg: np.ndarray, d: np.ndarray):
+        s, c = _sincos_small(d)
+        out_c, out_s = self._fix(cg * c - sg * s, sg * c + cg * s, g, d)
+        return out_c, out_s, s, c
+
+    def double(self, g: np.ndarray, cg: np.ndarray, sg: np.ndarray, d: np.ndarray, s: np.ndarray,
+               c: np.ndarray):
+        """Rotation by ``2 d`` given ``sin d``, ``cos d`` (``h w = 2 (h/2) w`` exactly in floating point)."""
+        s2 = 2.0 * s * c
+        c2 = 1.0 - 2.0 * s * s
+        return self._fix(cg * c2 - sg * s2, sg * c2 + cg * s2, g, 2.0 * d)
+
+
+def carry(g_new: np.ndarray, c4: np.ndarray, s4: np.ndarray, remainder: np.ndarray):
+    """Cosine and sine of the new heading from the stage-4 rotation and the small remainder.
+
+    The remainder ``h/6 (w1 - 2 w2 + w4)`` is a second difference of the turn
+    rate over one step, orders of magnitude below 1e-4 rad; where it is not,
+    the heading's cosine and sine are computed directly.
+    """
+    out_c, out_s = _rotate_tiny(c4, s4, remainder)
+    beyond = np.abs(remainder) > 1e-4
+    if beyond.any():
+        large = np.flatnonzero(beyond)
+        out_c[large] = np.cos(g_new[large])
+        out_s[large] = np.sin(g_new[large])
+    return out_c, out_s
+
+
+@dataclass
+class Kinematics:
+    """Positions (m), headings (rad) with their cosines and sines, and speeds (m/s), one row each."""
+
+    x: np.ndarray
+    y: np.ndarray
+    g: np.ndarray
+    cg: np.ndarray
+    sg: np.ndarray
+    v: np.ndarray
+
+
+def rk4_step(state: Kinematics, h: float, w1: np.ndarray, w2: np.ndarray, w4: np.ndarray, rot: Rotator,
+             carried: bool | np.ndarray | None, same_mid: bool) -> Kinematics:
+    """One classical RK4 step of length ``h`` under the heading rates ``w1`` (t), ``w2`` (t + h/2,
+    stages 2 and 3) and ``w4`` (t + h).
+
+    ``carried`` says which rows take the carried cosine and sine of the new heading: True all, None
+    none (a constant rate: the step turns by ``h w``, the stage-4 rotation, to rounding), or a mask.
+    ``same_mid`` (``w2 is w1`` on every row) computes stage 3, equal to stage 2, once.
+    """
+    hh = 0.5 * h
+    h6 = h / 6.0
+    x, y, g, cg, sg, v = state.x, state.y, state.g, state.cg, state.sg, state.v
+    d2 = hh * w1
+    c2, s2, sin_d, cos_d = rot.half(g, cg, sg, d2)
+    if same_mid:
+        d3, c3, s3 = d2, c2, s2
+    else:
+        d3 = hh * w2
+        c3, s3, sin_d, cos_d = rot.half(g, cg, sg, d3)
+    c4, s4 = rot.double(g, cg, sg, d3, sin_d, cos_d)
+    # The sums of RK4 in their order; a term that equals another (stages 2 and 3 of a constant rate,
+    # the twice-used w2) is computed once and added twice.
+    if same_mid:
+        vc2 = vc3 = 2.0 * (v * c2)
+        vs2 = vs3 = 2.0 * (v * s2)
+    else:
+        vc2, vc3 = 2.0 * (v * c2), 2.0 * (v * c3)
+        vs2, vs3 = 2.0 * (v * s2), 2.0 * (v * s3)
+    x = x + h6 * (v * cg + vc2 + vc3 + v * c4)
+    y = y + h6 * (v * sg + vs2 + vs3 + v * s4)
+    w2_twice = 2.0 * w2
+    g_new = g + h6 * (w1 + w2_twice + w2_twice + w4)
+    if carried is None:
+        cg, sg = c4, s4
+    else:
+        # The step turns by the stage-4 angle h w2 plus a small remainder.
+        carried_c, carried_s = carry(g_new, c4, s4, (g_new - g) - 2.0 * d3)
+        if carried is True:
+            cg, sg = carried_c, carried_s
+        else:
+            cg, sg = np.where(carried, carried_c, c4), np.where(carried, carried_s, s4)
+    return Kinematics(x, y, g_new, cg, sg, v)
