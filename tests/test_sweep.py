@@ -32,7 +32,7 @@ def run_json(capsys, *args) -> dict:
 
 @pytest.mark.slow
 def test_json_has_one_summary_per_law_and_the_same_seed_gives_the_same_numbers(tmp_path, capsys):
-    config = short_sweep(tmp_path)
+    config = short_sweep(tmp_path, base=ROOT / "configs" / "sweeps" / "default.toml")  # a 20 Hz law
     first = run_json(capsys, config, "--n", 6, "--seed", 3)
     assert set(first) == {"sdre-ismc", "lyapunov-vf", "fblin-pd", "wall_time_s"}
     for name in ("sdre-ismc", "lyapunov-vf", "fblin-pd"):

@@ -236,11 +236,12 @@ def config_variant(base: Path, out: Path, replacements: dict[str, str]) -> Path:
 
 def px4_fixed_wing_inputs(out: Path) -> tuple[Path, Path]:
     """``(companion config, scenario)`` of a PX4 fixed wing: the plane's config flying PX4's attitude
-    offboard (bank + thrust, the autopilot's own timeout), on 70 s of the plane scenario."""
+    offboard (bank + thrust, the autopilot's own timeout), on 60 s of the plane scenario (past the plane's
+    45 s settle bound, 40 s of the RMS window)."""
     config = config_variant(COMPANION_CONFIGS / "fake-arduplane.toml", out, {
         "profile": 'profile = "px4_fw"', "control_mode": 'control_mode = "turn_rate"',
         "action": 'action = "autopilot_timeout"'})
-    scenario = scenario_with_faults(SCENARIOS / "arduplane-maneuvering.toml", out, "", duration_s=70.0)
+    scenario = scenario_with_faults(SCENARIOS / "arduplane-maneuvering.toml", out, "", duration_s=60.0)
     return config, scenario
 
 
