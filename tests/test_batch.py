@@ -116,6 +116,16 @@ def test_sensing_lag_and_sub_steps_agree_with_the_scalar_simulator():
     assert_agree(cases, lambda case: EnclosingLaw(case.law))
 
 
+@pytest.mark.parametrize("lags_s", [(0.0, 0.0), (0.05, 0.0), (0.05, 0.02)], ids=["no-lag", "some", "all"])
+def test_a_batch_of_still_targets_agrees_with_the_scalar_simulator(lags_s):
+    """Still targets only: the batch integrates the pursuers alone, each with or without its lag."""
+    still = [dataclasses.replace(case, engagement=dataclasses.replace(case.engagement, target_speed_m_s=0.0),
+                                 sensing=SensingConfig(response_lag_s=lags_s[i % 2]),
+                                 sim=make_sim_config(0.001, 0.005, 3.0))
+             for i, case in enumerate(paper_cases())]
+    assert_agree(still, lambda case: EnclosingLaw(case.law))
+
+
 @pytest.mark.slow
 def test_the_measured_drift_mode_agrees_with_the_scalar_simulator():
     cases = [dataclasses.replace(case, law=dataclasses.replace(case.law, curvature="measured"))
