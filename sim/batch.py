@@ -310,17 +310,17 @@ def _run_in_order(cases: list[CaseConfig], params: Sequence[Any] | None, law_pro
     # 2N rows (pursuers first): one numpy call per operation then serves both vehicles, and each
     # row's arithmetic is the same elementwise, so the numbers are those of separate arrays.
     if any_moving:
-        state = Kinematics(*(np.concatenate(pair) for pair in ((xp, xt), (yp, yt), (gp, gt))),
-                           None, None, np.concatenate((vp, vt)))
+        g = np.concatenate((gp, gt))
+        state = Kinematics(np.concatenate((xp, xt)), np.concatenate((yp, yt)), g, np.cos(g), np.sin(g),
+                           np.concatenate((vp, vt)))
         rot = Rotator(np.concatenate((pursuer_bound, target_bound)))
         # The targets' turn rate varies over a step, so their rows always take the carried heading.
         carried = True if all_lagged else np.concatenate((lagged, np.ones(n, dtype=bool)))
     else:
-        state = Kinematics(xp, yp, gp, None, None, vp)
+        state = Kinematics(xp, yp, gp, np.cos(gp), np.sin(gp), vp)
         rot = Rotator(pursuer_bound)
         carried = True if all_lagged else (lagged if any_lag else None)
         cgt, sgt = np.cos(gt), np.sin(gt)
-    state.cg, state.sg = np.cos(state.g), np.sin(state.g)
     t3_time, t3_prev = None, None
     step_index = 0
     for k in range(n_control + 1):

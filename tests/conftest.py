@@ -29,18 +29,21 @@ SHARED_FIXTURES = frozenset({"engagement", "recording", "paper_runs", "config_di
 
 
 def pytest_collection_modifyitems(config, items):
+    e2e, rest = [], []
     for item in items:
         # Every test under tests/e2e/ starts separate processes and flies an engagement of tens of
         # simulated seconds: e2e and slow by where it lives, so that no file there can forget the marks.
         if E2E in item.path.parents:
             item.add_marker(pytest.mark.e2e)
             item.add_marker(pytest.mark.slow)
+            e2e.append(item)
+        else:
+            rest.append(item)
         shared = SHARED_FIXTURES.intersection(item.fixturenames)
         if shared:
             item.add_marker(pytest.mark.xdist_group(f"{item.module.__name__}:{min(shared)}"))
     if hasattr(config, "workerinput"):  # a pytest-xdist worker: the controller deals tests in this order
-        items[:] = _spread([i for i in items if E2E in i.path.parents],
-                           [i for i in items if E2E not in i.path.parents])
+        items[:] = _spread(e2e, rest)
 
 
 def _spread(spaced: list, rest: list) -> list:
