@@ -60,7 +60,7 @@ known and measured modes leave only the target's maneuver to the term.
 
 Everything here is pure arithmetic on floats or numpy arrays (the sweep designs thousands of
 engagements at once); :func:`design` is the scalar entry point with its :class:`DesignReport`.
-Size: some 520 lines, one design procedure whose steps (margins, bandwidth, gains, twisting) share
+Size: some 530 lines, one design procedure whose steps (margins, bandwidth, gains, twisting) share
 their array conventions; split, each part would only be read with the others.
 """
 
@@ -92,6 +92,7 @@ _NEWTON = 30          # Newton steps for the crossover cubic (monotone from abov
 _GRID = 40            # logarithmic bandwidth grid, BANDWIDTH_MIN to bandwidth_max
 _REFINE = 12          # bisections of the top feasible grid cell
 _DAMPING_SCALES = (1.0, 1.3, 1.7, 2.2, 3.0)  # damping candidates, times DesignGoals.damping
+_BLOCK_ELEMENTS = 1 << 20  # candidates x engagements evaluated as one array (bounds the memory)
 
 
 class DesignError(ValueError):
@@ -327,36 +328,48 @@ def _bandwidth(a: Any, v: dict[str, Any], goals: DesignGoals,
         return pm, (pm >= pm_min) & stiff, dm >= dm_min, noise <= noise_max
 
     grid = np.exp(np.linspace(math.log(BANDWIDTH_MIN), math.log(goals.bandwidth_max_rad_s), _GRID))
-    best_w = np.full(shape, BANDWIDTH_MIN)
-    best_zeta = np.full(shape, goals.damping)
-    best_score = np.full(shape, -np.inf)
+    zetas = np.array([goals.damping * scale for scale in _DAMPING_SCALES])
+    lead = (slice(None),) + (None,) * len(shape)  # a candidate axis in front of the engagements'
+    # The grid is walked in blocks of candidates, each one array, in the order a loop over the dampings
+    # and then the bandwidths would take: every element sees the same arithmetic, and a tie goes to the
+    # earlier candidate as it would in that loop.
+    block = max(1, _BLOCK_ELEMENTS // max(1, math.prod(shape)))
+    top = np.full((len(zetas),) + shape, -1)
     best_pm = np.full(shape, -np.inf)
-    fallback_w, fallback_zeta = best_w.copy(), best_zeta.copy()
-    for scale in _DAMPING_SCALES:
-        zeta = goals.damping * scale
-        top = np.full(shape, -1)
-        for j, w in enumerate(grid):
-            pm, p, d, n = evaluate(w, zeta)
-            top = np.where(p & d & n, j, top)
-            better = pm > best_pm
-            best_pm = np.where(better, pm, best_pm)
-            fallback_w = np.where(better, w, fallback_w)
+    fallback_w, fallback_zeta = np.full(shape, BANDWIDTH_MIN), np.full(shape, goals.damping)
+    for i, zeta in enumerate(zetas):
+        for first in range(0, _GRID, block):
+            w = grid[first:first + block]
+            pm, p, d, n = evaluate(w[lead], zeta)
+            ok = p & d & n
+            last = w.size - 1 - np.argmax(ok[::-1], axis=0)
+            top[i] = np.where(ok.any(axis=0), first + last, top[i])
+            pm = np.where(np.isnan(pm), -np.inf, pm)  # a NaN margin is never the better one
+            j = np.argmax(pm, axis=0)
+            pm_j = np.take_along_axis(pm, j[None], axis=0)[0]
+            better = pm_j > best_pm
+            best_pm = np.where(better, pm_j, best_pm)
+            fallback_w = np.where(better, w[j], fallback_w)
             fallback_zeta = np.where(better, zeta, fallback_zeta)
-        found = top >= 0
-        lo = np.log(grid[np.maximum(top, 0)])
-        hi = np.log(grid[np.minimum(top + 1, _GRID - 1)])
-        for _ in range(_REFINE):
-            mid = 0.5 * (lo + hi)
-            _, p, d, n = evaluate(np.exp(mid), zeta)
-            good = p & d & n
-            lo = np.where(good, mid, lo)
-            hi = np.where(good, hi, mid)
-        w = np.where(top == _GRID - 1, grid[-1], np.exp(lo))
-        score = np.where(found, _slowest_decay(w, zeta), -np.inf)
-        better = score > best_score
-        best_score = np.where(better, score, best_score)
-        best_w = np.where(better, w, best_w)
-        best_zeta = np.where(better, zeta, best_zeta)
+    # The top feasible cell of every damping, refined by bisection, all dampings at once.
+    zeta = zetas[lead]
+    found = top >= 0
+    lo = np.log(grid[np.maximum(top, 0)])
+    hi = np.log(grid[np.minimum(top + 1, _GRID - 1)])
+    for _ in range(_REFINE):
+        mid = 0.5 * (lo + hi)
+        _, p, d, n = evaluate(np.exp(mid), zeta)
+        good = p & d & n
+        lo = np.where(good, mid, lo)
+        hi = np.where(good, hi, mid)
+    w = np.where(top == _GRID - 1, grid[-1], np.exp(lo))
+    score = np.where(found, _slowest_decay(w, zeta), -np.inf)
+    score = np.where(np.isnan(score), -np.inf, score)
+    i = np.argmax(score, axis=0)[None]
+    best_score = np.take_along_axis(score, i, axis=0)[0]
+    chosen = best_score > -np.inf
+    best_w = np.where(chosen, np.take_along_axis(w, i, axis=0)[0], BANDWIDTH_MIN)
+    best_zeta = np.where(chosen, zetas[i[0]], goals.damping)
     feasible = np.isfinite(best_score)
     w = np.where(feasible, best_w, fallback_w)
     zeta = np.where(feasible, best_zeta, fallback_zeta)
