@@ -56,6 +56,24 @@ def test_every_law_is_tuned_for_the_lag_each_run_draws():
     assert all(p.a_max_m_s2 == same["a_max_m_s2"][0] for p in (*fb, *vf, *law))
 
 
+@pytest.mark.parametrize("sweep_name", ["multicopter", "fixed-wing", "default"])
+def test_each_engagement_of_an_array_design_is_designed_as_if_alone(sweep_name):
+    """The design searches its candidates for all engagements as one array: no engagement's gains may
+    depend on the others drawn beside it, to the last bit."""
+    from companion.guidance.tuning import design_arrays
+
+    sweep = load_sweep(SWEEPS / f"{sweep_name}.toml")
+    _, drawn = draw_cases(sweep, 12, seed=5)
+    inputs = design_inputs(sweep, drawn)
+    together = design_arrays(inputs, sweep.tune.goals)
+    for j in (0, 5, 11):
+        alone = design_arrays({k: (v[j:j + 1] if np.ndim(v) else v) for k, v in inputs.items()},
+                              sweep.tune.goals)
+        for key, value in together.items():
+            assert np.asarray(alone[key])[0] == np.asarray(value)[j], (sweep_name, j, key)
+    assert len(set(together["bandwidth"].tolist())) > 1  # the draws differ, and so do their designs
+
+
 def test_the_drawn_circle_leaves_the_vehicle_its_share_of_a_max():
     sweep = load_sweep(SWEEPS / "multicopter.toml")
     _, drawn = draw_cases(sweep, 400, seed=1)
