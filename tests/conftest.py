@@ -29,34 +29,38 @@ SHARED_FIXTURES = frozenset({"engagement", "recording", "paper_runs", "config_di
 
 
 def pytest_collection_modifyitems(config, items):
-    e2e, rest = [], []
+    paced, e2e, rest = [], [], []
     for item in items:
         # Every test under tests/e2e/ starts separate processes and flies an engagement of tens of
         # simulated seconds: e2e and slow by where it lives, so that no file there can forget the marks.
         if E2E in item.path.parents:
             item.add_marker(pytest.mark.e2e)
             item.add_marker(pytest.mark.slow)
-            e2e.append(item)
+            (paced if item.get_closest_marker("paced") else e2e).append(item)
         else:
             rest.append(item)
         shared = SHARED_FIXTURES.intersection(item.fixturenames)
         if shared:
             item.add_marker(pytest.mark.xdist_group(f"{item.module.__name__}:{min(shared)}"))
     if hasattr(config, "workerinput"):  # a pytest-xdist worker: the controller deals tests in this order
-        items[:] = _spread(e2e, rest)
+        items[:] = _spread(paced + e2e, rest)
 
 
-def _spread(spaced: list, rest: list) -> list:
-    """``rest`` in its order with ``spaced`` dealt evenly among it.
+def _spread(spaced: list, rest: list, until: float = 0.7) -> list:
+    """``rest`` in its order with ``spaced`` dealt evenly among its first ``until`` fraction.
 
     Collected in file order, the end-to-end tests would all come first: the workers would then wait on
     simulated time together while the numeric tests queue behind them. Spread out, each of them runs
-    beside CPU-bound work. (Tests that share a fixture are one xdist_group, dealt as a unit wherever
-    its first test lands, so no fixture is computed twice.)
+    beside CPU-bound work; the paced ones (``paced``: their wall time is their simulated time over a
+    fixed speedup) come first among them, and the last of them is dealt before the short numeric tests
+    at the end, which then fill the workers as they finish rather than leave a tail of waiting runs.
+    (Tests that share a fixture are one xdist_group, dealt as a unit wherever its first test lands, so
+    no fixture is computed twice.)
     """
+    span = max(1, int(len(rest) * until))
     out, j = [], 0
     for i, item in enumerate(rest):
-        while j < len(spaced) and j * len(rest) <= i * len(spaced):
+        while j < len(spaced) and j * span <= i * len(spaced):
             out.append(spaced[j])
             j += 1
         out.append(item)

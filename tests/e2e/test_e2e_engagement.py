@@ -200,6 +200,7 @@ def test_px4_offboard_entry_streams_before_the_mode_request(engagement):
     assert any(GUIDED["px4"](m) for _, m in modes)
 
 
+@pytest.mark.paced  # the emitter runs its own clock, and the fake keeps the speedup as a cap
 def test_arducopter_with_the_target_from_a_separate_enclose_target_process(e2e_out):
     """`enclose target` on the fake's second link, forwarded to the companion's link by the autopilot.
 

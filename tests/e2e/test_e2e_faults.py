@@ -8,6 +8,7 @@ or to pytest's temporary directory.
 
 from __future__ import annotations
 
+import pytest
 from harness import (
     CONTROL_PERIOD_S,
     LOCKSTEP_SPEEDUP,
@@ -41,6 +42,7 @@ def test_passive_within_one_control_period_after_a_pilot_mode_change(e2e_out):
     assert not [t for t in requests if left <= t < back]
 
 
+@pytest.mark.paced  # free-running at 10x
 def test_stale_target_stops_setpoints_reports_and_recovers(e2e_out):
     out = e2e_out("e2e-stale-target")
     scenario = scenario_with_faults(SCENARIOS / "arducopter-maneuvering.toml", out,

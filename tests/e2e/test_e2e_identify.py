@@ -39,6 +39,7 @@ from sim.vehicles import CopterModel
 
 ROOT = Path(__file__).resolve().parents[2]
 DURATION_S = {"arduplane": 90.0, "arducopter": 70.0, "px4": 70.0}
+pytestmark = pytest.mark.paced  # recorded with the lockstep capped
 
 
 def _identify(profile: str, tmp_path: Path) -> tuple[dict, object]:

@@ -61,6 +61,7 @@ def _signed(tmp: Path, companion_key: bytes, fake_key: bytes) -> dict:
             "fake_listen_extra": (f"udpout:127.0.0.1:{target_port}",)}
 
 
+@pytest.mark.paced  # hostile or forged traffic keeps the lockstep capped
 def test_impostors_and_garbage_get_nothing_and_do_not_disturb_the_engagement(tmp_path):
     hostile = ({"kind": "autopilot", "offset_m": 283.0, "rate_hz": 100.0},
                {"kind": "target", "system_id": 2, "offset_m": 500.0, "rate_hz": 50.0},
@@ -77,6 +78,7 @@ def test_impostors_and_garbage_get_nothing_and_do_not_disturb_the_engagement(tmp
     _converged(r)
 
 
+@pytest.mark.paced  # hostile or forged traffic keeps the lockstep capped
 def test_forged_jumps_and_a_position_flood_are_rejected_or_paced(tmp_path):
     r = run_probe(tmp_path, faults=Faults(jump_m=10_000.0, flood=9, seed=3), duration_s=DURATION_S,
                   lockstep=True)
@@ -87,6 +89,7 @@ def test_forged_jumps_and_a_position_flood_are_rejected_or_paced(tmp_path):
     _converged(r)
 
 
+@pytest.mark.paced  # free-running at 10x
 @pytest.mark.parametrize("faults", [Faults(loss=0.2, seed=1), Faults(duplicate=0.3, reorder=0.3, seed=1)],
                          ids=["loss20", "dup30-reorder30"])
 def test_a_lossy_or_duplicating_link_still_converges(tmp_path, faults):

@@ -32,7 +32,8 @@ from harness import (
 from companion.mavlink.mavsdk_backend import mavsdk_available
 from companion.mavlink.profiles import TYPE_MASK_VEL_YAW
 
-pytestmark = pytest.mark.skipif(mavsdk_available() is not None, reason=str(mavsdk_available()))
+pytestmark = [pytest.mark.skipif(mavsdk_available() is not None, reason=str(mavsdk_available())),
+              pytest.mark.paced]  # every run keeps the PX4 speedup as a cap
 
 BACKEND = ("--backend", "mavsdk")
 OFFBOARD = 6 << 16
