@@ -22,7 +22,7 @@ import numpy as np
 
 from companion.guidance.batch import BatchReference, BatchRelativeState
 from companion.guidance.reference import Reference, SumOfSinusoids
-from companion.guidance.shapes import ShapeReference, SplineProfile, SuperellipseProfile, superellipse_arrays
+from companion.guidance.shapes import ShapeReference, SplineProfile, SuperellipseBank, SuperellipseProfile
 
 __all__ = ["SinusoidBank", "BatchReferences"]
 
@@ -56,34 +56,42 @@ class SinusoidBank:
                 self.omega[i][~live] = freqs[0] if freqs.size else 0.0
             self.uniform.append(freqs.size <= 1)
         self.bound = np.abs(self.constant) + np.sum(np.hypot(self.sin, self.cos), axis=0)
-        # Constant across calls: the zero start of the derivatives' sums and each term's w^2.
+        # Constant across calls: the zero start of the derivatives' sums, and per term its shared
+        # frequency (a float, or None when the rows differ) with its rows, unpacked once.
         self._zeros = np.zeros_like(self.constant)
-        self._omega_sq = [w * w for w in self.omega]
-
-    def _trig(self, i: int, t: float) -> tuple:
-        if self.uniform[i]:
-            wt = float(self.omega[i, 0]) * t
-            return math.sin(wt), math.cos(wt)
-        wt = self.omega[i] * t
-        return np.sin(wt), np.cos(wt)
+        self._terms = [(float(self.omega[i, 0]) if self.uniform[i] else None, self.omega[i], self.sin[i],
+                        self.cos[i], self.omega[i] * self.omega[i]) for i in range(k)]
 
     def value(self, t: float) -> np.ndarray:
         out = self.constant
-        for i in range(self.omega.shape[0]):
-            sn, cs = self._trig(i, t)
-            out = out + (self.sin[i] * sn + self.cos[i] * cs)
+        for shared_omega, omega, a, b, _ in self._terms:
+            # _trig inline: value runs three times a step for the targets' turn rates.
+            if shared_omega is not None:
+                wt = shared_omega * t
+                sn, cs = math.sin(wt), math.cos(wt)
+            else:
+                wt = omega * t
+                sn, cs = np.sin(wt), np.cos(wt)
+            out = out + (a * sn + b * cs)
         return out
 
     def derivatives(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         v, d1, d2 = self.constant, self._zeros, self._zeros
-        for i in range(self.omega.shape[0]):
-            w = self.omega[i]
-            sn, cs = self._trig(i, t)
-            a, b = self.sin[i], self.cos[i]
+        for shared_omega, w, a, b, w_sq in self._terms:
+            sn, cs = _trig(shared_omega, w, t)
             v = v + (a * sn + b * cs)
             d1 = d1 + w * (a * cs - b * sn)
-            d2 = d2 - self._omega_sq[i] * (a * sn + b * cs)
+            d2 = d2 - w_sq * (a * sn + b * cs)
         return v, d1, d2
+
+
+def _trig(shared_omega: float | None, omega: np.ndarray, t: float) -> tuple:
+    """``sin`` and ``cos`` of ``omega t``: one scalar ``math`` call for a frequency every row shares."""
+    if shared_omega is not None:
+        wt = shared_omega * t
+        return math.sin(wt), math.cos(wt)
+    wt = omega * t
+    return np.sin(wt), np.cos(wt)
 
 
 class BatchReferences:
@@ -125,6 +133,7 @@ class BatchReferences:
         self.conic = np.array(conic, dtype=int)
         self.conic_axes = tuple(np.array([getattr(shapes[j].profile, key) for j in conic], dtype=float)
                                 for key in ("semi_axis_x_m", "semi_axis_y_m", "exponent"))
+        self.conic_bank = SuperellipseBank(*self.conic_axes)
         # Rows that share one spline object are evaluated together.
         splines: dict[int, tuple[SplineProfile, list[int]]] = {}
         for j, s in enumerate(shapes):
@@ -164,12 +173,12 @@ class BatchReferences:
         else:
             phidot = thetadot - np.where(self.course, turn, 0.0)
         if self.all_conic:
-            f, f1, f2 = superellipse_arrays(*self.conic_axes, cos_phi, sin_phi)
+            f, f1, f2 = self.conic_bank.evaluate(cos_phi, sin_phi)
         else:
             f, f1, f2 = np.empty_like(r), np.empty_like(r), np.empty_like(r)
             if self.conic.size:
                 j = self.conic
-                f[j], f1[j], f2[j] = superellipse_arrays(*self.conic_axes, cos_phi[j], sin_phi[j])
+                f[j], f1[j], f2[j] = self.conic_bank.evaluate(cos_phi[j], sin_phi[j])
             for profile, j in self.splines:
                 f[j], f1[j], f2[j] = profile.evaluate_array(np.arctan2(sin_phi[j], cos_phi[j]))
         r_phi = k * f1

@@ -77,7 +77,7 @@ def carry(g_new: np.ndarray, c4: np.ndarray, s4: np.ndarray, remainder: np.ndarr
     """
     out_c, out_s = _rotate_tiny(c4, s4, remainder)
     beyond = np.abs(remainder) > 1e-4
-    if beyond.any():
+    if np.count_nonzero(beyond):
         large = np.flatnonzero(beyond)
         out_c[large] = np.cos(g_new[large])
         out_s[large] = np.sin(g_new[large])

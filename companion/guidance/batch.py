@@ -36,7 +36,13 @@ from companion.guidance.baselines import (
 from companion.guidance.entry import ARRAY, blend, hold_accel, turn_accel, turn_sense
 from companion.guidance.law import EnclosingLaw, GuidanceError, LawParams
 from companion.guidance.protocol import GuidanceLaw
-from companion.guidance.riccati import RiccatiError, closed_form_gains_batch
+from companion.guidance.riccati import (
+    RiccatiError,
+    check_batch_state,
+    check_batch_weights,
+    closed_form_gains_batch,
+    gains_batch,
+)
 
 __all__ = [
     "BatchRelativeState",
@@ -78,8 +84,9 @@ class BatchRelativeState:
         dx = tx - px
         dy = ty - py
         r = np.sqrt(dx * dx + dy * dy)
-        if not (r > 0.0).all():
-            i = int(np.flatnonzero(~(r > 0.0))[0])
+        positive = r > 0.0
+        if np.count_nonzero(positive) != positive.size:  # count_nonzero: a third of .all() on few elements
+            i = int(np.flatnonzero(~positive)[0])
             raise GuidanceError(f"engagement {i}: range must be positive, got {r[i]!r} m")
         ct = dx / r
         st = dy / r
@@ -124,13 +131,19 @@ class BatchCommand:
     entry: np.ndarray | None = None
 
 
+def _finite_probe(x: np.ndarray | float) -> float:
+    """A number that is finite only if every element of ``x`` is: its sum of squares, or a float itself."""
+    return x.dot(x) if type(x) is np.ndarray else x
+
+
 def _check_finite(rel: BatchRelativeState, ref: BatchReference) -> None:
-    # One pass for the common case: the sum is finite only if every term is. (np.add.reduce, not
-    # np.sum: the same sum of a float or an array of shape (N,) without the wrapper, every step.)
-    add = np.add.reduce
-    total = (add(rel.range_m) + add(rel.range_rate_m_s) + add(rel.los_rate_rad_s) + add(rel.sin_sigma)
-             + add(ref.r_d_m) + add(ref.r_d_dot_m_s) + add(ref.r_d_ddot_m_s2))
-    if np.isfinite(total):
+    # One pass for the common case: a sum of squares is finite only if every term is (finite terms
+    # may overflow it too; the exact check below then finds nothing). A dot product costs a third of
+    # a reduction on the few elements of a small batch.
+    sq = _finite_probe
+    total = (sq(rel.range_m) + sq(rel.range_rate_m_s) + sq(rel.los_rate_rad_s) + sq(rel.sin_sigma)
+             + sq(ref.r_d_m) + sq(ref.r_d_dot_m_s) + sq(ref.r_d_ddot_m_s2))
+    if math.isfinite(total):
         return
     ok = (np.isfinite(rel.range_m) & np.isfinite(rel.range_rate_m_s) & np.isfinite(rel.los_rate_rad_s)
           & np.isfinite(rel.sin_sigma) & np.isfinite(ref.r_d_m) & np.isfinite(ref.r_d_dot_m_s)
@@ -169,12 +182,14 @@ class BatchEnclosingLaw:
         # Read-only constants of every step (c = 0 outside the known-curvature mode, no entry flags).
         self._zeros = np.zeros(n)
         self._no_entry = np.zeros(n, dtype=bool)
+        self._weights_checked = False
         self.reset()
 
     def reset(self) -> None:
         p, n = self.params, self.n
         self._started = False
         self._s_exit = np.full(n, p.entry_exit_abs_sin)
+        self._s_exit_valid = bool(np.isfinite(self._s_exit).all() and (self._s_exit != 0.0).all())
         self._eta = np.full(n, p.eta0)
         self._s_surface = np.zeros(n)
         self._w = np.zeros(n)
@@ -242,16 +257,21 @@ class BatchEnclosingLaw:
                 increment = p.l1 * ((rho - rho0) - integral_rhodot) + increment
             s_new = s_prev + increment
             hold = (saturated0 | frozen0) if p.anti_windup == "freeze" else frozen0
-            if hold.any():
+            if np.count_nonzero(hold):
                 self._w = np.where(hold, self._w, w_new)
                 self._s_surface = np.where(hold, s_prev, s_new)
             else:  # no engagement held: the values np.where would select
                 self._w, self._s_surface = w_new, s_new
         self._started = True
 
+        a_ric = c if p.curvature == "measured" else a  # measured: the double integrator (c = 0)
         try:
-            a_ric = c if p.curvature == "measured" else a  # measured: the double integrator (c = 0)
-            k_rho, k_rhodot, k_eta = closed_form_gains_batch(a_ric, s, c, p.lam, p.q1, p.q2, p.r_weight)
+            # closed_form_gains_batch's checks; the weights are the law's, so one pass of theirs holds.
+            check_batch_state(a_ric, s, c, p.lam, p.q1, p.q2, p.r_weight)
+            if not self._weights_checked:
+                check_batch_weights(p.lam, p.q1, p.q2, p.r_weight)
+                self._weights_checked = True
+            k_rho, k_rhodot, k_eta = gains_batch(a_ric, s, c, p.lam, p.q1, p.q2, p.r_weight)
         except RiccatiError as exc:
             raise GuidanceError(f"no Riccati solution in the batch: {exc}") from exc
         a_pn = -(k_rho * rho + k_rhodot * rhodot + k_eta * eta)
@@ -268,8 +288,9 @@ class BatchEnclosingLaw:
         if p.entry_mode == "hysteresis":
             # The nominal's radial acceleration at the hand-over look angle (EnclosingLaw._radial_wish).
             try:
-                k1_rho, k1_rhodot, k1_eta = closed_form_gains_batch(a_ric, self._s_exit, c, p.lam, p.q1, p.q2,
-                                                                    p.r_weight)
+                # The state and the weights passed the checks above; only s differs, a constant.
+                gains = gains_batch if self._s_exit_valid else closed_form_gains_batch
+                k1_rho, k1_rhodot, k1_eta = gains(a_ric, self._s_exit, c, p.lam, p.q1, p.q2, p.r_weight)
                 u = -(k1_rho * rho + k1_rhodot * rhodot + k1_eta * eta) * p.entry_exit_abs_sin
                 if p.curvature == "measured":
                     u = u - drift
@@ -295,7 +316,7 @@ class BatchEnclosingLaw:
         abs_s = np.abs(s_true)
         was = self._in_entry
         enter = ~was & (abs_s < p.entry_enter_abs_sin)
-        if not (was.any() or self._blending.any() or enter.any()):
+        if not (np.count_nonzero(was) or np.count_nonzero(self._blending) or np.count_nonzero(enter)):
             # No engagement in the phase, blending out of it or entering it (most steps of most runs):
             # every mask below is false, the state stays as it is and the law's command passes.
             return a_law, law_saturated, was

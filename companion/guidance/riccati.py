@@ -157,13 +157,39 @@ def closed_form_gains_batch(
     a = np.asarray(a, dtype=float)
     s = np.asarray(s, dtype=float)
     c = np.asarray(c, dtype=float)
-    # One pass for the common case: the sum is finite only if every term is. (Array methods: this runs
-    # twice a step of the batch law, on a few elements, where numpy's function wrappers cost more.)
-    if not (np.isfinite(a.sum() + s.sum() + c.sum()) and (s != 0.0).all() and (a >= 0.0).all()):
+    check_batch_state(a, s, c, lam, q1, q2, r)
+    check_batch_weights(lam, q1, q2, r)
+    return gains_batch(a, s, c, lam, q1, q2, r)
+
+
+def _sum_of_squares(x: np.ndarray) -> float:
+    return np.vdot(x, x) if x.ndim != 1 else x.dot(x)
+
+
+def check_batch_state(a: np.ndarray, s: np.ndarray, c: np.ndarray, lam: float, q1: float | np.ndarray,
+                      q2: float | np.ndarray, r: float | np.ndarray) -> None:
+    """The state checks of :func:`closed_form_gains_batch` (float arrays of one shape).
+
+    Raises
+    ------
+    RiccatiError
+        Naming the first element that is not finite, has ``s = 0`` or ``a < 0``.
+    """
+    # One pass for the common case: a sum of squares is finite only if every term is (it may also
+    # overflow for finite terms; the exact check below then finds nothing). A dot product and
+    # count_nonzero cost a fraction of a ufunc reduction on the few elements of a small batch.
+    if not (math.isfinite(_sum_of_squares(a) + _sum_of_squares(s) + _sum_of_squares(c))
+            and np.count_nonzero(s) == s.size and not np.count_nonzero(a < 0.0)):
         bad = ~(np.isfinite(a) & np.isfinite(s) & np.isfinite(c) & (s != 0.0) & (a >= 0.0))
-        i = int(np.flatnonzero(bad.ravel())[0]) if np.any(bad) else 0
-        _check_inputs(float(a.ravel()[i]), float(s.ravel()[i]), float(c.ravel()[i]), lam,
-                      *(float(np.broadcast_to(w, a.shape).ravel()[i]) for w in (q1, q2, r)))
+        if np.any(bad):
+            i = int(np.flatnonzero(bad.ravel())[0])
+            _check_inputs(float(a.ravel()[i]), float(s.ravel()[i]), float(c.ravel()[i]), lam,
+                          *(float(np.broadcast_to(w, a.shape).ravel()[i]) for w in (q1, q2, r)))
+
+
+def check_batch_weights(lam: float, q1: float | np.ndarray, q2: float | np.ndarray,
+                        r: float | np.ndarray) -> None:
+    """The weight checks of :func:`closed_form_gains_batch`: shared floats, or one per element."""
     if _is_array(q1) or _is_array(q2) or _is_array(r):
         # Weights per element (a sweep tunes every engagement): check them all at once.
         if not (lam > 0.0 and np.all(np.asarray(q1) > 0.0) and np.all(np.asarray(q2) >= 0.0)
@@ -171,6 +197,11 @@ def closed_form_gains_batch(
             raise RiccatiError(f"need Lambda > 0, q1 > 0, q2 >= 0, R > 0 in every element; got Lambda={lam}")
     else:
         _check_inputs(0.0, 1.0, 0.0, lam, q1, q2, r)  # the shared weights
+
+
+def gains_batch(a: np.ndarray, s: np.ndarray, c: np.ndarray, lam: float, q1: float | np.ndarray,
+                q2: float | np.ndarray, r: float | np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`closed_form_gains_batch` without its checks, for a caller that has made them."""
     _, _, p12, p22, p23 = _closed_form_gain_entries(np.sqrt, a, s, c, lam, q1, q2, r)
     g = s / r
     return g * p12, g * p22, g * p23

@@ -35,7 +35,8 @@ from companion.guidance.kinematics import RelativeState
 from companion.guidance.reference import InvalidReferenceError, ReferenceSample, SumOfSinusoids
 
 __all__ = ["ShapeError", "Profile", "SuperellipseProfile", "SplineProfile", "ShapeReference",
-           "superellipse_arrays", "ellipse", "superellipse", "racetrack", "spline_through", "FRAMES"]
+           "superellipse_arrays", "SuperellipseBank", "ellipse", "superellipse", "racetrack",
+           "spline_through", "FRAMES"]
 
 FRAMES = ("fixed", "course")
 _TWO_PI = 2.0 * math.pi
@@ -96,11 +97,18 @@ class SuperellipseProfile:
 
 def _superellipse_range(n, c, s, p, q, g):
     """``f, f', f''`` from ``g`` and its parts; floats or arrays alike (the scalar and the batch form)."""
-    g1 = n * c * s * (p - q)
-    g2 = n * (c * c - s * s) * (p - q) + n * (n - 2.0) * (c * c * p + s * s * q)
-    f = g ** (-1.0 / n)
+    return _superellipse_range_parts(n, c, s, c * c, s * s, p, q, p - q, n * (n - 2.0), -1.0 / n,
+                                     1.0 / n + 1.0, g)
+
+
+def _superellipse_range_parts(n, c, s, cc, ss, p, q, p_minus_q, n_n_minus_2, minus_inv_n, inv_n_plus_1, g):
+    """:func:`_superellipse_range` given ``c^2``, ``s^2`` and its factors that depend on ``n``, ``p``
+    and ``q`` only (a batch of ellipses computes those once per run)."""
+    g1 = n * c * s * p_minus_q
+    g2 = n * (cc - ss) * p_minus_q + n_n_minus_2 * (cc * p + ss * q)
+    f = g ** minus_inv_n
     f1 = -f * g1 / (n * g)
-    f2 = -(f / n) * (g2 / g - (1.0 / n + 1.0) * (g1 / g) ** 2)
+    f2 = -(f / n) * (g2 / g - inv_n_plus_1 * (g1 / g) ** 2)
     return f, f1, f2
 
 
@@ -111,17 +119,40 @@ def superellipse_arrays(a: np.ndarray, b: np.ndarray, n: np.ndarray, c: np.ndarr
     Row by row the scalar method's arithmetic (its ellipse branch where ``n == 2``), so the batch
     simulator agrees with the scalar one to rounding; only the cosine and sine come in from outside.
     """
-    ac, as_ = np.abs(c), np.abs(s)
-    ellipse_rows = n == 2.0
-    if ellipse_rows.all():
-        # Every row an ellipse (the common batch): the branch np.where would pick, alone.
-        p, q = 1.0 / (b * b), 1.0 / (a * a)
-        return _superellipse_range(n, c, s, p, q, c * c * q + s * s * p)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        p = np.where(ellipse_rows, 1.0 / (b * b), as_ ** (n - 2.0) / b**n)
-        q = np.where(ellipse_rows, 1.0 / (a * a), ac ** (n - 2.0) / a**n)
-    g = np.where(ellipse_rows, c * c * q + s * s * p, ac * q * ac + as_ * p * as_)
-    return _superellipse_range(n, c, s, p, q, g)
+    return SuperellipseBank(a, b, n).evaluate(c, s)
+
+
+class SuperellipseBank:
+    """The profiles of :func:`superellipse_arrays`, with what depends on them alone computed once.
+
+    A batch evaluates the same profiles at every step; when all are ellipses (the common batch), the
+    branch np.where would pick is taken alone and its ``p``, ``q`` and the factors of ``n`` are
+    constants of the run.
+    """
+
+    def __init__(self, a: np.ndarray, b: np.ndarray, n: np.ndarray) -> None:
+        self.a, self.b, self.n = a, b, n
+        self.ellipse_rows = n == 2.0
+        self.all_ellipses = bool(self.ellipse_rows.all())
+        if self.all_ellipses:
+            p, q = 1.0 / (b * b), 1.0 / (a * a)
+            self._ellipse = (p, q, p - q, n * (n - 2.0), -1.0 / n, 1.0 / n + 1.0)
+
+    def evaluate(self, c: np.ndarray, s: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``f, f', f''`` of every row at the bearing whose cosine and sine are ``c`` and ``s``."""
+        a, b, n = self.a, self.b, self.n
+        if self.all_ellipses:
+            p, q, p_minus_q, n_n_minus_2, minus_inv_n, inv_n_plus_1 = self._ellipse
+            cc, ss = c * c, s * s
+            return _superellipse_range_parts(n, c, s, cc, ss, p, q, p_minus_q, n_n_minus_2, minus_inv_n,
+                                             inv_n_plus_1, cc * q + ss * p)
+        ac, as_ = np.abs(c), np.abs(s)
+        ellipse_rows = self.ellipse_rows
+        with np.errstate(divide="ignore", invalid="ignore"):
+            p = np.where(ellipse_rows, 1.0 / (b * b), as_ ** (n - 2.0) / b**n)
+            q = np.where(ellipse_rows, 1.0 / (a * a), ac ** (n - 2.0) / a**n)
+        g = np.where(ellipse_rows, c * c * q + s * s * p, ac * q * ac + as_ * p * as_)
+        return _superellipse_range(n, c, s, p, q, g)
 
 
 class SplineProfile:
