@@ -322,12 +322,13 @@ def _run_in_order(cases: list[CaseConfig], params: Sequence[Any] | None, law_pro
         carried = True if all_lagged else (lagged if any_lag else None)
         cgt, sgt = np.cos(gt), np.sin(gt)
     t3_time, t3_prev = None, None
+    two_n = 2 * n
     step_index = 0
     for k in range(n_control + 1):
         t = step_index * h
-        xp, yp, gp, cgp, sgp = (a[:n] for a in (state.x, state.y, state.g, state.cg, state.sg))
+        xp, yp, gp, cgp, sgp = state.x[:n], state.y[:n], state.g[:n], state.cg[:n], state.sg[:n]
         if any_moving:
-            xt, yt, gt, cgt, sgt = (a[n:] for a in (state.x, state.y, state.g, state.cg, state.sg))
+            xt, yt, gt, cgt, sgt = state.x[n:], state.y[n:], state.g[n:], state.cg[n:], state.sg[n:]
         rel = BatchRelativeState.from_cartesian(xp, yp, cgp, sgp, vp, xt, yt, cgt, sgt, vt)
         # A shape is sampled at the true state for the metrics, at the measured one for the law (as
         # sim.engagement.simulate does); a circle depends on the time only.
@@ -348,6 +349,8 @@ def _run_in_order(cases: list[CaseConfig], params: Sequence[Any] | None, law_pro
         if k == n_control:
             break
         u = cmd.lateral_accel_m_s2
+        if not any_lag:
+            w_pursuer = u / vp  # the command, hence the rate, is held over the control period
         for _ in range(per_control):
             ts = step_index * h
             if all_lagged:
@@ -361,15 +364,13 @@ def _run_in_order(cases: list[CaseConfig], params: Sequence[Any] | None, law_pro
                 a_mid = np.where(lagged, u + (a0 - u) * decay_half, u)
                 a_end = np.where(lagged, u + (a0 - u) * decay_full, u)
                 applied = a_end
-            else:
-                a0 = a_mid = a_end = u
             # Pursuer: heading rates w1 (t), w2 (t + h/2, twice), w4 (t + h).
-            w1 = a0 / vp
             if any_lag:
+                w1 = a0 / vp
                 w2 = a_mid / vp
                 w4 = a_end / vp
             else:
-                w2 = w4 = w1
+                w1 = w2 = w4 = w_pursuer
             if any_moving:
                 # Target: turn rates T1 (t), T2 (t + h/2, twice), T3 (t + h).
                 # T3 of one step is T1 of the next when the two instants are the same float.
@@ -378,9 +379,14 @@ def _run_in_order(cases: list[CaseConfig], params: Sequence[Any] | None, law_pro
                 t3_time = ts + h
                 t3 = turn_rate(t3_time)
                 t3_prev = t3
-                w1, w2, w4 = np.concatenate((w1, t1)), np.concatenate((w2, t2)), np.concatenate((w4, t3))
-            # With neither lag nor a moving target the rate is constant over the step: stage 3 is stage 2.
-            state = rk4_step(state, h, w1, w2, w4, rot, carried, same_mid=not (any_lag or any_moving))
+                # Stage rates of both vehicles, w1 and w2 end to end for the step's one polynomial pass.
+                w1_w2 = np.concatenate((w1, t1, w2, t2))
+                state = rk4_step(state, h, w1_w2[:two_n], w1_w2[two_n:], np.concatenate((w4, t3)), rot,
+                                 carried, same_mid=False, w1_w2=w1_w2)
+            else:
+                # With neither lag nor a moving target the rate is constant over the step: stage 3 is
+                # stage 2.
+                state = rk4_step(state, h, w1, w2, w4, rot, carried, same_mid=not any_lag)
             step_index += 1
             if step_index % RESYNC_STEPS == 0:
                 state.cg, state.sg = np.cos(state.g), np.sin(state.g)

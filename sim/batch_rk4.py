@@ -20,20 +20,28 @@ import numpy as np
 # d^10/10!, are below 2e-21, far under the last bit of sin d and cos d.
 SMALL_ANGLE = 0.02
 
+# The constants of the step as 0-d arrays: numpy converts a Python float operand at every call,
+# which costs half as much again as the operation itself on the few rows of a small batch. The
+# values, hence every product and sum, are those of the floats.
+_ONE, _TWO, _HALF = np.array(1.0), np.array(2.0), np.array(0.5)
+_SIN3, _SIN5, _SIN7 = np.array(-1.0 / 6.0), np.array(1.0 / 120.0), np.array(-1.0 / 5040.0)
+_COS4, _COS6, _COS8 = np.array(1.0 / 24.0), np.array(-1.0 / 720.0), np.array(1.0 / 40320.0)
+_MINUS_HALF, _SIXTH, _TINY = np.array(-0.5), np.array(1.0 / 6.0), np.array(1e-4)
+
 
 def _sincos_small(d: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """``sin d`` and ``cos d`` for ``|d| <= 0.02`` by Taylor polynomials (Horner in ``d^2``)."""
     d2 = d * d
-    s = d + d * (d2 * (-1.0 / 6.0 + d2 * (1.0 / 120.0 + d2 * (-1.0 / 5040.0))))
-    c = 1.0 + d2 * (-0.5 + d2 * (1.0 / 24.0 + d2 * (-1.0 / 720.0 + d2 * (1.0 / 40320.0))))
+    s = d + d * (d2 * (_SIN3 + d2 * (_SIN5 + d2 * _SIN7)))
+    c = _ONE + d2 * (_MINUS_HALF + d2 * (_COS4 + d2 * (_COS6 + d2 * _COS8)))
     return s, c
 
 
 def _rotate_tiny(cg: np.ndarray, sg: np.ndarray, e: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Rotation by ``|e| <= 1e-4``: ``sin e = e - e^3/6``, ``cos e = 1 - e^2/2`` (next terms < 1e-20)."""
     e2 = e * e
-    s = e - e * e2 * (1.0 / 6.0)
-    c = 1.0 - 0.5 * e2
+    s = e - e * e2 * _SIXTH
+    c = _ONE - _HALF * e2
     return cg * c - sg * s, sg * c + cg * s
 
 
@@ -46,26 +54,36 @@ class Rotator:
 
     def __init__(self, bound_half_delta: np.ndarray) -> None:
         self.direct = np.flatnonzero(bound_half_delta > SMALL_ANGLE)
+        self.any_direct = bool(self.direct.size)
 
     def _fix(self, out_c: np.ndarray, out_s: np.ndarray, g: np.ndarray, angle_offset: np.ndarray):
-        if self.direct.size:
+        if self.any_direct:
             i = self.direct
             angle = g[i] + angle_offset[i]
             out_c[i] = np.cos(angle)
             out_s[i] = np.sin(angle)
         return out_c, out_s
 
+    def rotate(self, g: np.ndarray, cg: np.ndarray, sg: np.ndarray, d: np.ndarray, s: np.ndarray,
+               c: np.ndarray):
+        """Rotation by ``d`` given ``sin d`` and ``cos d`` (the polynomials' for all rows)."""
+        return self._fix(cg * c - sg * s, sg * c + cg * s, g, d)
+
     def half(self, g: np.ndarray, cg: np.ndarray, sg: np.ndarray, d: np.ndarray):
         s, c = _sincos_small(d)
-        out_c, out_s = self._fix(cg * c - sg * s, sg * c + cg * s, g, d)
+        out_c, out_s = self.rotate(g, cg, sg, d, s, c)
         return out_c, out_s, s, c
 
     def double(self, g: np.ndarray, cg: np.ndarray, sg: np.ndarray, d: np.ndarray, s: np.ndarray,
                c: np.ndarray):
         """Rotation by ``2 d`` given ``sin d``, ``cos d`` (``h w = 2 (h/2) w`` exactly in floating point)."""
-        s2 = 2.0 * s * c
-        c2 = 1.0 - 2.0 * s * s
-        return self._fix(cg * c2 - sg * s2, sg * c2 + cg * s2, g, 2.0 * d)
+        two_s = _TWO * s
+        s2 = two_s * c
+        c2 = _ONE - two_s * s
+        out_c, out_s = cg * c2 - sg * s2, sg * c2 + cg * s2
+        if self.any_direct:
+            return self._fix(out_c, out_s, g, _TWO * d)
+        return out_c, out_s
 
 
 def carry(g_new: np.ndarray, c4: np.ndarray, s4: np.ndarray, remainder: np.ndarray):
@@ -76,7 +94,7 @@ def carry(g_new: np.ndarray, c4: np.ndarray, s4: np.ndarray, remainder: np.ndarr
     the heading's cosine and sine are computed directly.
     """
     out_c, out_s = _rotate_tiny(c4, s4, remainder)
-    beyond = np.abs(remainder) > 1e-4
+    beyond = np.abs(remainder) > _TINY
     if np.count_nonzero(beyond):
         large = np.flatnonzero(beyond)
         out_c[large] = np.cos(g_new[large])
@@ -97,44 +115,63 @@ class Kinematics:
 
 
 def rk4_step(state: Kinematics, h: float, w1: np.ndarray, w2: np.ndarray, w4: np.ndarray, rot: Rotator,
-             carried: bool | np.ndarray | None, same_mid: bool) -> Kinematics:
+             carried: bool | np.ndarray | None, same_mid: bool,
+             w1_w2: np.ndarray | None = None) -> Kinematics:
     """One classical RK4 step of length ``h`` under the heading rates ``w1`` (t), ``w2`` (t + h/2,
     stages 2 and 3) and ``w4`` (t + h).
 
     ``carried`` says which rows take the carried cosine and sine of the new heading: True all, None
     none (a constant rate: the step turns by ``h w``, the stage-4 rotation, to rounding), or a mask.
     ``same_mid`` (``w2 is w1`` on every row) computes stage 3, equal to stage 2, once.
+    ``w1_w2``, optional, is ``w1`` and ``w2`` end to end, when the caller has them so.
     """
-    hh = 0.5 * h
-    h6 = h / 6.0
+    hh, h6 = _step_constants(h)
     x, y, g, cg, sg, v = state.x, state.y, state.g, state.cg, state.sg, state.v
-    d2 = hh * w1
-    c2, s2, sin_d, cos_d = rot.half(g, cg, sg, d2)
     if same_mid:
-        d3, c3, s3 = d2, c2, s2
+        d2 = d3 = hh * w1
+        sin_d, cos_d = _sincos_small(d2)
+        c2, s2 = c3, s3 = rot.rotate(g, cg, sg, d2, sin_d, cos_d)
     else:
-        d3 = hh * w2
-        c3, s3, sin_d, cos_d = rot.half(g, cg, sg, d3)
+        # Stages 2 and 3 end to end: one pass of the polynomials serves both (elementwise, so each
+        # row's numbers are those of separate arrays).
+        m = g.size
+        d23 = hh * (np.concatenate((w1, w2)) if w1_w2 is None else w1_w2)
+        sin_d23, cos_d23 = _sincos_small(d23)
+        d2, d3 = d23[:m], d23[m:]
+        c2, s2 = rot.rotate(g, cg, sg, d2, sin_d23[:m], cos_d23[:m])
+        sin_d, cos_d = sin_d23[m:], cos_d23[m:]
+        c3, s3 = rot.rotate(g, cg, sg, d3, sin_d, cos_d)
     c4, s4 = rot.double(g, cg, sg, d3, sin_d, cos_d)
     # The sums of RK4 in their order; a term that equals another (stages 2 and 3 of a constant rate,
     # the twice-used w2) is computed once and added twice.
     if same_mid:
-        vc2 = vc3 = 2.0 * (v * c2)
-        vs2 = vs3 = 2.0 * (v * s2)
+        vc2 = vc3 = _TWO * (v * c2)
+        vs2 = vs3 = _TWO * (v * s2)
     else:
-        vc2, vc3 = 2.0 * (v * c2), 2.0 * (v * c3)
-        vs2, vs3 = 2.0 * (v * s2), 2.0 * (v * s3)
+        vc2, vc3 = _TWO * (v * c2), _TWO * (v * c3)
+        vs2, vs3 = _TWO * (v * s2), _TWO * (v * s3)
     x = x + h6 * (v * cg + vc2 + vc3 + v * c4)
     y = y + h6 * (v * sg + vs2 + vs3 + v * s4)
-    w2_twice = 2.0 * w2
+    w2_twice = _TWO * w2
     g_new = g + h6 * (w1 + w2_twice + w2_twice + w4)
     if carried is None:
         cg, sg = c4, s4
     else:
         # The step turns by the stage-4 angle h w2 plus a small remainder.
-        carried_c, carried_s = carry(g_new, c4, s4, (g_new - g) - 2.0 * d3)
+        carried_c, carried_s = carry(g_new, c4, s4, (g_new - g) - _TWO * d3)
         if carried is True:
             cg, sg = carried_c, carried_s
         else:
             cg, sg = np.where(carried, carried_c, c4), np.where(carried, carried_s, s4)
     return Kinematics(x, y, g_new, cg, sg, v)
+
+
+_CONSTANTS: dict[float, tuple[np.ndarray, np.ndarray]] = {}
+
+
+def _step_constants(h: float) -> tuple[np.ndarray, np.ndarray]:
+    """``h / 2`` and ``h / 6`` as 0-d arrays (see _ONE), made once per step size."""
+    found = _CONSTANTS.get(h)
+    if found is None:
+        found = _CONSTANTS[h] = (np.array(0.5 * h), np.array(h / 6.0))
+    return found
