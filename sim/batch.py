@@ -47,7 +47,7 @@ from companion.guidance.batch import BatchRelativeState, make_batch_law
 from companion.guidance.law import EnclosingLaw
 from companion.guidance.protocol import GuidanceLaw
 from companion.metrics import Metrics, MetricsAccumulator
-from sim.batch_reference import BatchReferences, SinusoidBank
+from sim.batch_reference import BatchReferences, SinusoidBank, StageRates
 from sim.batch_rk4 import Kinematics, Rotator, rk4_step
 from sim.cases import CaseConfig
 from sim.engagement import initial_states
@@ -301,10 +301,12 @@ def _run_in_order(cases: list[CaseConfig], params: Sequence[Any] | None, law_pro
 
     all_moving = bool(np.all(moving))
 
-    def turn_rate(t: float) -> np.ndarray:
+    def rate_of(accel: np.ndarray) -> np.ndarray:
         if all_moving:
-            return maneuver.value(t) / vt
-        return np.where(moving, maneuver.value(t) / vt_safe, 0.0)
+            return accel / vt
+        return np.where(moving, accel / vt_safe, 0.0)
+
+    stage_rates = StageRates(maneuver, rate_of, h)
 
     # While a target moves, the pursuers' and the targets' kinematic states are stacked in arrays of
     # 2N rows (pursuers first): one numpy call per operation then serves both vehicles, and each
@@ -333,7 +335,7 @@ def _run_in_order(cases: list[CaseConfig], params: Sequence[Any] | None, law_pro
         # A shape is sampled at the true state for the metrics, at the measured one for the law (as
         # sim.engagement.simulate does); a circle depends on the time only.
         # The last step's T3 is the turn rate now when its instant is the same float.
-        turn_now = (t3_prev if t3_time == t else turn_rate(t)) if reference.shapes else 0.0
+        turn_now = (t3_prev if t3_time == t else stage_rates.at(step_index)[0]) if reference.shapes else 0.0
         ref = reference.sample(t, rel, turn_now)
         measured = rel if sensor is None else _measured(sensor, k, rel, xp, yp, cgp, sgp, vp, xt, yt,
                                                         cgt, sgt, vt)
@@ -374,10 +376,10 @@ def _run_in_order(cases: list[CaseConfig], params: Sequence[Any] | None, law_pro
             if any_moving:
                 # Target: turn rates T1 (t), T2 (t + h/2, twice), T3 (t + h).
                 # T3 of one step is T1 of the next when the two instants are the same float.
-                t1 = t3_prev if t3_time == ts else turn_rate(ts)
-                t2 = turn_rate(ts + 0.5 * h)
+                # turn_rate(ts), turn_rate(ts + 0.5 * h), turn_rate(ts + h)
+                t_start, t2, t3 = stage_rates.at(step_index)
+                t1 = t3_prev if t3_time == ts else t_start
                 t3_time = ts + h
-                t3 = turn_rate(t3_time)
                 t3_prev = t3
                 # Stage rates of both vehicles, w1 and w2 end to end for the step's one polynomial pass.
                 w1_w2 = np.concatenate((w1, t1, w2, t2))

@@ -24,7 +24,7 @@ from companion.guidance.batch import BatchReference, BatchRelativeState
 from companion.guidance.reference import Reference, SumOfSinusoids
 from companion.guidance.shapes import ShapeReference, SplineProfile, SuperellipseBank, SuperellipseProfile
 
-__all__ = ["SinusoidBank", "BatchReferences"]
+__all__ = ["SinusoidBank", "StageRates", "BatchReferences"]
 
 
 class SinusoidBank:
@@ -63,17 +63,25 @@ class SinusoidBank:
                         self.cos[i], self.omega[i] * self.omega[i]) for i in range(k)]
 
     def value(self, t: float) -> np.ndarray:
+        """The N sums at time ``t``."""
+        return self.value_rows(np.array([t]))[0]
+
+    def value_rows(self, times: np.ndarray) -> np.ndarray:
+        """The N sums at each of ``times``, one row each (shape ``(len(times), N)``), term by term in
+        order; every row's numbers are those of that time alone (a batch evaluates a block of steps at
+        once instead of paying each call's cost)."""
         out = self.constant
+        column = times[:, None]
         for shared_omega, omega, a, b, _ in self._terms:
-            # _trig inline: value runs three times a step for the targets' turn rates.
             if shared_omega is not None:
-                wt = shared_omega * t
-                sn, cs = math.sin(wt), math.cos(wt)
+                wt = [shared_omega * t for t in times.tolist()]
+                sn = np.array([math.sin(x) for x in wt])[:, None]
+                cs = np.array([math.cos(x) for x in wt])[:, None]
             else:
-                wt = omega * t
+                wt = omega * column
                 sn, cs = np.sin(wt), np.cos(wt)
             out = out + (a * sn + b * cs)
-        return out
+        return np.broadcast_to(out, (times.size, self.constant.size))
 
     def derivatives(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         v, d1, d2 = self.constant, self._zeros, self._zeros
@@ -92,6 +100,40 @@ def _trig(shared_omega: float | None, omega: np.ndarray, t: float) -> tuple:
         return math.sin(wt), math.cos(wt)
     wt = omega * t
     return np.sin(wt), np.cos(wt)
+
+
+class StageRates:
+    """A signal of :class:`SinusoidBank` mapped by ``rate`` (the targets' turn rates ``a_T / v_T``) at
+    the RK4 stage times ``t``, ``t + h/2`` and ``t + h`` of the steps ``t = j h``, tabulated a block
+    of steps at a time.
+
+    The times are the floats the step loop forms (``j h``, then ``+ 0.5 h`` and ``+ h``) and every row
+    is evaluated by the operations of :meth:`SinusoidBank.value`, so the rates are those of one call
+    per instant. A block holds about ``BLOCK_VALUES`` values, so a large batch takes a step or a few
+    at a time.
+    """
+
+    BLOCK_VALUES = 3072
+
+    def __init__(self, bank: SinusoidBank, rate, h: float) -> None:
+        self._bank, self._rate, self._h = bank, rate, h
+        self._steps = max(1, min(128, self.BLOCK_VALUES // (3 * bank.constant.size)))
+        self._first = 0
+        self._start = self._mid = self._end = np.empty((0, bank.constant.size))
+
+    def at(self, step_index: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The rates at ``t``, ``t + h/2`` and ``t + h`` of step ``step_index`` (``t = step_index h``)."""
+        i = step_index - self._first
+        if not 0 <= i < len(self._mid):
+            self._fill(step_index)
+            i = 0
+        return self._start[i], self._mid[i], self._end[i]
+
+    def _fill(self, first: int) -> None:
+        h, b = self._h, self._steps
+        ts = np.arange(first, first + b) * h
+        rates = self._rate(self._bank.value_rows(np.concatenate((ts, ts + 0.5 * h, ts + h))))
+        self._first, self._start, self._mid, self._end = first, rates[:b], rates[b:2 * b], rates[2 * b:]
 
 
 class BatchReferences:

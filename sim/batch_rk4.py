@@ -67,7 +67,10 @@ class Rotator:
     def rotate(self, g: np.ndarray, cg: np.ndarray, sg: np.ndarray, d: np.ndarray, s: np.ndarray,
                c: np.ndarray):
         """Rotation by ``d`` given ``sin d`` and ``cos d`` (the polynomials' for all rows)."""
-        return self._fix(cg * c - sg * s, sg * c + cg * s, g, d)
+        out_c, out_s = cg * c - sg * s, sg * c + cg * s
+        if self.any_direct:
+            return self._fix(out_c, out_s, g, d)
+        return out_c, out_s
 
     def half(self, g: np.ndarray, cg: np.ndarray, sg: np.ndarray, d: np.ndarray):
         s, c = _sincos_small(d)

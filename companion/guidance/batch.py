@@ -41,7 +41,8 @@ from companion.guidance.riccati import (
     check_batch_state,
     check_batch_weights,
     closed_form_gains_batch,
-    gains_batch,
+    gain_factors,
+    gains_given_factors,
 )
 
 __all__ = [
@@ -139,9 +140,11 @@ def _finite_probe(x: np.ndarray | float) -> float:
 def _check_finite(rel: BatchRelativeState, ref: BatchReference) -> None:
     # One pass for the common case: a sum of squares is finite only if every term is (finite terms
     # may overflow it too; the exact check below then finds nothing). A dot product costs a third of
-    # a reduction on the few elements of a small batch.
+    # a reduction on the few elements of a small batch. The relative state's fields are arrays; a
+    # reference may give floats.
     sq = _finite_probe
-    total = (sq(rel.range_m) + sq(rel.range_rate_m_s) + sq(rel.los_rate_rad_s) + sq(rel.sin_sigma)
+    r, rdot, thetadot, sin_sigma = rel.range_m, rel.range_rate_m_s, rel.los_rate_rad_s, rel.sin_sigma
+    total = (r.dot(r) + rdot.dot(rdot) + thetadot.dot(thetadot) + sin_sigma.dot(sin_sigma)
              + sq(ref.r_d_m) + sq(ref.r_d_dot_m_s) + sq(ref.r_d_ddot_m_s2))
     if math.isfinite(total):
         return
@@ -189,7 +192,9 @@ class BatchEnclosingLaw:
         p, n = self.params, self.n
         self._started = False
         self._s_exit = np.full(n, p.entry_exit_abs_sin)
-        self._s_exit_valid = bool(np.isfinite(self._s_exit).all() and (self._s_exit != 0.0).all())
+        # The hand-over look angle's factors of the gain row, when it passes the checks: a constant.
+        valid = bool(np.isfinite(self._s_exit).all() and (self._s_exit != 0.0).all())
+        self._exit_factors = gain_factors(self._s_exit, p.r_weight) if valid else None
         self._eta = np.full(n, p.eta0)
         self._s_surface = np.zeros(n)
         self._w = np.zeros(n)
@@ -271,7 +276,9 @@ class BatchEnclosingLaw:
             if not self._weights_checked:
                 check_batch_weights(p.lam, p.q1, p.q2, p.r_weight)
                 self._weights_checked = True
-            k_rho, k_rhodot, k_eta = gains_batch(a_ric, s, c, p.lam, p.q1, p.q2, p.r_weight)
+            a_sq = a_ric * a_ric
+            k_rho, k_rhodot, k_eta = gains_given_factors(a_ric, a_sq, *gain_factors(s, p.r_weight), c, p.lam,
+                                                         p.q1, p.q2)
         except RiccatiError as exc:
             raise GuidanceError(f"no Riccati solution in the batch: {exc}") from exc
         a_pn = -(k_rho * rho + k_rhodot * rhodot + k_eta * eta)
@@ -288,9 +295,13 @@ class BatchEnclosingLaw:
         if p.entry_mode == "hysteresis":
             # The nominal's radial acceleration at the hand-over look angle (EnclosingLaw._radial_wish).
             try:
-                # The state and the weights passed the checks above; only s differs, a constant.
-                gains = gains_batch if self._s_exit_valid else closed_form_gains_batch
-                k1_rho, k1_rhodot, k1_eta = gains(a_ric, self._s_exit, c, p.lam, p.q1, p.q2, p.r_weight)
+                if self._exit_factors is not None:
+                    # The state and the weights passed the checks above; only s differs, a constant.
+                    k1_rho, k1_rhodot, k1_eta = gains_given_factors(a_ric, a_sq, *self._exit_factors, c,
+                                                                    p.lam, p.q1, p.q2)
+                else:
+                    k1_rho, k1_rhodot, k1_eta = closed_form_gains_batch(a_ric, self._s_exit, c, p.lam, p.q1,
+                                                                        p.q2, p.r_weight)
                 u = -(k1_rho * rho + k1_rhodot * rhodot + k1_eta * eta) * p.entry_exit_abs_sin
                 if p.curvature == "measured":
                     u = u - drift
@@ -329,8 +340,12 @@ class BatchEnclosingLaw:
         bound = p.entry_accel_fraction * limit
         starts = in_entry & (turn == 0.0) & (wish > 0.0)
         turn = np.where(starts, turn_sense(thetadot, s_true, cos_true, ARRAY), turn)
-        with np.errstate(divide="ignore", invalid="ignore"):  # outside the band the quotient is unused
-            demand = wish / np.abs(s_clamped * cos_true)
+        gain = np.abs(s_clamped * cos_true)
+        if np.count_nonzero(gain) == gain.size and math.isfinite(gain.dot(gain)):
+            demand = wish / gain  # nothing to divide by zero: no error state to set (it costs as much)
+        else:
+            with np.errstate(divide="ignore", invalid="ignore"):  # outside the band the quotient is unused
+                demand = wish / gain
         a_turn = turn_accel(turn, demand, rel.pursuer_speed_m_s, thetadot, bound, ARRAY)
         a_hold = hold_accel(rel.pursuer_speed_m_s, thetadot, s_true, cos_true, p.entry_look_gain_per_s,
                             bound, ARRAY)

@@ -124,12 +124,22 @@ def solve_closed_form(
 
 def _closed_form_gain_entries(sqrt: Callable, a, s, c, lam, q1, q2, r) -> tuple:
     """``k, root, p12, p22, p23``: the entries the gain row needs, for floats or arrays alike."""
-    k = s * s / r
-    root = sqrt(a * a + k * q1)
+    k, _ = gain_factors(s, r)
+    return (k, *_gain_entries_given_k(sqrt, a, a * a, k, c, lam, q1, q2))
+
+
+def _gain_entries_given_k(sqrt: Callable, a, a_sq, k, c, lam, q1, q2) -> tuple:
+    """``root, p12, p22, p23`` given ``a^2`` and ``k = s^2 / R``."""
+    root = sqrt(a_sq + k * q1)
     p12 = (a + root) / k
     p22 = sqrt((2.0 * p12 + q2) / k)
     p23 = c * (p12 + lam * p22) / (root + lam * lam + lam * k * p22)
-    return k, root, p12, p22, p23
+    return root, p12, p22, p23
+
+
+def gain_factors(s, r) -> tuple:
+    """``k = s^2 / R`` of the closed form and ``s / R`` of the gain row, for floats or arrays alike."""
+    return s * s / r, s / r
 
 
 def _is_array(x: float | np.ndarray) -> bool:
@@ -202,8 +212,16 @@ def check_batch_weights(lam: float, q1: float | np.ndarray, q2: float | np.ndarr
 def gains_batch(a: np.ndarray, s: np.ndarray, c: np.ndarray, lam: float, q1: float | np.ndarray,
                 q2: float | np.ndarray, r: float | np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """:func:`closed_form_gains_batch` without its checks, for a caller that has made them."""
-    _, _, p12, p22, p23 = _closed_form_gain_entries(np.sqrt, a, s, c, lam, q1, q2, r)
-    g = s / r
+    k, g = gain_factors(s, r)
+    return gains_given_factors(a, a * a, k, g, c, lam, q1, q2)
+
+
+def gains_given_factors(a: np.ndarray, a_sq: np.ndarray, k: np.ndarray, g: np.ndarray, c: np.ndarray,
+                        lam: float, q1: float | np.ndarray, q2: float | np.ndarray
+                        ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`gains_batch` given ``a^2`` and :func:`gain_factors` (a caller that shares them between
+    two look angles, or keeps those of a constant one)."""
+    _, p12, p22, p23 = _gain_entries_given_k(np.sqrt, a, a_sq, k, c, lam, q1, q2)
     return g * p12, g * p22, g * p23
 
 
