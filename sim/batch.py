@@ -47,7 +47,7 @@ from companion.guidance.batch import BatchRelativeState, make_batch_law
 from companion.guidance.law import EnclosingLaw
 from companion.guidance.protocol import GuidanceLaw
 from companion.metrics import Metrics, MetricsAccumulator
-from sim.batch_reference import BatchReferences, SinusoidBank, StageRates
+from sim.batch_reference import BatchReferences, BlockTable, SinusoidBank
 from sim.batch_rk4 import Kinematics, Rotator, rk4_step
 from sim.cases import CaseConfig
 from sim.engagement import initial_states
@@ -306,7 +306,18 @@ def _run_in_order(cases: list[CaseConfig], params: Sequence[Any] | None, law_pro
             return accel / vt
         return np.where(moving, accel / vt_safe, 0.0)
 
-    stage_rates = StageRates(maneuver, rate_of, h)
+    def stage_rates(first: int, count: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        # turn_rate(ts), turn_rate(ts + 0.5 * h), turn_rate(ts + h) of the steps from `first`.
+        ts = np.arange(first, first + count) * h
+        rates = rate_of(maneuver.value_rows(np.concatenate((ts, ts + 0.5 * h, ts + h))))
+        return rates[:count], rates[count:2 * count], rates[2 * count:]
+
+    def control_signals(first: int, count: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        # The references' signals and their derivatives at the control instants from `first`.
+        return reference.signal.derivative_rows((np.arange(first, first + count) * per_control) * h)
+
+    stage_table = BlockTable(stage_rates, n, 3)
+    signal_table = BlockTable(control_signals, n, 3)
 
     # While a target moves, the pursuers' and the targets' kinematic states are stacked in arrays of
     # 2N rows (pursuers first): one numpy call per operation then serves both vehicles, and each
@@ -335,11 +346,13 @@ def _run_in_order(cases: list[CaseConfig], params: Sequence[Any] | None, law_pro
         # A shape is sampled at the true state for the metrics, at the measured one for the law (as
         # sim.engagement.simulate does); a circle depends on the time only.
         # The last step's T3 is the turn rate now when its instant is the same float.
-        turn_now = (t3_prev if t3_time == t else stage_rates.at(step_index)[0]) if reference.shapes else 0.0
-        ref = reference.sample(t, rel, turn_now)
+        turn_now = (t3_prev if t3_time == t else stage_table.at(step_index)[0]) if reference.shapes else 0.0
+        signal = signal_table.at(k)
+        ref = reference.sample(t, rel, turn_now, signal)
         measured = rel if sensor is None else _measured(sensor, k, rel, xp, yp, cgp, sgp, vp, xt, yt,
                                                         cgt, sgt, vt)
-        ref_law = ref if measured is rel or not reference.shapes else reference.sample(t, measured, turn_now)
+        ref_law = (ref if measured is rel or not reference.shapes
+                   else reference.sample(t, measured, turn_now, signal))
         cmd = law.step(period, measured, ref_law)
         rho = rel.range_m - ref.r_d_m
         acc.add(t, rho, cmd.lateral_accel_m_s2, rel.sin_sigma, rel.cos_sigma, cmd.saturated, rel.range_m)
@@ -377,7 +390,7 @@ def _run_in_order(cases: list[CaseConfig], params: Sequence[Any] | None, law_pro
                 # Target: turn rates T1 (t), T2 (t + h/2, twice), T3 (t + h).
                 # T3 of one step is T1 of the next when the two instants are the same float.
                 # turn_rate(ts), turn_rate(ts + 0.5 * h), turn_rate(ts + h)
-                t_start, t2, t3 = stage_rates.at(step_index)
+                t_start, t2, t3 = stage_table.at(step_index)
                 t1 = t3_prev if t3_time == ts else t_start
                 t3_time = ts + h
                 t3_prev = t3

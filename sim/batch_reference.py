@@ -24,7 +24,7 @@ from companion.guidance.batch import BatchReference, BatchRelativeState
 from companion.guidance.reference import Reference, SumOfSinusoids
 from companion.guidance.shapes import ShapeReference, SplineProfile, SuperellipseBank, SuperellipseProfile
 
-__all__ = ["SinusoidBank", "StageRates", "BatchReferences"]
+__all__ = ["SinusoidBank", "BlockTable", "BatchReferences"]
 
 
 class SinusoidBank:
@@ -67,73 +67,71 @@ class SinusoidBank:
         return self.value_rows(np.array([t]))[0]
 
     def value_rows(self, times: np.ndarray) -> np.ndarray:
-        """The N sums at each of ``times``, one row each (shape ``(len(times), N)``), term by term in
-        order; every row's numbers are those of that time alone (a batch evaluates a block of steps at
-        once instead of paying each call's cost)."""
+        """The N sums at each of ``times``, one row each (shape ``(len(times), N)``).
+
+        Term by term in order, every row's numbers those of that time alone: a batch evaluates a
+        block of steps at once instead of paying each call's cost.
+        """
         out = self.constant
-        column = times[:, None]
-        for shared_omega, omega, a, b, _ in self._terms:
-            if shared_omega is not None:
-                wt = [shared_omega * t for t in times.tolist()]
-                sn = np.array([math.sin(x) for x in wt])[:, None]
-                cs = np.array([math.cos(x) for x in wt])[:, None]
-            else:
-                wt = omega * column
-                sn, cs = np.sin(wt), np.cos(wt)
+        for term, (sn, cs) in zip(self._terms, self._trig_rows(times), strict=True):
+            a, b = term[2], term[3]
             out = out + (a * sn + b * cs)
         return np.broadcast_to(out, (times.size, self.constant.size))
 
     def derivatives(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The N sums at time ``t`` and their first two time derivatives."""
+        return tuple(x[0] for x in self.derivative_rows(np.array([t])))
+
+    def derivative_rows(self, times: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """:meth:`derivatives` at each of ``times``, one row each, as :meth:`value_rows`."""
         v, d1, d2 = self.constant, self._zeros, self._zeros
-        for shared_omega, w, a, b, w_sq in self._terms:
-            sn, cs = _trig(shared_omega, w, t)
-            v = v + (a * sn + b * cs)
+        for (_, w, a, b, w_sq), (sn, cs) in zip(self._terms, self._trig_rows(times), strict=True):
+            term = a * sn + b * cs
+            v = v + term
             d1 = d1 + w * (a * cs - b * sn)
-            d2 = d2 - w_sq * (a * sn + b * cs)
-        return v, d1, d2
+            d2 = d2 - w_sq * term
+        shape = (times.size, self.constant.size)
+        return np.broadcast_to(v, shape), np.broadcast_to(d1, shape), np.broadcast_to(d2, shape)
+
+    def _trig_rows(self, times: np.ndarray):
+        """Per term, ``sin`` and ``cos`` of ``omega t`` for each of ``times`` (a row each): scalar
+        ``math`` calls for a frequency every engagement shares, as the scalar simulator makes."""
+        column = times[:, None]
+        for shared_omega, omega, _, _, _ in self._terms:
+            if shared_omega is not None:
+                wt = [shared_omega * t for t in times.tolist()]
+                yield (np.array([math.sin(x) for x in wt])[:, None],
+                       np.array([math.cos(x) for x in wt])[:, None])
+            else:
+                wt = omega * column
+                yield np.sin(wt), np.cos(wt)
 
 
-def _trig(shared_omega: float | None, omega: np.ndarray, t: float) -> tuple:
-    """``sin`` and ``cos`` of ``omega t``: one scalar ``math`` call for a frequency every row shares."""
-    if shared_omega is not None:
-        wt = shared_omega * t
-        return math.sin(wt), math.cos(wt)
-    wt = omega * t
-    return np.sin(wt), np.cos(wt)
+class BlockTable:
+    """Rows of ``fill(first, count)`` (a tuple of arrays of ``count`` rows each) for the indices of a
+    run, computed ``count`` indices at a time.
 
-
-class StageRates:
-    """A signal of :class:`SinusoidBank` mapped by ``rate`` (the targets' turn rates ``a_T / v_T``) at
-    the RK4 stage times ``t``, ``t + h/2`` and ``t + h`` of the steps ``t = j h``, tabulated a block
-    of steps at a time.
-
-    The times are the floats the step loop forms (``j h``, then ``+ 0.5 h`` and ``+ h``) and every row
-    is evaluated by the operations of :meth:`SinusoidBank.value`, so the rates are those of one call
-    per instant. A block holds about ``BLOCK_VALUES`` values, so a large batch takes a step or a few
-    at a time.
+    A batch evaluates functions of the time alone (the targets' turn rates at the RK4 stage times,
+    the references' signals at the control instants) a block at a time instead of paying each call's
+    cost; ``fill`` forms the times as the step loop does and evaluates every row by the operations of
+    one call, so the numbers are those of one call per instant. A block holds about ``BLOCK_VALUES``
+    values, so a large batch takes an index or a few at a time.
     """
 
     BLOCK_VALUES = 3072
 
-    def __init__(self, bank: SinusoidBank, rate, h: float) -> None:
-        self._bank, self._rate, self._h = bank, rate, h
-        self._steps = max(1, min(128, self.BLOCK_VALUES // (3 * bank.constant.size)))
+    def __init__(self, fill, width: int, arrays: int) -> None:
+        self._fill = fill
+        self._count = max(1, min(128, self.BLOCK_VALUES // (arrays * width)))
         self._first = 0
-        self._start = self._mid = self._end = np.empty((0, bank.constant.size))
+        self._rows: tuple[np.ndarray, ...] = (np.empty((0, width)),)
 
-    def at(self, step_index: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """The rates at ``t``, ``t + h/2`` and ``t + h`` of step ``step_index`` (``t = step_index h``)."""
-        i = step_index - self._first
-        if not 0 <= i < len(self._mid):
-            self._fill(step_index)
-            i = 0
-        return self._start[i], self._mid[i], self._end[i]
-
-    def _fill(self, first: int) -> None:
-        h, b = self._h, self._steps
-        ts = np.arange(first, first + b) * h
-        rates = self._rate(self._bank.value_rows(np.concatenate((ts, ts + 0.5 * h, ts + h))))
-        self._first, self._start, self._mid, self._end = first, rates[:b], rates[b:2 * b], rates[2 * b:]
+    def at(self, index: int) -> tuple[np.ndarray, ...]:
+        """Row ``index`` of every array."""
+        i = index - self._first
+        if not 0 <= i < len(self._rows[0]):
+            self._first, self._rows, i = index, self._fill(index, self._count), 0
+        return tuple(x[i] for x in self._rows)
 
 
 class BatchReferences:
@@ -183,10 +181,13 @@ class BatchReferences:
                 splines.setdefault(id(s.profile), (s.profile, []))[1].append(j)
         self.splines = [(profile, np.array(rows)) for profile, rows in splines.values()]
 
-    def sample(self, t: float, rel: BatchRelativeState, target_turn_rate_rad_s: np.ndarray | float
-               ) -> BatchReference:
-        """:meth:`ShapeReference.sample` (or :meth:`Reference.at`) of every row at time ``t``."""
-        r_d, r_d1, r_d2 = self.signal.derivatives(t)
+    def sample(self, t: float, rel: BatchRelativeState, target_turn_rate_rad_s: np.ndarray | float,
+               signal: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None) -> BatchReference:
+        """:meth:`ShapeReference.sample` (or :meth:`Reference.at`) of every row at time ``t``.
+
+        ``signal``, optional, is ``self.signal.derivatives(t)`` when the caller has it (tabulated).
+        """
+        r_d, r_d1, r_d2 = self.signal.derivatives(t) if signal is None else signal
         if not self.shapes:
             return BatchReference(r_d, r_d1, r_d2)
         i = self.rows

@@ -195,6 +195,9 @@ class BatchEnclosingLaw:
         # The hand-over look angle's factors of the gain row, when it passes the checks: a constant.
         valid = bool(np.isfinite(self._s_exit).all() and (self._s_exit != 0.0).all())
         self._exit_factors = gain_factors(self._s_exit, p.r_weight) if valid else None
+        # The weights for both gain rows in one pass (the look angle's N elements, then the hand-over's).
+        self._paired_weights = tuple(np.concatenate((w, w)) if isinstance(w, np.ndarray) and w.ndim else w
+                                     for w in (p.lam, p.q1, p.q2))
         self._eta = np.full(n, p.eta0)
         self._s_surface = np.zeros(n)
         self._w = np.zeros(n)
@@ -270,15 +273,30 @@ class BatchEnclosingLaw:
         self._started = True
 
         a_ric = c if p.curvature == "measured" else a  # measured: the double integrator (c = 0)
+        hysteresis = p.entry_mode == "hysteresis"
+        paired = hysteresis and self._exit_factors is not None
         try:
             # closed_form_gains_batch's checks; the weights are the law's, so one pass of theirs holds.
             check_batch_state(a_ric, s, c, p.lam, p.q1, p.q2, p.r_weight)
             if not self._weights_checked:
                 check_batch_weights(p.lam, p.q1, p.q2, p.r_weight)
                 self._weights_checked = True
-            a_sq = a_ric * a_ric
-            k_rho, k_rhodot, k_eta = gains_given_factors(a_ric, a_sq, *gain_factors(s, p.r_weight), c, p.lam,
-                                                         p.q1, p.q2)
+            k, g_s = gain_factors(s, p.r_weight)
+            if paired:
+                # The gain rows at the look angle and at the hand-over one (EnclosingLaw._radial_wish)
+                # in one pass over 2N elements, each the arithmetic of its own call. The hand-over
+                # angle is a constant that passed the checks; the state and the weights passed above.
+                k_exit, g_exit = self._exit_factors
+                a2 = np.concatenate((a_ric, a_ric))
+                both = gains_given_factors(a2, a2 * a2, np.concatenate((k, k_exit)),
+                                           np.concatenate((g_s, g_exit)), np.concatenate((c, c)),
+                                           *self._paired_weights)
+                n = self.n
+                k_rho, k_rhodot, k_eta = (x[:n] for x in both)
+                k1_rho, k1_rhodot, k1_eta = (x[n:] for x in both)
+            else:
+                k_rho, k_rhodot, k_eta = gains_given_factors(a_ric, a_ric * a_ric, k, g_s, c, p.lam, p.q1,
+                                                             p.q2)
         except RiccatiError as exc:
             raise GuidanceError(f"no Riccati solution in the batch: {exc}") from exc
         a_pn = -(k_rho * rho + k_rhodot * rhodot + k_eta * eta)
@@ -292,14 +310,10 @@ class BatchEnclosingLaw:
         saturated = np.abs(total) > limit
         a_p = np.minimum(np.maximum(total, -limit), limit)
         entry = self._no_entry
-        if p.entry_mode == "hysteresis":
+        if hysteresis:
             # The nominal's radial acceleration at the hand-over look angle (EnclosingLaw._radial_wish).
             try:
-                if self._exit_factors is not None:
-                    # The state and the weights passed the checks above; only s differs, a constant.
-                    k1_rho, k1_rhodot, k1_eta = gains_given_factors(a_ric, a_sq, *self._exit_factors, c,
-                                                                    p.lam, p.q1, p.q2)
-                else:
+                if not paired:
                     k1_rho, k1_rhodot, k1_eta = closed_form_gains_batch(a_ric, self._s_exit, c, p.lam, p.q1,
                                                                         p.q2, p.r_weight)
                 u = -(k1_rho * rho + k1_rhodot * rhodot + k1_eta * eta) * p.entry_exit_abs_sin
