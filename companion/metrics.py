@@ -187,7 +187,8 @@ class MetricsAccumulator:
         self._prev_a2 = a_p_m_s2 * a_p_m_s2
         # Settle time: the sample after the last one outside the band (t_first if none).
         outside = abs_rho >= SETTLE_BAND_M
-        self._settle[self._outside_pending > outside] = t  # was outside, now inside: one call, not two
+        # Was outside, now inside: one comparison, and copyto (a boolean index costs a few times more).
+        np.copyto(self._settle, t, where=self._outside_pending > outside)
         self._outside_pending = outside
         if t >= self._steady_from:
             self._steady_count += 1

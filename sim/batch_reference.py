@@ -191,11 +191,16 @@ class BatchReferences:
         if not self.shapes:
             return BatchReference(r_d, r_d1, r_d2)
         i = self.rows
-        k, k1, k2 = r_d[i], r_d1[i], r_d2[i]
-        r, rdot, thetadot = rel.range_m[i], rel.range_rate_m_s[i], rel.los_rate_rad_s[i]
         cp, sp = self.cos_psi0, self.sin_psi0
-        ct, st = rel.cos_theta[i], rel.sin_theta[i]
-        ca, sa = rel.cos_aspect[i], rel.sin_aspect[i]
+        if self.all_rows:  # every row a shape: the arrays themselves, no views to make
+            k, k1, k2 = r_d, r_d1, r_d2
+            r, rdot, thetadot = rel.range_m, rel.range_rate_m_s, rel.los_rate_rad_s
+            ct, st, ca, sa = rel.cos_theta, rel.sin_theta, rel.cos_aspect, rel.sin_aspect
+        else:
+            k, k1, k2 = r_d[i], r_d1[i], r_d2[i]
+            r, rdot, thetadot = rel.range_m[i], rel.range_rate_m_s[i], rel.los_rate_rad_s[i]
+            ct, st = rel.cos_theta[i], rel.sin_theta[i]
+            ca, sa = rel.cos_aspect[i], rel.sin_aspect[i]
         # phi = theta + pi - psi_0 (fixed) or pi - psi_0 - (gamma_T - theta) (course), by its cosine and sine.
         # Rows sharing one frame compute only its branch (the values np.where would select).
         if self.frame == "course":
@@ -206,7 +211,7 @@ class BatchReferences:
             cos_phi = np.where(self.course, -(cp * ca - sp * sa), -(ct * cp + st * sp))
             sin_phi = np.where(self.course, sp * ca + cp * sa, -(st * cp - ct * sp))
         if isinstance(target_turn_rate_rad_s, np.ndarray):
-            turn = target_turn_rate_rad_s[i]
+            turn = target_turn_rate_rad_s if self.all_rows else target_turn_rate_rad_s[i]
         else:
             turn = float(target_turn_rate_rad_s)
         if self.frame == "course":

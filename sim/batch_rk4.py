@@ -56,37 +56,30 @@ class Rotator:
         self.direct = np.flatnonzero(bound_half_delta > SMALL_ANGLE)
         self.any_direct = bool(self.direct.size)
 
-    def _fix(self, out_c: np.ndarray, out_s: np.ndarray, g: np.ndarray, angle_offset: np.ndarray):
-        if self.any_direct:
-            i = self.direct
-            angle = g[i] + angle_offset[i]
-            out_c[i] = np.cos(angle)
-            out_s[i] = np.sin(angle)
-        return out_c, out_s
+    def fix(self, g: np.ndarray, d2: np.ndarray, d3: np.ndarray, stages: list) -> None:
+        """Overwrite the direct rows of the stage rotations ``stages`` (``(cos, sin)`` pairs by the
+        angles ``d2``, ``d3``, ``2 d3``, or by ``d2`` and ``2 d3`` when two are given) with ``cos``
+        and ``sin`` of ``g + angle``: one call of each for all stages."""
+        i = self.direct
+        g_i, d3_i = g[i], d3[i]
+        offsets = (d2[i], d3_i, _TWO * d3_i) if len(stages) == 3 else (d2[i], _TWO * d3_i)
+        angles = np.concatenate([g_i + offset for offset in offsets])
+        cos_a, sin_a = np.cos(angles), np.sin(angles)
+        k = i.size
+        for j, (out_c, out_s) in enumerate(stages):
+            out_c[i] = cos_a[j * k:(j + 1) * k]
+            out_s[i] = sin_a[j * k:(j + 1) * k]
 
-    def rotate(self, g: np.ndarray, cg: np.ndarray, sg: np.ndarray, d: np.ndarray, s: np.ndarray,
-               c: np.ndarray):
-        """Rotation by ``d`` given ``sin d`` and ``cos d`` (the polynomials' for all rows)."""
-        out_c, out_s = cg * c - sg * s, sg * c + cg * s
-        if self.any_direct:
-            return self._fix(out_c, out_s, g, d)
-        return out_c, out_s
 
-    def half(self, g: np.ndarray, cg: np.ndarray, sg: np.ndarray, d: np.ndarray):
-        s, c = _sincos_small(d)
-        out_c, out_s = self.rotate(g, cg, sg, d, s, c)
-        return out_c, out_s, s, c
+def _rotate(cg: np.ndarray, sg: np.ndarray, c: np.ndarray, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Rotation by the angle whose cosine and sine are ``c`` and ``s``."""
+    return cg * c - sg * s, sg * c + cg * s
 
-    def double(self, g: np.ndarray, cg: np.ndarray, sg: np.ndarray, d: np.ndarray, s: np.ndarray,
-               c: np.ndarray):
-        """Rotation by ``2 d`` given ``sin d``, ``cos d`` (``h w = 2 (h/2) w`` exactly in floating point)."""
-        two_s = _TWO * s
-        s2 = two_s * c
-        c2 = _ONE - two_s * s
-        out_c, out_s = cg * c2 - sg * s2, sg * c2 + cg * s2
-        if self.any_direct:
-            return self._fix(out_c, out_s, g, _TWO * d)
-        return out_c, out_s
+
+def _double(cg: np.ndarray, sg: np.ndarray, s: np.ndarray, c: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Rotation by ``2 d`` given ``sin d``, ``cos d`` (``h w = 2 (h/2) w`` exactly in floating point)."""
+    two_s = _TWO * s
+    return _rotate(cg, sg, _ONE - two_s * s, two_s * c)
 
 
 def carry(g_new: np.ndarray, c4: np.ndarray, s4: np.ndarray, remainder: np.ndarray):
@@ -133,7 +126,7 @@ def rk4_step(state: Kinematics, h: float, w1: np.ndarray, w2: np.ndarray, w4: np
     if same_mid:
         d2 = d3 = hh * w1
         sin_d, cos_d = _sincos_small(d2)
-        c2, s2 = c3, s3 = rot.rotate(g, cg, sg, d2, sin_d, cos_d)
+        c2, s2 = c3, s3 = _rotate(cg, sg, cos_d, sin_d)
     else:
         # Stages 2 and 3 end to end: one pass of the polynomials serves both (elementwise, so each
         # row's numbers are those of separate arrays).
@@ -141,10 +134,12 @@ def rk4_step(state: Kinematics, h: float, w1: np.ndarray, w2: np.ndarray, w4: np
         d23 = hh * (np.concatenate((w1, w2)) if w1_w2 is None else w1_w2)
         sin_d23, cos_d23 = _sincos_small(d23)
         d2, d3 = d23[:m], d23[m:]
-        c2, s2 = rot.rotate(g, cg, sg, d2, sin_d23[:m], cos_d23[:m])
+        c2, s2 = _rotate(cg, sg, cos_d23[:m], sin_d23[:m])
         sin_d, cos_d = sin_d23[m:], cos_d23[m:]
-        c3, s3 = rot.rotate(g, cg, sg, d3, sin_d, cos_d)
-    c4, s4 = rot.double(g, cg, sg, d3, sin_d, cos_d)
+        c3, s3 = _rotate(cg, sg, cos_d, sin_d)
+    c4, s4 = _double(cg, sg, sin_d, cos_d)
+    if rot.any_direct:
+        rot.fix(g, d2, d3, [(c2, s2), (c4, s4)] if same_mid else [(c2, s2), (c3, s3), (c4, s4)])
     # The sums of RK4 in their order; a term that equals another (stages 2 and 3 of a constant rate,
     # the twice-used w2) is computed once and added twice.
     if same_mid:

@@ -385,6 +385,7 @@ class BatchVectorFieldLaw:
     def __init__(self, params: VectorFieldParams, n: int) -> None:
         self.params = params
         self.n = n
+        self._never_singular = np.zeros(n, dtype=bool)  # read-only, handed out every step
         self.reset()
 
     def reset(self) -> None:
@@ -402,7 +403,7 @@ class BatchVectorFieldLaw:
             self._circulation, p.heading_gain_rad_s,
         )
         a_p, saturated = ARRAY_OPS.saturate(a_unsat, p.a_max_m_s2)
-        return BatchCommand(a_p, saturated, np.zeros(self.n, dtype=bool))
+        return BatchCommand(a_p, saturated, self._never_singular)
 
 
 class BatchFeedbackLinearisingLaw:
