@@ -108,6 +108,8 @@ class Kinematics:
     cg: np.ndarray
     sg: np.ndarray
     v: np.ndarray
+    #: ``v`` twice end to end (the stages 2 and 3 of a step are computed end to end), made once.
+    v_twice: np.ndarray | None = None
 
 
 def rk4_step(state: Kinematics, h: float, w1: np.ndarray, w2: np.ndarray, w4: np.ndarray, rot: Rotator,
@@ -134,9 +136,9 @@ def rk4_step(state: Kinematics, h: float, w1: np.ndarray, w2: np.ndarray, w4: np
         d23 = hh * (np.concatenate((w1, w2)) if w1_w2 is None else w1_w2)
         sin_d23, cos_d23 = _sincos_small(d23)
         d2, d3 = d23[:m], d23[m:]
-        c2, s2 = _rotate(cg, sg, cos_d23[:m], sin_d23[:m])
+        c23, s23 = _rotate(np.concatenate((cg, cg)), np.concatenate((sg, sg)), cos_d23, sin_d23)
+        c2, c3, s2, s3 = c23[:m], c23[m:], s23[:m], s23[m:]
         sin_d, cos_d = sin_d23[m:], cos_d23[m:]
-        c3, s3 = _rotate(cg, sg, cos_d, sin_d)
     c4, s4 = _double(cg, sg, sin_d, cos_d)
     if rot.any_direct:
         rot.fix(g, d2, d3, [(c2, s2), (c4, s4)] if same_mid else [(c2, s2), (c3, s3), (c4, s4)])
@@ -146,8 +148,10 @@ def rk4_step(state: Kinematics, h: float, w1: np.ndarray, w2: np.ndarray, w4: np
         vc2 = vc3 = _TWO * (v * c2)
         vs2 = vs3 = _TWO * (v * s2)
     else:
-        vc2, vc3 = _TWO * (v * c2), _TWO * (v * c3)
-        vs2, vs3 = _TWO * (v * s2), _TWO * (v * s3)
+        if state.v_twice is None:
+            state.v_twice = np.concatenate((v, v))
+        vc23, vs23 = _TWO * (state.v_twice * c23), _TWO * (state.v_twice * s23)
+        vc2, vc3, vs2, vs3 = vc23[:m], vc23[m:], vs23[:m], vs23[m:]
     x = x + h6 * (v * cg + vc2 + vc3 + v * c4)
     y = y + h6 * (v * sg + vs2 + vs3 + v * s4)
     w2_twice = _TWO * w2
@@ -161,7 +165,7 @@ def rk4_step(state: Kinematics, h: float, w1: np.ndarray, w2: np.ndarray, w4: np
             cg, sg = carried_c, carried_s
         else:
             cg, sg = np.where(carried, carried_c, c4), np.where(carried, carried_s, s4)
-    return Kinematics(x, y, g_new, cg, sg, v)
+    return Kinematics(x, y, g_new, cg, sg, v, state.v_twice)
 
 
 _CONSTANTS: dict[float, tuple[np.ndarray, np.ndarray]] = {}
