@@ -55,6 +55,9 @@ __all__ = [
     "make_batch_law",
 ]
 
+# 0.5 as a 0-d array: the factor of the step's trapezoids (see BatchEnclosingLaw._k).
+_HALF = np.array(0.5)
+
 
 @dataclass(frozen=True, slots=True)
 class BatchRelativeState:
@@ -186,6 +189,12 @@ class BatchEnclosingLaw:
         self._zeros = np.zeros(n)
         self._no_entry = np.zeros(n, dtype=bool)
         self._weights_checked = False
+        # The parameters that meet arrays in each step, as arrays (0-d for a shared value): numpy
+        # converts a Python float operand at every call, half as much again as the operation on a
+        # few elements. Same values, so the same products and comparisons.
+        self._k = {name: np.asarray(getattr(params, name), dtype=float)
+                   for name in ("min_abs_sin_look", "l1", "l2", "alpha1", "a_max_m_s2", "entry_exit_abs_sin")}
+        self._k["minus_a_max"] = np.asarray(-params.a_max_m_s2, dtype=float)
         self.reset()
 
     def reset(self) -> None:
@@ -204,7 +213,7 @@ class BatchEnclosingLaw:
         zeros = np.zeros(n)
         no = np.zeros(n, dtype=bool)
         self._prev = (zeros, zeros, zeros, zeros, zeros, no, no)
-        self._decay: tuple[float, float] | None = None
+        self._decay: tuple | None = None
         # The entry phase of EnclosingLaw._entry, element by element.
         self._in_entry = no
         self._turn = zeros
@@ -230,17 +239,20 @@ class BatchEnclosingLaw:
             ratio = ref.slope_ratio
             cos_true = (cos_true - s_true * ratio) / np.sqrt(1.0 + ratio * ratio)
             s_true = s_true + rel.cos_sigma * ratio
+        k_ = self._k
         abs_s = np.abs(s_true)
-        singular = abs_s < p.min_abs_sin_look
+        singular = abs_s < k_["min_abs_sin_look"]
         # copysign(max(|s|, floor), s) is s itself above the floor: the scalar law's clamp.
-        s = np.copysign(np.maximum(abs_s, p.min_abs_sin_look), s_true)
+        s = np.copysign(np.maximum(abs_s, k_["min_abs_sin_look"]), s_true)
 
         if self._started:
             if not (dt_s > 0.0 and math.isfinite(dt_s)):
                 raise GuidanceError(f"the step dt must be positive and finite, got {dt_s!r} s")
-            # One scalar factor, computed with the scalar law's math.exp, for bit-equal eta.
+            # One scalar factor, computed with the scalar law's math.exp, for bit-equal eta; with the
+            # step's other factors of dt, as arrays (see self._k).
             if self._decay is None or self._decay[0] != dt_s:
-                self._decay = (dt_s, math.exp(-p.lam * dt_s))
+                self._decay = (dt_s, np.asarray(math.exp(-p.lam * dt_s)), np.asarray(dt_s),
+                               np.asarray(p.alpha2 * dt_s, dtype=float), np.asarray(0.5 * dt_s))
             self._eta = self._eta * self._decay[1]
         eta = self._eta
         g = ref.r_d_m * a - ref.r_d_ddot_m_s2
@@ -256,13 +268,14 @@ class BatchEnclosingLaw:
 
         if self._started:
             rho0, rhodot0, drift0, s0, a_pn0, saturated0, frozen0 = self._prev
-            integral_second = dt_s * (0.5 * (drift0 + drift) + 0.5 * (s0 + s_true) * a_pn0)
+            _, _, dt, alpha2_dt, half_dt = self._decay
+            integral_second = dt * (_HALF * (drift0 + drift) + _HALF * (s0 + s_true) * a_pn0)
             s_prev = self._s_surface
-            w_new = self._w - p.alpha2 * dt_s * np.sign(s_prev)
-            increment = p.l2 * ((rhodot - rhodot0) - integral_second)
+            w_new = self._w - alpha2_dt * np.sign(s_prev)
+            increment = k_["l2"] * ((rhodot - rhodot0) - integral_second)
             if p.l1 != 0.0:
-                integral_rhodot = 0.5 * dt_s * (rhodot0 + rhodot)
-                increment = p.l1 * ((rho - rho0) - integral_rhodot) + increment
+                integral_rhodot = half_dt * (rhodot0 + rhodot)
+                increment = k_["l1"] * ((rho - rho0) - integral_rhodot) + increment
             s_new = s_prev + increment
             hold = (saturated0 | frozen0) if p.anti_windup == "freeze" else frozen0
             if np.count_nonzero(hold):
@@ -303,12 +316,12 @@ class BatchEnclosingLaw:
         if p.curvature == "measured":
             a_pn = a_pn - drift / s
         surface = self._s_surface
-        switching = np.copysign(p.alpha1 * np.abs(surface) ** p.beta, surface)
-        a_pd = (self._w - switching) / (p.l2 * s)
+        switching = np.copysign(k_["alpha1"] * np.abs(surface) ** p.beta, surface)
+        a_pd = (self._w - switching) / (k_["l2"] * s)
         total = a_pn + a_pd
-        limit = p.a_max_m_s2
+        limit = k_["a_max_m_s2"]
         saturated = np.abs(total) > limit
-        a_p = np.minimum(np.maximum(total, -limit), limit)
+        a_p = np.minimum(np.maximum(total, k_["minus_a_max"]), limit)
         entry = self._no_entry
         if hysteresis:
             # The nominal's radial acceleration at the hand-over look angle (EnclosingLaw._radial_wish).
@@ -316,7 +329,7 @@ class BatchEnclosingLaw:
                 if not paired:
                     k1_rho, k1_rhodot, k1_eta = closed_form_gains_batch(a_ric, self._s_exit, c, p.lam, p.q1,
                                                                         p.q2, p.r_weight)
-                u = -(k1_rho * rho + k1_rhodot * rhodot + k1_eta * eta) * p.entry_exit_abs_sin
+                u = -(k1_rho * rho + k1_rhodot * rhodot + k1_eta * eta) * k_["entry_exit_abs_sin"]
                 if p.curvature == "measured":
                     u = u - drift
             except RiccatiError:
