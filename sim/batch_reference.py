@@ -1,7 +1,9 @@
 """References of N engagements for the batch simulator: circles ``r_d(t)`` and shapes ``r_d(phi, t)``.
 
-:class:`SinusoidBank` evaluates N sums of sinusoids at one shared time (the
-circles' ``r_d(t)``, the shapes' time scales ``k(t)``, the targets' maneuvers).
+:class:`SinusoidBank` evaluates N sums of sinusoids at one shared time, or at
+each of a block of times (the circles' ``r_d(t)``, the shapes' time scales
+``k(t)``, the targets' maneuvers); :class:`BlockTable` keeps such rows for a
+block of steps, so the step loop pays a call's cost once a block.
 :class:`BatchReferences` gives what :meth:`ShapeReference.sample` gives for one
 engagement -- ``r_d``, ``r_d'``, the acceleration-free part of ``r_d''`` and the
 input gain's slope ``r_d,phi / r`` ([shape_eddot], docs/shapes.md) -- for all N

@@ -26,8 +26,10 @@ arrays); :func:`solve_scipy` wraps :func:`scipy.linalg.solve_continuous_are` and
 serves as the oracle in the tests and as a selectable backend.
 :func:`closed_form_gains_batch` evaluates the same closed form on arrays of
 states (the batch simulator's path); both call one formula for the entries
-the gain row needs, :func:`_closed_form_gain_entries`, so there is a single
-copy to maintain.
+the gain row needs, :func:`_gain_entries_given_k` (through
+:func:`_closed_form_gain_entries` for the scalar path, :func:`gains_given_factors`
+for the batch law, which shares ``a^2`` and ``s^2 / R`` between its two gain
+rows), so there is a single copy to maintain.
 """
 
 from __future__ import annotations
