@@ -25,11 +25,12 @@ enters the law [nominal_controller].
 arrays); :func:`solve_scipy` wraps :func:`scipy.linalg.solve_continuous_are` and
 serves as the oracle in the tests and as a selectable backend.
 :func:`closed_form_gains_batch` evaluates the same closed form on arrays of
-states (the batch simulator's path); both call one formula for the entries
-the gain row needs, :func:`_gain_entries_given_k` (through
-:func:`_closed_form_gain_entries` for the scalar path, :func:`gains_given_factors`
-for the batch law, which shares ``a^2`` and ``s^2 / R`` between its two gain
-rows), so there is a single copy to maintain.
+states (the batch simulator's path). The entries the gain row needs are one
+formula written twice, in the same order of operations:
+:func:`_closed_form_gain_entries` for the scalar path (inline, since the scalar
+law solves twice a step) and :func:`_gain_entries_given_k` for the batch law
+(through :func:`gains_given_factors`, which lets it share ``a^2`` and ``s^2 / R``
+between its two gain rows). tests/test_batch.py holds the two equal bit for bit.
 """
 
 from __future__ import annotations
@@ -126,8 +127,14 @@ def solve_closed_form(
 
 def _closed_form_gain_entries(sqrt: Callable, a, s, c, lam, q1, q2, r) -> tuple:
     """``k, root, p12, p22, p23``: the entries the gain row needs, for floats or arrays alike."""
-    k, _ = gain_factors(s, r)
-    return (k, *_gain_entries_given_k(sqrt, a, a * a, k, c, lam, q1, q2))
+    # The arithmetic of _gain_entries_given_k, inline: this runs twice a step of the scalar law, where
+    # a further call costs a fifth of the solve (test_batch checks the two bit for bit).
+    k = s * s / r
+    root = sqrt(a * a + k * q1)
+    p12 = (a + root) / k
+    p22 = sqrt((2.0 * p12 + q2) / k)
+    p23 = c * (p12 + lam * p22) / (root + lam * lam + lam * k * p22)
+    return k, root, p12, p22, p23
 
 
 def _gain_entries_given_k(sqrt: Callable, a, a_sq, k, c, lam, q1, q2) -> tuple:
