@@ -47,7 +47,7 @@ from companion.guidance.batch import BatchRelativeState, make_batch_law
 from companion.guidance.law import EnclosingLaw
 from companion.guidance.protocol import GuidanceLaw
 from companion.metrics import Metrics, MetricsAccumulator
-from sim.batch_reference import BatchReferences, SinusoidBank
+from sim.batch_reference import BatchReferences, BlockTable, SinusoidBank
 from sim.batch_rk4 import Kinematics, Rotator, rk4_step
 from sim.cases import CaseConfig
 from sim.engagement import initial_states
@@ -301,10 +301,23 @@ def _run_in_order(cases: list[CaseConfig], params: Sequence[Any] | None, law_pro
 
     all_moving = bool(np.all(moving))
 
-    def turn_rate(t: float) -> np.ndarray:
+    def rate_of(accel: np.ndarray) -> np.ndarray:
         if all_moving:
-            return maneuver.value(t) / vt
-        return np.where(moving, maneuver.value(t) / vt_safe, 0.0)
+            return accel / vt
+        return np.where(moving, accel / vt_safe, 0.0)
+
+    def stage_rates(first: int, count: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        # turn_rate(ts), turn_rate(ts + 0.5 * h), turn_rate(ts + h) of the steps from `first`.
+        ts = np.arange(first, first + count) * h
+        rates = rate_of(maneuver.value_rows(np.concatenate((ts, ts + 0.5 * h, ts + h))))
+        return rates[:count], rates[count:2 * count], rates[2 * count:]
+
+    def control_signals(first: int, count: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        # The references' signals and their derivatives at the control instants from `first`.
+        return reference.signal.derivative_rows((np.arange(first, first + count) * per_control) * h)
+
+    stage_table = BlockTable(stage_rates, n, 3)
+    signal_table = BlockTable(control_signals, n, 3)
 
     # While a target moves, the pursuers' and the targets' kinematic states are stacked in arrays of
     # 2N rows (pursuers first): one numpy call per operation then serves both vehicles, and each
@@ -322,21 +335,24 @@ def _run_in_order(cases: list[CaseConfig], params: Sequence[Any] | None, law_pro
         carried = True if all_lagged else (lagged if any_lag else None)
         cgt, sgt = np.cos(gt), np.sin(gt)
     t3_time, t3_prev = None, None
+    two_n = 2 * n
     step_index = 0
     for k in range(n_control + 1):
         t = step_index * h
-        xp, yp, gp, cgp, sgp = (a[:n] for a in (state.x, state.y, state.g, state.cg, state.sg))
+        xp, yp, gp, cgp, sgp = state.x[:n], state.y[:n], state.g[:n], state.cg[:n], state.sg[:n]
         if any_moving:
-            xt, yt, gt, cgt, sgt = (a[n:] for a in (state.x, state.y, state.g, state.cg, state.sg))
+            xt, yt, gt, cgt, sgt = state.x[n:], state.y[n:], state.g[n:], state.cg[n:], state.sg[n:]
         rel = BatchRelativeState.from_cartesian(xp, yp, cgp, sgp, vp, xt, yt, cgt, sgt, vt)
         # A shape is sampled at the true state for the metrics, at the measured one for the law (as
         # sim.engagement.simulate does); a circle depends on the time only.
         # The last step's T3 is the turn rate now when its instant is the same float.
-        turn_now = (t3_prev if t3_time == t else turn_rate(t)) if reference.shapes else 0.0
-        ref = reference.sample(t, rel, turn_now)
+        turn_now = (t3_prev if t3_time == t else stage_table.at(step_index)[0]) if reference.shapes else 0.0
+        signal = signal_table.at(k)
+        ref = reference.sample(t, rel, turn_now, signal)
         measured = rel if sensor is None else _measured(sensor, k, rel, xp, yp, cgp, sgp, vp, xt, yt,
                                                         cgt, sgt, vt)
-        ref_law = ref if measured is rel or not reference.shapes else reference.sample(t, measured, turn_now)
+        ref_law = (ref if measured is rel or not reference.shapes
+                   else reference.sample(t, measured, turn_now, signal))
         cmd = law.step(period, measured, ref_law)
         rho = rel.range_m - ref.r_d_m
         acc.add(t, rho, cmd.lateral_accel_m_s2, rel.sin_sigma, rel.cos_sigma, cmd.saturated, rel.range_m)
@@ -348,6 +364,8 @@ def _run_in_order(cases: list[CaseConfig], params: Sequence[Any] | None, law_pro
         if k == n_control:
             break
         u = cmd.lateral_accel_m_s2
+        if not any_lag:
+            w_pursuer = u / vp  # the command, hence the rate, is held over the control period
         for _ in range(per_control):
             ts = step_index * h
             if all_lagged:
@@ -361,26 +379,29 @@ def _run_in_order(cases: list[CaseConfig], params: Sequence[Any] | None, law_pro
                 a_mid = np.where(lagged, u + (a0 - u) * decay_half, u)
                 a_end = np.where(lagged, u + (a0 - u) * decay_full, u)
                 applied = a_end
-            else:
-                a0 = a_mid = a_end = u
             # Pursuer: heading rates w1 (t), w2 (t + h/2, twice), w4 (t + h).
-            w1 = a0 / vp
             if any_lag:
+                w1 = a0 / vp
                 w2 = a_mid / vp
                 w4 = a_end / vp
             else:
-                w2 = w4 = w1
+                w1 = w2 = w4 = w_pursuer
             if any_moving:
                 # Target: turn rates T1 (t), T2 (t + h/2, twice), T3 (t + h).
                 # T3 of one step is T1 of the next when the two instants are the same float.
-                t1 = t3_prev if t3_time == ts else turn_rate(ts)
-                t2 = turn_rate(ts + 0.5 * h)
+                # turn_rate(ts), turn_rate(ts + 0.5 * h), turn_rate(ts + h)
+                t_start, t2, t3 = stage_table.at(step_index)
+                t1 = t3_prev if t3_time == ts else t_start
                 t3_time = ts + h
-                t3 = turn_rate(t3_time)
                 t3_prev = t3
-                w1, w2, w4 = np.concatenate((w1, t1)), np.concatenate((w2, t2)), np.concatenate((w4, t3))
-            # With neither lag nor a moving target the rate is constant over the step: stage 3 is stage 2.
-            state = rk4_step(state, h, w1, w2, w4, rot, carried, same_mid=not (any_lag or any_moving))
+                # Stage rates of both vehicles, w1 and w2 end to end for the step's one polynomial pass.
+                w1_w2 = np.concatenate((w1, t1, w2, t2))
+                state = rk4_step(state, h, w1_w2[:two_n], w1_w2[two_n:], np.concatenate((w4, t3)), rot,
+                                 carried, same_mid=False, w1_w2=w1_w2)
+            else:
+                # With neither lag nor a moving target the rate is constant over the step: stage 3 is
+                # stage 2.
+                state = rk4_step(state, h, w1, w2, w4, rot, carried, same_mid=not any_lag)
             step_index += 1
             if step_index % RESYNC_STEPS == 0:
                 state.cg, state.sg = np.cos(state.g), np.sin(state.g)

@@ -1,7 +1,9 @@
 """References of N engagements for the batch simulator: circles ``r_d(t)`` and shapes ``r_d(phi, t)``.
 
-:class:`SinusoidBank` evaluates N sums of sinusoids at one shared time (the
-circles' ``r_d(t)``, the shapes' time scales ``k(t)``, the targets' maneuvers).
+:class:`SinusoidBank` evaluates N sums of sinusoids at one shared time, or at
+each of a block of times (the circles' ``r_d(t)``, the shapes' time scales
+``k(t)``, the targets' maneuvers); :class:`BlockTable` keeps such rows for a
+block of steps, so the step loop pays a call's cost once a block.
 :class:`BatchReferences` gives what :meth:`ShapeReference.sample` gives for one
 engagement -- ``r_d``, ``r_d'``, the acceleration-free part of ``r_d''`` and the
 input gain's slope ``r_d,phi / r`` ([shape_eddot], docs/shapes.md) -- for all N
@@ -22,9 +24,9 @@ import numpy as np
 
 from companion.guidance.batch import BatchReference, BatchRelativeState
 from companion.guidance.reference import Reference, SumOfSinusoids
-from companion.guidance.shapes import ShapeReference, SplineProfile, SuperellipseProfile, superellipse_arrays
+from companion.guidance.shapes import ShapeReference, SplineProfile, SuperellipseBank, SuperellipseProfile
 
-__all__ = ["SinusoidBank", "BatchReferences"]
+__all__ = ["SinusoidBank", "BlockTable", "BatchReferences"]
 
 
 class SinusoidBank:
@@ -56,34 +58,82 @@ class SinusoidBank:
                 self.omega[i][~live] = freqs[0] if freqs.size else 0.0
             self.uniform.append(freqs.size <= 1)
         self.bound = np.abs(self.constant) + np.sum(np.hypot(self.sin, self.cos), axis=0)
-        # Constant across calls: the zero start of the derivatives' sums and each term's w^2.
+        # Constant across calls: the zero start of the derivatives' sums, and per term its shared
+        # frequency (a float, or None when the rows differ) with its rows, unpacked once.
         self._zeros = np.zeros_like(self.constant)
-        self._omega_sq = [w * w for w in self.omega]
-
-    def _trig(self, i: int, t: float) -> tuple:
-        if self.uniform[i]:
-            wt = float(self.omega[i, 0]) * t
-            return math.sin(wt), math.cos(wt)
-        wt = self.omega[i] * t
-        return np.sin(wt), np.cos(wt)
+        self._terms = [(float(self.omega[i, 0]) if self.uniform[i] else None, self.omega[i], self.sin[i],
+                        self.cos[i], self.omega[i] * self.omega[i]) for i in range(k)]
 
     def value(self, t: float) -> np.ndarray:
+        """The N sums at time ``t``."""
+        return self.value_rows(np.array([t]))[0]
+
+    def value_rows(self, times: np.ndarray) -> np.ndarray:
+        """The N sums at each of ``times``, one row each (shape ``(len(times), N)``).
+
+        Term by term in order, every row's numbers those of that time alone: a batch evaluates a
+        block of steps at once instead of paying each call's cost.
+        """
         out = self.constant
-        for i in range(self.omega.shape[0]):
-            sn, cs = self._trig(i, t)
-            out = out + (self.sin[i] * sn + self.cos[i] * cs)
-        return out
+        for term, (sn, cs) in zip(self._terms, self._trig_rows(times), strict=True):
+            a, b = term[2], term[3]
+            out = out + (a * sn + b * cs)
+        return np.broadcast_to(out, (times.size, self.constant.size))
 
     def derivatives(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The N sums at time ``t`` and their first two time derivatives."""
+        return tuple(x[0] for x in self.derivative_rows(np.array([t])))
+
+    def derivative_rows(self, times: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """:meth:`derivatives` at each of ``times``, one row each, as :meth:`value_rows`."""
         v, d1, d2 = self.constant, self._zeros, self._zeros
-        for i in range(self.omega.shape[0]):
-            w = self.omega[i]
-            sn, cs = self._trig(i, t)
-            a, b = self.sin[i], self.cos[i]
-            v = v + (a * sn + b * cs)
+        for (_, w, a, b, w_sq), (sn, cs) in zip(self._terms, self._trig_rows(times), strict=True):
+            term = a * sn + b * cs
+            v = v + term
             d1 = d1 + w * (a * cs - b * sn)
-            d2 = d2 - self._omega_sq[i] * (a * sn + b * cs)
-        return v, d1, d2
+            d2 = d2 - w_sq * term
+        shape = (times.size, self.constant.size)
+        return np.broadcast_to(v, shape), np.broadcast_to(d1, shape), np.broadcast_to(d2, shape)
+
+    def _trig_rows(self, times: np.ndarray):
+        """Per term, ``sin`` and ``cos`` of ``omega t`` for each of ``times`` (a row each): scalar
+        ``math`` calls for a frequency every engagement shares, as the scalar simulator makes."""
+        column = times[:, None]
+        for shared_omega, omega, _, _, _ in self._terms:
+            if shared_omega is not None:
+                wt = [shared_omega * t for t in times.tolist()]
+                yield (np.array([math.sin(x) for x in wt])[:, None],
+                       np.array([math.cos(x) for x in wt])[:, None])
+            else:
+                wt = omega * column
+                yield np.sin(wt), np.cos(wt)
+
+
+class BlockTable:
+    """Rows of ``fill(first, count)`` (a tuple of arrays of ``count`` rows each) for the indices of a
+    run, computed ``count`` indices at a time.
+
+    A batch evaluates functions of the time alone (the targets' turn rates at the RK4 stage times,
+    the references' signals at the control instants) a block at a time instead of paying each call's
+    cost; ``fill`` forms the times as the step loop does and evaluates every row by the operations of
+    one call, so the numbers are those of one call per instant. A block holds about ``BLOCK_VALUES``
+    values, so a large batch takes an index or a few at a time.
+    """
+
+    BLOCK_VALUES = 3072
+
+    def __init__(self, fill, width: int, arrays: int) -> None:
+        self._fill = fill
+        self._count = max(1, min(128, self.BLOCK_VALUES // (arrays * width)))
+        self._first = 0
+        self._rows: tuple[np.ndarray, ...] = (np.empty((0, width)),)
+
+    def at(self, index: int) -> tuple[np.ndarray, ...]:
+        """Row ``index`` of every array."""
+        i = index - self._first
+        if not 0 <= i < len(self._rows[0]):
+            self._first, self._rows, i = index, self._fill(index, self._count), 0
+        return tuple(x[i] for x in self._rows)
 
 
 class BatchReferences:
@@ -125,6 +175,7 @@ class BatchReferences:
         self.conic = np.array(conic, dtype=int)
         self.conic_axes = tuple(np.array([getattr(shapes[j].profile, key) for j in conic], dtype=float)
                                 for key in ("semi_axis_x_m", "semi_axis_y_m", "exponent"))
+        self.conic_bank = SuperellipseBank(*self.conic_axes)
         # Rows that share one spline object are evaluated together.
         splines: dict[int, tuple[SplineProfile, list[int]]] = {}
         for j, s in enumerate(shapes):
@@ -132,18 +183,26 @@ class BatchReferences:
                 splines.setdefault(id(s.profile), (s.profile, []))[1].append(j)
         self.splines = [(profile, np.array(rows)) for profile, rows in splines.values()]
 
-    def sample(self, t: float, rel: BatchRelativeState, target_turn_rate_rad_s: np.ndarray | float
-               ) -> BatchReference:
-        """:meth:`ShapeReference.sample` (or :meth:`Reference.at`) of every row at time ``t``."""
-        r_d, r_d1, r_d2 = self.signal.derivatives(t)
+    def sample(self, t: float, rel: BatchRelativeState, target_turn_rate_rad_s: np.ndarray | float,
+               signal: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None) -> BatchReference:
+        """:meth:`ShapeReference.sample` (or :meth:`Reference.at`) of every row at time ``t``.
+
+        ``signal``, optional, is ``self.signal.derivatives(t)`` when the caller has it (tabulated).
+        """
+        r_d, r_d1, r_d2 = self.signal.derivatives(t) if signal is None else signal
         if not self.shapes:
             return BatchReference(r_d, r_d1, r_d2)
         i = self.rows
-        k, k1, k2 = r_d[i], r_d1[i], r_d2[i]
-        r, rdot, thetadot = rel.range_m[i], rel.range_rate_m_s[i], rel.los_rate_rad_s[i]
         cp, sp = self.cos_psi0, self.sin_psi0
-        ct, st = rel.cos_theta[i], rel.sin_theta[i]
-        ca, sa = rel.cos_aspect[i], rel.sin_aspect[i]
+        if self.all_rows:  # every row a shape: the arrays themselves, no views to make
+            k, k1, k2 = r_d, r_d1, r_d2
+            r, rdot, thetadot = rel.range_m, rel.range_rate_m_s, rel.los_rate_rad_s
+            ct, st, ca, sa = rel.cos_theta, rel.sin_theta, rel.cos_aspect, rel.sin_aspect
+        else:
+            k, k1, k2 = r_d[i], r_d1[i], r_d2[i]
+            r, rdot, thetadot = rel.range_m[i], rel.range_rate_m_s[i], rel.los_rate_rad_s[i]
+            ct, st = rel.cos_theta[i], rel.sin_theta[i]
+            ca, sa = rel.cos_aspect[i], rel.sin_aspect[i]
         # phi = theta + pi - psi_0 (fixed) or pi - psi_0 - (gamma_T - theta) (course), by its cosine and sine.
         # Rows sharing one frame compute only its branch (the values np.where would select).
         if self.frame == "course":
@@ -154,7 +213,7 @@ class BatchReferences:
             cos_phi = np.where(self.course, -(cp * ca - sp * sa), -(ct * cp + st * sp))
             sin_phi = np.where(self.course, sp * ca + cp * sa, -(st * cp - ct * sp))
         if isinstance(target_turn_rate_rad_s, np.ndarray):
-            turn = target_turn_rate_rad_s[i]
+            turn = target_turn_rate_rad_s if self.all_rows else target_turn_rate_rad_s[i]
         else:
             turn = float(target_turn_rate_rad_s)
         if self.frame == "course":
@@ -164,12 +223,12 @@ class BatchReferences:
         else:
             phidot = thetadot - np.where(self.course, turn, 0.0)
         if self.all_conic:
-            f, f1, f2 = superellipse_arrays(*self.conic_axes, cos_phi, sin_phi)
+            f, f1, f2 = self.conic_bank.evaluate(cos_phi, sin_phi)
         else:
             f, f1, f2 = np.empty_like(r), np.empty_like(r), np.empty_like(r)
             if self.conic.size:
                 j = self.conic
-                f[j], f1[j], f2[j] = superellipse_arrays(*self.conic_axes, cos_phi[j], sin_phi[j])
+                f[j], f1[j], f2[j] = self.conic_bank.evaluate(cos_phi[j], sin_phi[j])
             for profile, j in self.splines:
                 f[j], f1[j], f2[j] = profile.evaluate_array(np.arctan2(sin_phi[j], cos_phi[j]))
         r_phi = k * f1

@@ -36,7 +36,14 @@ from companion.guidance.baselines import (
 from companion.guidance.entry import ARRAY, blend, hold_accel, turn_accel, turn_sense
 from companion.guidance.law import EnclosingLaw, GuidanceError, LawParams
 from companion.guidance.protocol import GuidanceLaw
-from companion.guidance.riccati import RiccatiError, closed_form_gains_batch
+from companion.guidance.riccati import (
+    RiccatiError,
+    check_batch_state,
+    check_batch_weights,
+    closed_form_gains_batch,
+    gain_factors,
+    gains_given_factors,
+)
 
 __all__ = [
     "BatchRelativeState",
@@ -47,6 +54,9 @@ __all__ = [
     "BatchFeedbackLinearisingLaw",
     "make_batch_law",
 ]
+
+# 0.5 as a 0-d array: the factor of the step's trapezoids (see BatchEnclosingLaw._k).
+_HALF = np.array(0.5)
 
 
 @dataclass(frozen=True, slots=True)
@@ -78,8 +88,9 @@ class BatchRelativeState:
         dx = tx - px
         dy = ty - py
         r = np.sqrt(dx * dx + dy * dy)
-        if not (r > 0.0).all():
-            i = int(np.flatnonzero(~(r > 0.0))[0])
+        positive = r > 0.0
+        if np.count_nonzero(positive) != positive.size:  # count_nonzero: a third of .all() on few elements
+            i = int(np.flatnonzero(~positive)[0])
             raise GuidanceError(f"engagement {i}: range must be positive, got {r[i]!r} m")
         ct = dx / r
         st = dy / r
@@ -124,13 +135,21 @@ class BatchCommand:
     entry: np.ndarray | None = None
 
 
+def _finite_probe(x: np.ndarray | float) -> float:
+    """A number that is finite only if every element of ``x`` is: its sum of squares, or a float itself."""
+    return x.dot(x) if type(x) is np.ndarray else x
+
+
 def _check_finite(rel: BatchRelativeState, ref: BatchReference) -> None:
-    # One pass for the common case: the sum is finite only if every term is. (np.add.reduce, not
-    # np.sum: the same sum of a float or an array of shape (N,) without the wrapper, every step.)
-    add = np.add.reduce
-    total = (add(rel.range_m) + add(rel.range_rate_m_s) + add(rel.los_rate_rad_s) + add(rel.sin_sigma)
-             + add(ref.r_d_m) + add(ref.r_d_dot_m_s) + add(ref.r_d_ddot_m_s2))
-    if np.isfinite(total):
+    # One pass for the common case: a sum of squares is finite only if every term is (finite terms
+    # may overflow it too; the exact check below then finds nothing). A dot product costs a third of
+    # a reduction on the few elements of a small batch. The relative state's fields are arrays; a
+    # reference may give floats.
+    sq = _finite_probe
+    r, rdot, thetadot, sin_sigma = rel.range_m, rel.range_rate_m_s, rel.los_rate_rad_s, rel.sin_sigma
+    total = (r.dot(r) + rdot.dot(rdot) + thetadot.dot(thetadot) + sin_sigma.dot(sin_sigma)
+             + sq(ref.r_d_m) + sq(ref.r_d_dot_m_s) + sq(ref.r_d_ddot_m_s2))
+    if math.isfinite(total):
         return
     ok = (np.isfinite(rel.range_m) & np.isfinite(rel.range_rate_m_s) & np.isfinite(rel.los_rate_rad_s)
           & np.isfinite(rel.sin_sigma) & np.isfinite(ref.r_d_m) & np.isfinite(ref.r_d_dot_m_s)
@@ -169,19 +188,32 @@ class BatchEnclosingLaw:
         # Read-only constants of every step (c = 0 outside the known-curvature mode, no entry flags).
         self._zeros = np.zeros(n)
         self._no_entry = np.zeros(n, dtype=bool)
+        self._weights_checked = False
+        # The parameters that meet arrays in each step, as arrays (0-d for a shared value): numpy
+        # converts a Python float operand at every call, half as much again as the operation on a
+        # few elements. Same values, so the same products and comparisons.
+        self._k = {name: np.asarray(getattr(params, name), dtype=float)
+                   for name in ("min_abs_sin_look", "l1", "l2", "alpha1", "a_max_m_s2", "entry_exit_abs_sin")}
+        self._k["minus_a_max"] = np.asarray(-params.a_max_m_s2, dtype=float)
         self.reset()
 
     def reset(self) -> None:
         p, n = self.params, self.n
         self._started = False
         self._s_exit = np.full(n, p.entry_exit_abs_sin)
+        # The hand-over look angle's factors of the gain row, when it passes the checks: a constant.
+        valid = bool(np.isfinite(self._s_exit).all() and (self._s_exit != 0.0).all())
+        self._exit_factors = gain_factors(self._s_exit, p.r_weight) if valid else None
+        # The weights for both gain rows in one pass (the look angle's N elements, then the hand-over's).
+        self._paired_weights = tuple(np.concatenate((w, w)) if isinstance(w, np.ndarray) and w.ndim else w
+                                     for w in (p.lam, p.q1, p.q2))
         self._eta = np.full(n, p.eta0)
         self._s_surface = np.zeros(n)
         self._w = np.zeros(n)
         zeros = np.zeros(n)
         no = np.zeros(n, dtype=bool)
         self._prev = (zeros, zeros, zeros, zeros, zeros, no, no)
-        self._decay: tuple[float, float] | None = None
+        self._decay: tuple | None = None
         # The entry phase of EnclosingLaw._entry, element by element.
         self._in_entry = no
         self._turn = zeros
@@ -207,17 +239,20 @@ class BatchEnclosingLaw:
             ratio = ref.slope_ratio
             cos_true = (cos_true - s_true * ratio) / np.sqrt(1.0 + ratio * ratio)
             s_true = s_true + rel.cos_sigma * ratio
+        k_ = self._k
         abs_s = np.abs(s_true)
-        singular = abs_s < p.min_abs_sin_look
+        singular = abs_s < k_["min_abs_sin_look"]
         # copysign(max(|s|, floor), s) is s itself above the floor: the scalar law's clamp.
-        s = np.copysign(np.maximum(abs_s, p.min_abs_sin_look), s_true)
+        s = np.copysign(np.maximum(abs_s, k_["min_abs_sin_look"]), s_true)
 
         if self._started:
             if not (dt_s > 0.0 and math.isfinite(dt_s)):
                 raise GuidanceError(f"the step dt must be positive and finite, got {dt_s!r} s")
-            # One scalar factor, computed with the scalar law's math.exp, for bit-equal eta.
+            # One scalar factor, computed with the scalar law's math.exp, for bit-equal eta; with the
+            # step's other factors of dt, as arrays (see self._k).
             if self._decay is None or self._decay[0] != dt_s:
-                self._decay = (dt_s, math.exp(-p.lam * dt_s))
+                self._decay = (dt_s, np.asarray(math.exp(-p.lam * dt_s)), np.asarray(dt_s),
+                               np.asarray(p.alpha2 * dt_s, dtype=float), np.asarray(0.5 * dt_s))
             self._eta = self._eta * self._decay[1]
         eta = self._eta
         g = ref.r_d_m * a - ref.r_d_ddot_m_s2
@@ -233,44 +268,68 @@ class BatchEnclosingLaw:
 
         if self._started:
             rho0, rhodot0, drift0, s0, a_pn0, saturated0, frozen0 = self._prev
-            integral_second = dt_s * (0.5 * (drift0 + drift) + 0.5 * (s0 + s_true) * a_pn0)
+            _, _, dt, alpha2_dt, half_dt = self._decay
+            integral_second = dt * (_HALF * (drift0 + drift) + _HALF * (s0 + s_true) * a_pn0)
             s_prev = self._s_surface
-            w_new = self._w - p.alpha2 * dt_s * np.sign(s_prev)
-            increment = p.l2 * ((rhodot - rhodot0) - integral_second)
+            w_new = self._w - alpha2_dt * np.sign(s_prev)
+            increment = k_["l2"] * ((rhodot - rhodot0) - integral_second)
             if p.l1 != 0.0:
-                integral_rhodot = 0.5 * dt_s * (rhodot0 + rhodot)
-                increment = p.l1 * ((rho - rho0) - integral_rhodot) + increment
+                integral_rhodot = half_dt * (rhodot0 + rhodot)
+                increment = k_["l1"] * ((rho - rho0) - integral_rhodot) + increment
             s_new = s_prev + increment
             hold = (saturated0 | frozen0) if p.anti_windup == "freeze" else frozen0
-            if hold.any():
+            if np.count_nonzero(hold):
                 self._w = np.where(hold, self._w, w_new)
                 self._s_surface = np.where(hold, s_prev, s_new)
             else:  # no engagement held: the values np.where would select
                 self._w, self._s_surface = w_new, s_new
         self._started = True
 
+        a_ric = c if p.curvature == "measured" else a  # measured: the double integrator (c = 0)
+        hysteresis = p.entry_mode == "hysteresis"
+        paired = hysteresis and self._exit_factors is not None
         try:
-            a_ric = c if p.curvature == "measured" else a  # measured: the double integrator (c = 0)
-            k_rho, k_rhodot, k_eta = closed_form_gains_batch(a_ric, s, c, p.lam, p.q1, p.q2, p.r_weight)
+            # closed_form_gains_batch's checks; the weights are the law's, so one pass of theirs holds.
+            check_batch_state(a_ric, s, c, p.lam, p.q1, p.q2, p.r_weight)
+            if not self._weights_checked:
+                check_batch_weights(p.lam, p.q1, p.q2, p.r_weight)
+                self._weights_checked = True
+            k, g_s = gain_factors(s, p.r_weight)
+            if paired:
+                # The gain rows at the look angle and at the hand-over one (EnclosingLaw._radial_wish)
+                # in one pass over 2N elements, each the arithmetic of its own call. The hand-over
+                # angle is a constant that passed the checks; the state and the weights passed above.
+                k_exit, g_exit = self._exit_factors
+                a2 = np.concatenate((a_ric, a_ric))
+                both = gains_given_factors(a2, a2 * a2, np.concatenate((k, k_exit)),
+                                           np.concatenate((g_s, g_exit)), np.concatenate((c, c)),
+                                           *self._paired_weights)
+                n = self.n
+                k_rho, k_rhodot, k_eta = (x[:n] for x in both)
+                k1_rho, k1_rhodot, k1_eta = (x[n:] for x in both)
+            else:
+                k_rho, k_rhodot, k_eta = gains_given_factors(a_ric, a_ric * a_ric, k, g_s, c, p.lam, p.q1,
+                                                             p.q2)
         except RiccatiError as exc:
             raise GuidanceError(f"no Riccati solution in the batch: {exc}") from exc
         a_pn = -(k_rho * rho + k_rhodot * rhodot + k_eta * eta)
         if p.curvature == "measured":
             a_pn = a_pn - drift / s
         surface = self._s_surface
-        switching = np.copysign(p.alpha1 * np.abs(surface) ** p.beta, surface)
-        a_pd = (self._w - switching) / (p.l2 * s)
+        switching = np.copysign(k_["alpha1"] * np.abs(surface) ** p.beta, surface)
+        a_pd = (self._w - switching) / (k_["l2"] * s)
         total = a_pn + a_pd
-        limit = p.a_max_m_s2
+        limit = k_["a_max_m_s2"]
         saturated = np.abs(total) > limit
-        a_p = np.minimum(np.maximum(total, -limit), limit)
+        a_p = np.minimum(np.maximum(total, k_["minus_a_max"]), limit)
         entry = self._no_entry
-        if p.entry_mode == "hysteresis":
+        if hysteresis:
             # The nominal's radial acceleration at the hand-over look angle (EnclosingLaw._radial_wish).
             try:
-                k1_rho, k1_rhodot, k1_eta = closed_form_gains_batch(a_ric, self._s_exit, c, p.lam, p.q1, p.q2,
-                                                                    p.r_weight)
-                u = -(k1_rho * rho + k1_rhodot * rhodot + k1_eta * eta) * p.entry_exit_abs_sin
+                if not paired:
+                    k1_rho, k1_rhodot, k1_eta = closed_form_gains_batch(a_ric, self._s_exit, c, p.lam, p.q1,
+                                                                        p.q2, p.r_weight)
+                u = -(k1_rho * rho + k1_rhodot * rhodot + k1_eta * eta) * k_["entry_exit_abs_sin"]
                 if p.curvature == "measured":
                     u = u - drift
             except RiccatiError:
@@ -295,7 +354,7 @@ class BatchEnclosingLaw:
         abs_s = np.abs(s_true)
         was = self._in_entry
         enter = ~was & (abs_s < p.entry_enter_abs_sin)
-        if not (was.any() or self._blending.any() or enter.any()):
+        if not (np.count_nonzero(was) or np.count_nonzero(self._blending) or np.count_nonzero(enter)):
             # No engagement in the phase, blending out of it or entering it (most steps of most runs):
             # every mask below is false, the state stays as it is and the law's command passes.
             return a_law, law_saturated, was
@@ -308,8 +367,12 @@ class BatchEnclosingLaw:
         bound = p.entry_accel_fraction * limit
         starts = in_entry & (turn == 0.0) & (wish > 0.0)
         turn = np.where(starts, turn_sense(thetadot, s_true, cos_true, ARRAY), turn)
-        with np.errstate(divide="ignore", invalid="ignore"):  # outside the band the quotient is unused
-            demand = wish / np.abs(s_clamped * cos_true)
+        gain = np.abs(s_clamped * cos_true)
+        if np.count_nonzero(gain) == gain.size and math.isfinite(gain.dot(gain)):
+            demand = wish / gain  # nothing to divide by zero: no error state to set (it costs as much)
+        else:
+            with np.errstate(divide="ignore", invalid="ignore"):  # outside the band the quotient is unused
+                demand = wish / gain
         a_turn = turn_accel(turn, demand, rel.pursuer_speed_m_s, thetadot, bound, ARRAY)
         a_hold = hold_accel(rel.pursuer_speed_m_s, thetadot, s_true, cos_true, p.entry_look_gain_per_s,
                             bound, ARRAY)
@@ -335,6 +398,7 @@ class BatchVectorFieldLaw:
     def __init__(self, params: VectorFieldParams, n: int) -> None:
         self.params = params
         self.n = n
+        self._never_singular = np.zeros(n, dtype=bool)  # read-only, handed out every step
         self.reset()
 
     def reset(self) -> None:
@@ -352,7 +416,7 @@ class BatchVectorFieldLaw:
             self._circulation, p.heading_gain_rad_s,
         )
         a_p, saturated = ARRAY_OPS.saturate(a_unsat, p.a_max_m_s2)
-        return BatchCommand(a_p, saturated, np.zeros(self.n, dtype=bool))
+        return BatchCommand(a_p, saturated, self._never_singular)
 
 
 class BatchFeedbackLinearisingLaw:

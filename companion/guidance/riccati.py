@@ -25,9 +25,12 @@ enters the law [nominal_controller].
 arrays); :func:`solve_scipy` wraps :func:`scipy.linalg.solve_continuous_are` and
 serves as the oracle in the tests and as a selectable backend.
 :func:`closed_form_gains_batch` evaluates the same closed form on arrays of
-states (the batch simulator's path); both call one formula for the entries
-the gain row needs, :func:`_closed_form_gain_entries`, so there is a single
-copy to maintain.
+states (the batch simulator's path). The entries the gain row needs are one
+formula written twice, in the same order of operations:
+:func:`_closed_form_gain_entries` for the scalar path (inline, since the scalar
+law solves twice a step) and :func:`_gain_entries_given_k` for the batch law
+(through :func:`gains_given_factors`, which lets it share ``a^2`` and ``s^2 / R``
+between its two gain rows). tests/test_batch.py holds the two equal bit for bit.
 """
 
 from __future__ import annotations
@@ -124,12 +127,28 @@ def solve_closed_form(
 
 def _closed_form_gain_entries(sqrt: Callable, a, s, c, lam, q1, q2, r) -> tuple:
     """``k, root, p12, p22, p23``: the entries the gain row needs, for floats or arrays alike."""
+    # The arithmetic of _gain_entries_given_k, inline: this runs twice a step of the scalar law, where
+    # a further call costs a fifth of the solve (test_batch checks the two bit for bit).
     k = s * s / r
     root = sqrt(a * a + k * q1)
     p12 = (a + root) / k
     p22 = sqrt((2.0 * p12 + q2) / k)
     p23 = c * (p12 + lam * p22) / (root + lam * lam + lam * k * p22)
     return k, root, p12, p22, p23
+
+
+def _gain_entries_given_k(sqrt: Callable, a, a_sq, k, c, lam, q1, q2) -> tuple:
+    """``root, p12, p22, p23`` given ``a^2`` and ``k = s^2 / R``."""
+    root = sqrt(a_sq + k * q1)
+    p12 = (a + root) / k
+    p22 = sqrt((2.0 * p12 + q2) / k)
+    p23 = c * (p12 + lam * p22) / (root + lam * lam + lam * k * p22)
+    return root, p12, p22, p23
+
+
+def gain_factors(s, r) -> tuple:
+    """``k = s^2 / R`` of the closed form and ``s / R`` of the gain row, for floats or arrays alike."""
+    return s * s / r, s / r
 
 
 def _is_array(x: float | np.ndarray) -> bool:
@@ -157,13 +176,39 @@ def closed_form_gains_batch(
     a = np.asarray(a, dtype=float)
     s = np.asarray(s, dtype=float)
     c = np.asarray(c, dtype=float)
-    # One pass for the common case: the sum is finite only if every term is. (Array methods: this runs
-    # twice a step of the batch law, on a few elements, where numpy's function wrappers cost more.)
-    if not (np.isfinite(a.sum() + s.sum() + c.sum()) and (s != 0.0).all() and (a >= 0.0).all()):
+    check_batch_state(a, s, c, lam, q1, q2, r)
+    check_batch_weights(lam, q1, q2, r)
+    return gains_batch(a, s, c, lam, q1, q2, r)
+
+
+def _sum_of_squares(x: np.ndarray) -> float:
+    return np.vdot(x, x) if x.ndim != 1 else x.dot(x)
+
+
+def check_batch_state(a: np.ndarray, s: np.ndarray, c: np.ndarray, lam: float, q1: float | np.ndarray,
+                      q2: float | np.ndarray, r: float | np.ndarray) -> None:
+    """The state checks of :func:`closed_form_gains_batch` (float arrays of one shape).
+
+    Raises
+    ------
+    RiccatiError
+        Naming the first element that is not finite, has ``s = 0`` or ``a < 0``.
+    """
+    # One pass for the common case: a sum of squares is finite only if every term is (it may also
+    # overflow for finite terms; the exact check below then finds nothing). A dot product and
+    # count_nonzero cost a fraction of a ufunc reduction on the few elements of a small batch.
+    if not (math.isfinite(_sum_of_squares(a) + _sum_of_squares(s) + _sum_of_squares(c))
+            and np.count_nonzero(s) == s.size and not np.count_nonzero(a < 0.0)):
         bad = ~(np.isfinite(a) & np.isfinite(s) & np.isfinite(c) & (s != 0.0) & (a >= 0.0))
-        i = int(np.flatnonzero(bad.ravel())[0]) if np.any(bad) else 0
-        _check_inputs(float(a.ravel()[i]), float(s.ravel()[i]), float(c.ravel()[i]), lam,
-                      *(float(np.broadcast_to(w, a.shape).ravel()[i]) for w in (q1, q2, r)))
+        if np.any(bad):
+            i = int(np.flatnonzero(bad.ravel())[0])
+            _check_inputs(float(a.ravel()[i]), float(s.ravel()[i]), float(c.ravel()[i]), lam,
+                          *(float(np.broadcast_to(w, a.shape).ravel()[i]) for w in (q1, q2, r)))
+
+
+def check_batch_weights(lam: float, q1: float | np.ndarray, q2: float | np.ndarray,
+                        r: float | np.ndarray) -> None:
+    """The weight checks of :func:`closed_form_gains_batch`: shared floats, or one per element."""
     if _is_array(q1) or _is_array(q2) or _is_array(r):
         # Weights per element (a sweep tunes every engagement): check them all at once.
         if not (lam > 0.0 and np.all(np.asarray(q1) > 0.0) and np.all(np.asarray(q2) >= 0.0)
@@ -171,8 +216,21 @@ def closed_form_gains_batch(
             raise RiccatiError(f"need Lambda > 0, q1 > 0, q2 >= 0, R > 0 in every element; got Lambda={lam}")
     else:
         _check_inputs(0.0, 1.0, 0.0, lam, q1, q2, r)  # the shared weights
-    _, _, p12, p22, p23 = _closed_form_gain_entries(np.sqrt, a, s, c, lam, q1, q2, r)
-    g = s / r
+
+
+def gains_batch(a: np.ndarray, s: np.ndarray, c: np.ndarray, lam: float, q1: float | np.ndarray,
+                q2: float | np.ndarray, r: float | np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`closed_form_gains_batch` without its checks, for a caller that has made them."""
+    k, g = gain_factors(s, r)
+    return gains_given_factors(a, a * a, k, g, c, lam, q1, q2)
+
+
+def gains_given_factors(a: np.ndarray, a_sq: np.ndarray, k: np.ndarray, g: np.ndarray, c: np.ndarray,
+                        lam: float, q1: float | np.ndarray, q2: float | np.ndarray
+                        ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`gains_batch` given ``a^2`` and :func:`gain_factors` (a caller that shares them between
+    two look angles, or keeps those of a constant one)."""
+    _, p12, p22, p23 = _gain_entries_given_k(np.sqrt, a, a_sq, k, c, lam, q1, q2)
     return g * p12, g * p22, g * p23
 
 
