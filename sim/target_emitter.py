@@ -9,7 +9,8 @@ or ADSB_VEHICLE (the same encoding as the fake autopilot's internal target).
 Clock: the emitter follows the autopilot's simulated time. Every message from
 system 1 that carries ``time_boot_ms`` re-anchors the clock; between them the
 clock advances by wall time x the autopilot's measured rate (``speedup`` until it
-is measured, see :class:`AutopilotClock`). Until an autopilot is heard, the
+is measured), for at most a few of the autopilot's message intervals, so that an
+autopilot that stops stops it too (see :class:`AutopilotClock`). Until an autopilot is heard, the
 emitter runs its own clock from 0 at ``speedup``. The scenario's
 ``[faults] target_dropout_s`` window is honoured as well.
 
@@ -109,34 +110,60 @@ class AutopilotClock:
     ``speedup`` until it is measured: an
     autopilot that runs slower than its nominal speedup (a fake autopilot in lockstep with a busy
     companion) is then not overtaken between two of its messages.
+
+    It runs at most :attr:`horizon_s` of simulated time past the last anchor: a few of the autopilot's
+    message intervals (:data:`HORIZON_INTERVALS` times their mean over the rate window), at least
+    :data:`HORIZON_MIN_S`, and :data:`HORIZON_UNMEASURED_S` until measured. An autopilot that stops
+    (paused, or a fake in lockstep waiting on a companion the host has not scheduled) then stops this
+    clock too, instead of letting the emitter publish where the target will be seconds later: at 20x,
+    half a second of wall time would otherwise put the target ten simulated seconds ahead of the
+    vehicle, and the companion would take that position as the target's now.
     """
 
     RATE_WINDOW_S = 0.2
+    HORIZON_INTERVALS = 4.0
+    HORIZON_MIN_S = 0.2
+    HORIZON_UNMEASURED_S = 1.0
 
     def __init__(self, speedup: float, wall_now: float) -> None:
         self.speedup = speedup
         self.rate = speedup
+        self.horizon_s = self.HORIZON_UNMEASURED_S
         self._anchor_sim = 0.0
         self._anchor_wall = wall_now
         self._ref: tuple[float, float] | None = None  # (sim, wall) at the start of the rate window
+        self._anchors_in_window = 0
         self.following = False
 
     def now(self, wall_now: float) -> float:
-        return self._anchor_sim + (wall_now - self._anchor_wall) * self.rate
+        ahead = (wall_now - self._anchor_wall) * self.rate
+        return self._anchor_sim + (min(ahead, self.horizon_s) if self.following else ahead)
 
     def anchor(self, sim_s: float, wall_now: float) -> None:
         if self._ref is None or sim_s < self._ref[0]:  # first anchor, or the autopilot's clock went back
             self._ref = (sim_s, wall_now)
             self.rate = self.speedup
-        elif wall_now - self._ref[1] >= self.RATE_WINDOW_S:
-            # Never faster than the nominal speedup (the autopilot's pacing aims at it; a burst that
-            # catches up after a stall is not its rate), never slower than a tenth of it.
-            ratio = (sim_s - self._ref[0]) / (wall_now - self._ref[1])
-            self.rate = min(max(ratio, 0.1 * self.speedup), self.speedup)
-            self._ref = (sim_s, wall_now)
+            self.horizon_s = self.HORIZON_UNMEASURED_S
+            self._anchors_in_window = 0
+        else:
+            self._anchors_in_window += 1
+            if wall_now - self._ref[1] >= self.RATE_WINDOW_S:
+                # Never faster than the nominal speedup (the autopilot's pacing aims at it; a burst that
+                # catches up after a stall is not its rate), never slower than a tenth of it.
+                ratio = (sim_s - self._ref[0]) / (wall_now - self._ref[1])
+                self.rate = min(max(ratio, 0.1 * self.speedup), self.speedup)
+                interval = (sim_s - self._ref[0]) / self._anchors_in_window
+                self.horizon_s = max(self.HORIZON_MIN_S, self.HORIZON_INTERVALS * interval)
+                self._ref = (sim_s, wall_now)
+                self._anchors_in_window = 0
         self._anchor_sim = sim_s
         self._anchor_wall = wall_now
         self.following = True
+
+    def release(self, wall_now: float) -> None:
+        """The autopilot's link went down: run on from the present estimate, unbounded, until heard again."""
+        self._anchor_sim, self._anchor_wall = self.now(wall_now), wall_now
+        self.following = False
 
 
 class ClientLink:
@@ -265,6 +292,8 @@ class TargetEmitter:
         if conn.connected != self._was_connected:
             self._was_connected = conn.connected
             self._log(f"link {self.p.connect} {'up' if self._was_connected else 'down'}")
+            if not conn.connected:
+                clock.release(wall)
         sim = clock.now(wall)
         if self.p.duration_s is not None and sim >= self.p.duration_s:
             return None

@@ -66,9 +66,33 @@ def test_trajectory_queries_in_any_order_give_identical_states():
 
 def test_autopilot_clock_extrapolates_between_anchors():
     clock = AutopilotClock(speedup=20.0, wall_now=100.0)
-    assert clock.now(100.5) == pytest.approx(10.0)
+    assert clock.now(100.5) == pytest.approx(10.0)  # no autopilot heard: its own clock, unbounded
     clock.anchor(3.0, 101.0)
-    assert clock.following and clock.now(101.1) == pytest.approx(5.0)
+    assert clock.following and clock.now(101.02) == pytest.approx(3.4)
+
+
+def test_a_stopped_autopilot_stops_the_clock_a_few_of_its_intervals_later():
+    """An autopilot sending every 0.05 s simulated at x20 that falls silent (a fake in lockstep waiting on
+    a companion the host does not schedule): half a second of wall time would be 10 s of the target's
+    future; the clock stops 4 x 0.05 s past the last anchor, and goes on when the autopilot does."""
+    clock = AutopilotClock(speedup=20.0, wall_now=0.0)
+    assert clock.now(0.0) == 0.0
+    clock.anchor(0.0, 0.0)
+    assert clock.now(0.5) == pytest.approx(1.0)  # intervals not measured yet: 1 s at most
+    for k in range(1, 101):
+        clock.anchor(0.05 * k, 0.0025 * k)
+    assert clock.rate == pytest.approx(20.0) and clock.horizon_s == pytest.approx(0.2)
+    assert clock.now(0.25 + 0.005) == pytest.approx(5.1)  # between two anchors: extrapolated
+    assert clock.now(0.25 + 0.5) == pytest.approx(5.2)  # silent: held at the horizon
+    clock.anchor(5.25, 0.8)  # back: followed from its time
+    assert clock.now(0.8) == 5.25 and 5.25 < clock.now(0.8 + 0.0025) <= 5.25 + clock.horizon_s
+    held = clock.now(2.0)
+    clock.release(2.0)  # the link went down: its own clock again, from where it was, without a bound
+    assert not clock.following and clock.now(2.0) == held and clock.now(3.0) > held + 1.0
+    slow = AutopilotClock(speedup=20.0, wall_now=0.0)
+    for k in range(41):
+        slow.anchor(0.5 * k, 0.025 * k)  # a 2 Hz stream: its horizon is 2 s
+    assert slow.horizon_s == pytest.approx(2.0) and slow.now(1.0 + 0.05) == pytest.approx(21.0)
 
 
 def test_autopilot_clock_follows_an_autopilot_slower_than_its_speedup():
@@ -260,14 +284,15 @@ def test_emitter_over_tcp_waits_for_the_autopilot_and_reconnects():
         parser = mavlink.MAVLink(None)
         own = _target_fixes(client, parser)
         assert own and own[-1].time_boot_ms > 60_000  # its own clock: 3 s of wall time x 20 and more
-        # the autopilot's clock is at 40 s: the emitter follows it from there, at x20
+        # the autopilot's clock is at 40 s: the emitter follows it from there, at x20, and stops a second
+        # later (AutopilotClock.HORIZON_UNMEASURED_S) while the autopilot says nothing more
         ap = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
         client.sendall(ap.global_position_int_encode(40_000, 0, 0, 0, 0, 0, 0, 0, 0).pack(ap))
         select.select(emitter.conn.fds(), [], [], 2.0)
         emitter.receive(emitter.conn.read(), wall.s)
         _run_for(emitter, wall, 0.1)
         fixes = [m.time_boot_ms for m in _target_fixes(client, parser)]
-        assert fixes[0] == 40_000 and all(40_000 <= t <= 42_000 for t in fixes) and len(fixes) >= 15
+        assert fixes[0] == 40_000 and all(40_000 <= t <= 41_000 for t in fixes) and len(fixes) >= 10, fixes
         # the autopilot goes away: the link goes down, and is tried again a second after the last attempt
         client.close()
         select.select(emitter.conn.fds(), [], [], 2.0)
