@@ -64,10 +64,6 @@ class SinusoidBank:
         self._terms = [(float(self.omega[i, 0]) if self.uniform[i] else None, self.omega[i], self.sin[i],
                         self.cos[i], self.omega[i] * self.omega[i]) for i in range(k)]
 
-    def value(self, t: float) -> np.ndarray:
-        """The N sums at time ``t``."""
-        return self.value_rows(np.array([t]))[0]
-
     def value_rows(self, times: np.ndarray) -> np.ndarray:
         """The N sums at each of ``times``, one row each (shape ``(len(times), N)``).
 

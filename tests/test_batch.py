@@ -94,6 +94,14 @@ def test_paper_cases_enclosing_law_agrees_with_the_scalar_simulator():
     assert_agree(paper_cases(), lambda case: EnclosingLaw(case.law))
 
 
+def test_the_law_without_its_entry_phase_agrees_with_the_scalar_simulator():
+    """``entry_mode = "off"``: one gain row a step, no hand-over row (the straight starts of cases 3 and 4
+    pass the singular look angle on the guard alone)."""
+    cases = [dataclasses.replace(case, law=dataclasses.replace(case.law, entry_mode="off"),
+                                 sim=make_sim_config(0.001, 0.001, 3.0)) for case in paper_cases()]
+    assert_agree(cases, lambda case: EnclosingLaw(case.law))
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("factory", [lambda case: LyapunovVectorFieldLaw(),
                                      lambda case: FeedbackLinearisingRangeLaw()],

@@ -90,6 +90,24 @@ def test_batch_references_equal_the_scalar_samples():
     assert_samples_equal([SHAPES[i % len(SHAPES)] for i in range(200)])
 
 
+def test_superellipse_arrays_evaluate_as_the_scalar_profile_does():
+    """The array form of :meth:`SuperellipseProfile.evaluate`, ellipses and superellipses mixed."""
+    from companion.guidance.shapes import superellipse_arrays
+
+    profiles = [ellipse(120.0, 80.0), superellipse(100.0, 70.0, 4.0), ellipse(90.0, 90.0),
+                superellipse(150.0, 60.0, 2.5)]
+    phi = np.linspace(-math.pi, math.pi, 9)
+    rows = [(p, x) for p in profiles for x in phi]
+    a, b, n = (np.array([getattr(p, k) for p, _ in rows]) for k in ("semi_axis_x_m", "semi_axis_y_m",
+                                                                   "exponent"))
+    angles = np.array([x for _, x in rows])
+    got = superellipse_arrays(a, b, n, np.cos(angles), np.sin(angles))
+    for j, (p, x) in enumerate(rows):
+        want = p.evaluate(float(x))
+        for k in range(3):
+            assert got[k][j] == pytest.approx(want[k], rel=1e-12, abs=1e-12), (p, x, k)
+
+
 @pytest.mark.parametrize("frame", ["fixed", "course"])
 def test_a_batch_of_one_frame_samples_as_the_scalar_references_do(frame):
     """The batch computes only the frame its rows share; a scalar turn rate is taken for every row."""

@@ -40,7 +40,6 @@ from companion.guidance.riccati import (
     RiccatiError,
     check_batch_state,
     check_batch_weights,
-    closed_form_gains_batch,
     gain_factors,
     gains_given_factors,
 )
@@ -201,9 +200,9 @@ class BatchEnclosingLaw:
         p, n = self.params, self.n
         self._started = False
         self._s_exit = np.full(n, p.entry_exit_abs_sin)
-        # The hand-over look angle's factors of the gain row, when it passes the checks: a constant.
-        valid = bool(np.isfinite(self._s_exit).all() and (self._s_exit != 0.0).all())
-        self._exit_factors = gain_factors(self._s_exit, p.r_weight) if valid else None
+        # The hand-over look angle's factors of the gain row: a constant (LawParams keeps it in (0, 1)
+        # with the hysteresis entry, the one mode that uses it).
+        self._exit_factors = gain_factors(self._s_exit, p.r_weight)
         # The weights for both gain rows in one pass (the look angle's N elements, then the hand-over's).
         self._paired_weights = tuple(np.concatenate((w, w)) if isinstance(w, np.ndarray) and w.ndim else w
                                      for w in (p.lam, p.q1, p.q2))
@@ -287,7 +286,6 @@ class BatchEnclosingLaw:
 
         a_ric = c if p.curvature == "measured" else a  # measured: the double integrator (c = 0)
         hysteresis = p.entry_mode == "hysteresis"
-        paired = hysteresis and self._exit_factors is not None
         try:
             # closed_form_gains_batch's checks; the weights are the law's, so one pass of theirs holds.
             check_batch_state(a_ric, s, c, p.lam, p.q1, p.q2, p.r_weight)
@@ -295,7 +293,7 @@ class BatchEnclosingLaw:
                 check_batch_weights(p.lam, p.q1, p.q2, p.r_weight)
                 self._weights_checked = True
             k, g_s = gain_factors(s, p.r_weight)
-            if paired:
+            if hysteresis:
                 # The gain rows at the look angle and at the hand-over one (EnclosingLaw._radial_wish)
                 # in one pass over 2N elements, each the arithmetic of its own call. The hand-over
                 # angle is a constant that passed the checks; the state and the weights passed above.
@@ -325,15 +323,11 @@ class BatchEnclosingLaw:
         entry = self._no_entry
         if hysteresis:
             # The nominal's radial acceleration at the hand-over look angle (EnclosingLaw._radial_wish).
-            try:
-                if not paired:
-                    k1_rho, k1_rhodot, k1_eta = closed_form_gains_batch(a_ric, self._s_exit, c, p.lam, p.q1,
-                                                                        p.q2, p.r_weight)
-                u = -(k1_rho * rho + k1_rhodot * rhodot + k1_eta * eta) * k_["entry_exit_abs_sin"]
-                if p.curvature == "measured":
-                    u = u - drift
-            except RiccatiError:
-                u = a_pn * s
+            # Its gains came with the look angle's, which passed the checks: no RiccatiError here (the
+            # scalar law's fallback to a_Pn s has nothing to catch).
+            u = -(k1_rho * rho + k1_rhodot * rhodot + k1_eta * eta) * k_["entry_exit_abs_sin"]
+            if p.curvature == "measured":
+                u = u - drift
             a_p, saturated, entry = self._entry(dt_s, rel, u * cos_true, s_true, cos_true, s, a_p,
                                                 saturated)
         self._last_a, self._has_last = a_p, True
@@ -367,12 +361,8 @@ class BatchEnclosingLaw:
         bound = p.entry_accel_fraction * limit
         starts = in_entry & (turn == 0.0) & (wish > 0.0)
         turn = np.where(starts, turn_sense(thetadot, s_true, cos_true, ARRAY), turn)
-        gain = np.abs(s_clamped * cos_true)
-        if np.count_nonzero(gain) == gain.size and math.isfinite(gain.dot(gain)):
-            demand = wish / gain  # nothing to divide by zero: no error state to set (it costs as much)
-        else:
-            with np.errstate(divide="ignore", invalid="ignore"):  # outside the band the quotient is unused
-                demand = wish / gain
+        with np.errstate(divide="ignore", invalid="ignore"):  # outside the band the quotient is unused
+            demand = wish / np.abs(s_clamped * cos_true)
         a_turn = turn_accel(turn, demand, rel.pursuer_speed_m_s, thetadot, bound, ARRAY)
         a_hold = hold_accel(rel.pursuer_speed_m_s, thetadot, s_true, cos_true, p.entry_look_gain_per_s,
                             bound, ARRAY)
