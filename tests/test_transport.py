@@ -201,6 +201,30 @@ def test_tcp_client_tries_at_most_once_per_retry_period_and_never_blocks():
             assert t.attempts == 5
 
 
+def test_tcp_client_whose_peer_resets_the_connection_drops_it_and_tries_again():
+    """A reset (the peer closed with data unread, or aborted) is a recv error, not an empty read: the link
+    goes down without raising, and is tried again after the retry period."""
+    import struct
+
+    port = free_port()
+    clock = _Clock()
+    with socket.create_server(("127.0.0.1", port)) as server, \
+            TcpClientTransport(parse_connection(f"tcp:127.0.0.1:{port}"), connect_timeout_s=0.0, retry_s=1.0,
+                               clock=clock) as t:
+        server.settimeout(2.0)
+        t.flush()
+        peer, _ = server.accept()
+        t.flush()
+        assert t.connected and t.attempts == 1
+        peer.setsockopt(socket.SOL_SOCKET, socket.SO_LINGER, struct.pack("ii", 1, 0))
+        peer.close()  # linger 0: an RST, so the client's recv raises ECONNRESET
+        select.select(t.fileobjs(), [], [], 2.0)
+        assert t.read() == [] and not t.connected
+        clock.s = 1.5
+        t.read()
+        assert t.attempts == 2
+
+
 def test_tcp_client_with_a_connect_timeout_says_when_nobody_listens():
     with pytest.raises(LinkError, match="cannot connect within 0.3 s"):
         TcpClientTransport(parse_connection(f"tcp:127.0.0.1:{free_port()}"), connect_timeout_s=0.3)
