@@ -71,8 +71,7 @@ class SinusoidBank:
         block of steps at once instead of paying each call's cost.
         """
         out = self.constant
-        for term, (sn, cs) in zip(self._terms, self._trig_rows(times), strict=True):
-            a, b = term[2], term[3]
+        for (_, _, a, b, _), (sn, cs) in zip(self._terms, self._trig_rows(times), strict=True):
             out = out + (a * sn + b * cs)
         return np.broadcast_to(out, (times.size, self.constant.size))
 

@@ -12,6 +12,7 @@ every row's arithmetic is elementwise, so a row's numbers do not depend on the a
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 
@@ -100,7 +101,11 @@ def carry(g_new: np.ndarray, c4: np.ndarray, s4: np.ndarray, remainder: np.ndarr
 
 @dataclass
 class Kinematics:
-    """Positions (m), headings (rad) with their cosines and sines, and speeds (m/s), one row each."""
+    """Positions (m), headings (rad) with their cosines and sines, and speeds (m/s), one row each.
+
+    ``v_twice`` is ``v`` twice end to end (stages 2 and 3 of a step are computed end to end): made
+    from ``v`` when not given, and handed on from step to step, since the speeds are constant.
+    """
 
     x: np.ndarray
     y: np.ndarray
@@ -108,8 +113,11 @@ class Kinematics:
     cg: np.ndarray
     sg: np.ndarray
     v: np.ndarray
-    #: ``v`` twice end to end (the stages 2 and 3 of a step are computed end to end), made once.
     v_twice: np.ndarray | None = None
+
+    def __post_init__(self) -> None:
+        if self.v_twice is None:
+            self.v_twice = np.concatenate((self.v, self.v))
 
 
 def rk4_step(state: Kinematics, h: float, w1: np.ndarray, w2: np.ndarray, w4: np.ndarray, rot: Rotator,
@@ -148,8 +156,6 @@ def rk4_step(state: Kinematics, h: float, w1: np.ndarray, w2: np.ndarray, w4: np
         vc2 = vc3 = _TWO * (v * c2)
         vs2 = vs3 = _TWO * (v * s2)
     else:
-        if state.v_twice is None:
-            state.v_twice = np.concatenate((v, v))
         vc23, vs23 = _TWO * (state.v_twice * c23), _TWO * (state.v_twice * s23)
         vc2, vc3, vs2, vs3 = vc23[:m], vc23[m:], vs23[:m], vs23[m:]
     x = x + h6 * (v * cg + vc2 + vc3 + v * c4)
@@ -168,12 +174,7 @@ def rk4_step(state: Kinematics, h: float, w1: np.ndarray, w2: np.ndarray, w4: np
     return Kinematics(x, y, g_new, cg, sg, v, state.v_twice)
 
 
-_CONSTANTS: dict[float, tuple[np.ndarray, np.ndarray]] = {}
-
-
+@lru_cache(maxsize=8)
 def _step_constants(h: float) -> tuple[np.ndarray, np.ndarray]:
     """``h / 2`` and ``h / 6`` as 0-d arrays (see _ONE), made once per step size."""
-    found = _CONSTANTS.get(h)
-    if found is None:
-        found = _CONSTANTS[h] = (np.array(0.5 * h), np.array(h / 6.0))
-    return found
+    return np.array(0.5 * h), np.array(h / 6.0)

@@ -40,6 +40,7 @@ from companion.guidance.riccati import (
     RiccatiError,
     check_batch_state,
     check_batch_weights,
+    finite_probe,
     gain_factors,
     gains_given_factors,
 )
@@ -134,17 +135,10 @@ class BatchCommand:
     entry: np.ndarray | None = None
 
 
-def _finite_probe(x: np.ndarray | float) -> float:
-    """A number that is finite only if every element of ``x`` is: its sum of squares, or a float itself."""
-    return x.dot(x) if type(x) is np.ndarray else x
-
-
 def _check_finite(rel: BatchRelativeState, ref: BatchReference) -> None:
-    # One pass for the common case: a sum of squares is finite only if every term is (finite terms
-    # may overflow it too; the exact check below then finds nothing). A dot product costs a third of
-    # a reduction on the few elements of a small batch. The relative state's fields are arrays; a
-    # reference may give floats.
-    sq = _finite_probe
+    # One pass for the common case (riccati.finite_probe); the relative state's fields are arrays of
+    # one dimension, dotted directly, and a reference may give floats.
+    sq = finite_probe
     r, rdot, thetadot, sin_sigma = rel.range_m, rel.range_rate_m_s, rel.los_rate_rad_s, rel.sin_sigma
     total = (r.dot(r) + rdot.dot(rdot) + thetadot.dot(thetadot) + sin_sigma.dot(sin_sigma)
              + sq(ref.r_d_m) + sq(ref.r_d_dot_m_s) + sq(ref.r_d_ddot_m_s2))

@@ -28,9 +28,9 @@ serves as the oracle in the tests and as a selectable backend.
 states (the batch simulator's path). The entries the gain row needs are one
 formula written twice, in the same order of operations:
 :func:`_closed_form_gain_entries` for the scalar path (inline, since the scalar
-law solves twice a step) and :func:`_gain_entries_given_k` for the batch law
-(through :func:`gains_given_factors`, which lets it share ``a^2`` and ``s^2 / R``
-between its two gain rows). tests/test_batch.py holds the two equal bit for bit.
+law solves twice a step) and :func:`gains_given_factors` for the batch law
+(which lets it share ``a^2`` and ``s^2 / R`` between its two gain rows).
+tests/test_batch.py holds the two equal bit for bit.
 """
 
 from __future__ import annotations
@@ -117,7 +117,7 @@ def solve_closed_form(
         Input weight R.
     """
     _check_inputs(a, s, c, lam, q1, q2, r)
-    k, root, p12, p22, p23 = _closed_form_gain_entries(math.sqrt, a, s, c, lam, q1, q2, r)
+    k, root, p12, p22, p23 = _closed_form_gain_entries(a, s, c, lam, q1, q2, r)
     p11 = p22 * root
     p13 = -c * p22 + (lam + k * p22) * p23
     p33 = (2.0 * c * p23 - k * p23 * p23) / (2.0 * lam)
@@ -125,25 +125,17 @@ def solve_closed_form(
     return RiccatiSolution(p11, p12, p13, p22, p23, p33, g * p12, g * p22, g * p23)
 
 
-def _closed_form_gain_entries(sqrt: Callable, a, s, c, lam, q1, q2, r) -> tuple:
-    """``k, root, p12, p22, p23``: the entries the gain row needs, for floats or arrays alike."""
-    # The arithmetic of _gain_entries_given_k, inline: this runs twice a step of the scalar law, where
+def _closed_form_gain_entries(a: float, s: float, c: float, lam: float, q1: float, q2: float,
+                              r: float) -> tuple[float, float, float, float, float]:
+    """``k, root, p12, p22, p23``: the entries the gain row needs, for floats (the scalar path)."""
+    # The arithmetic of gains_given_factors, inline: this runs twice a step of the scalar law, where
     # a further call costs a fifth of the solve (test_batch checks the two bit for bit).
     k = s * s / r
-    root = sqrt(a * a + k * q1)
+    root = math.sqrt(a * a + k * q1)
     p12 = (a + root) / k
-    p22 = sqrt((2.0 * p12 + q2) / k)
+    p22 = math.sqrt((2.0 * p12 + q2) / k)
     p23 = c * (p12 + lam * p22) / (root + lam * lam + lam * k * p22)
     return k, root, p12, p22, p23
-
-
-def _gain_entries_given_k(sqrt: Callable, a, a_sq, k, c, lam, q1, q2) -> tuple:
-    """``root, p12, p22, p23`` given ``a^2`` and ``k = s^2 / R``."""
-    root = sqrt(a_sq + k * q1)
-    p12 = (a + root) / k
-    p22 = sqrt((2.0 * p12 + q2) / k)
-    p23 = c * (p12 + lam * p22) / (root + lam * lam + lam * k * p22)
-    return root, p12, p22, p23
 
 
 def gain_factors(s, r) -> tuple:
@@ -178,11 +170,20 @@ def closed_form_gains_batch(
     c = np.asarray(c, dtype=float)
     check_batch_state(a, s, c, lam, q1, q2, r)
     check_batch_weights(lam, q1, q2, r)
-    return gains_batch(a, s, c, lam, q1, q2, r)
+    k, g = gain_factors(s, r)
+    return gains_given_factors(a, a * a, k, g, c, lam, q1, q2)
 
 
-def _sum_of_squares(x: np.ndarray) -> float:
-    return np.vdot(x, x) if x.ndim != 1 else x.dot(x)
+def finite_probe(x: np.ndarray | float) -> float:
+    """A number that is finite only if every element of ``x`` is: its sum of squares, or a float itself.
+
+    One pass for the common case of the batch's checks: a dot product costs a fraction of a ufunc
+    reduction on the few elements of a small batch. Finite elements may overflow it too; a caller
+    then makes the exact check, which finds nothing.
+    """
+    if type(x) is not np.ndarray:
+        return x
+    return x.dot(x) if x.ndim == 1 else np.vdot(x, x)
 
 
 def check_batch_state(a: np.ndarray, s: np.ndarray, c: np.ndarray, lam: float, q1: float | np.ndarray,
@@ -194,10 +195,8 @@ def check_batch_state(a: np.ndarray, s: np.ndarray, c: np.ndarray, lam: float, q
     RiccatiError
         Naming the first element that is not finite, has ``s = 0`` or ``a < 0``.
     """
-    # One pass for the common case: a sum of squares is finite only if every term is (it may also
-    # overflow for finite terms; the exact check below then finds nothing). A dot product and
-    # count_nonzero cost a fraction of a ufunc reduction on the few elements of a small batch.
-    if not (math.isfinite(_sum_of_squares(a) + _sum_of_squares(s) + _sum_of_squares(c))
+    # One pass for the common case (finite_probe; count_nonzero, as cheap, for the signs).
+    if not (math.isfinite(finite_probe(a) + finite_probe(s) + finite_probe(c))
             and np.count_nonzero(s) == s.size and not np.count_nonzero(a < 0.0)):
         bad = ~(np.isfinite(a) & np.isfinite(s) & np.isfinite(c) & (s != 0.0) & (a >= 0.0))
         if np.any(bad):
@@ -218,19 +217,16 @@ def check_batch_weights(lam: float, q1: float | np.ndarray, q2: float | np.ndarr
         _check_inputs(0.0, 1.0, 0.0, lam, q1, q2, r)  # the shared weights
 
 
-def gains_batch(a: np.ndarray, s: np.ndarray, c: np.ndarray, lam: float, q1: float | np.ndarray,
-                q2: float | np.ndarray, r: float | np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """:func:`closed_form_gains_batch` without its checks, for a caller that has made them."""
-    k, g = gain_factors(s, r)
-    return gains_given_factors(a, a * a, k, g, c, lam, q1, q2)
-
-
 def gains_given_factors(a: np.ndarray, a_sq: np.ndarray, k: np.ndarray, g: np.ndarray, c: np.ndarray,
                         lam: float, q1: float | np.ndarray, q2: float | np.ndarray
                         ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """:func:`gains_batch` given ``a^2`` and :func:`gain_factors` (a caller that shares them between
-    two look angles, or keeps those of a constant one)."""
-    _, p12, p22, p23 = _gain_entries_given_k(np.sqrt, a, a_sq, k, c, lam, q1, q2)
+    """The gain rows of :func:`closed_form_gains_batch`, without its checks, given ``a^2`` and
+    :func:`gain_factors` (a caller that has made the checks and shares those factors between two look
+    angles, or keeps those of a constant one)."""
+    root = np.sqrt(a_sq + k * q1)
+    p12 = (a + root) / k
+    p22 = np.sqrt((2.0 * p12 + q2) / k)
+    p23 = c * (p12 + lam * p22) / (root + lam * lam + lam * k * p22)
     return g * p12, g * p22, g * p23
 
 
